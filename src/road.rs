@@ -1,0 +1,304 @@
+//! Road profiles: the bump of eq. (25), ISO 8608 random roads (classes A–H)
+//! and replay of a measured profile.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::path::Path;
+
+/// Road elevation under the tyre and its time derivative.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct RoadSample {
+    pub elevation_m: f64,
+    pub rate_mps: f64,
+}
+
+/// Anything that gives the road under the tyre as a function of time.
+pub trait RoadProfile {
+    fn sample(&self, t_s: f64) -> RoadSample;
+}
+
+/// The bump of eq. (25): `zr = H/2·(1 − cos(2π·V·t/L))` for `0 ≤ t − t0 ≤ L/V`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Bump {
+    pub height_m: f64,
+    pub length_m: f64,
+    pub speed_mps: f64,
+    /// When the tyre reaches the bump (the paper does not state it).
+    pub start_time_s: f64,
+}
+
+impl RoadProfile for Bump {
+    #[inline]
+    fn sample(&self, t_s: f64) -> RoadSample {
+        let tau = t_s - self.start_time_s;
+        if tau < 0.0 || tau > self.length_m / self.speed_mps {
+            return RoadSample::default();
+        }
+        let omega = 2.0 * std::f64::consts::PI * self.speed_mps / self.length_m;
+        RoadSample {
+            elevation_m: 0.5 * self.height_m * (1.0 - (omega * tau).cos()),
+            rate_mps: 0.5 * self.height_m * omega * (omega * tau).sin(),
+        }
+    }
+}
+
+/// A profile sampled in time, linearly interpolated (so its rate is piecewise
+/// constant); flat at the first/last elevation outside its range.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SampledRoad {
+    times_s: Vec<f64>,
+    elevations_m: Vec<f64>,
+    /// Set when the samples are equally spaced: then lookup is O(1).
+    uniform_step_s: Option<f64>,
+}
+
+/// A road file or generated profile that cannot be used.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum RoadError {
+    #[error("{path}:{line}: {reason}")]
+    Csv { path: String, line: usize, reason: String },
+    #[error("{0}")]
+    Invalid(String),
+}
+
+impl SampledRoad {
+    pub fn new(times_s: Vec<f64>, elevations_m: Vec<f64>) -> Result<Self, RoadError> {
+        if times_s.len() != elevations_m.len() || times_s.len() < 2 {
+            return Err(RoadError::Invalid("a sampled road needs at least two (t, zr) pairs".into()));
+        }
+        for w in times_s.windows(2) {
+            if !(w[1] > w[0]) {
+                return Err(RoadError::Invalid(format!("time must increase strictly ({} then {})", w[0], w[1])));
+            }
+        }
+        let step = times_s[1] - times_s[0];
+        let uniform = times_s.windows(2).all(|w| ((w[1] - w[0]) - step).abs() <= 1e-9 * step.max(1.0));
+        Ok(SampledRoad { times_s, elevations_m, uniform_step_s: uniform.then_some(step) })
+    }
+
+    pub fn duration_s(&self) -> f64 {
+        self.times_s[self.times_s.len() - 1] - self.times_s[0]
+    }
+
+    /// Replays a measured profile from CSV with columns `t, zr` (s, m); a
+    /// header line is allowed; `#` starts a comment.
+    pub fn from_csv(path: &Path) -> Result<Self, RoadError> {
+        let name = path.display().to_string();
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| RoadError::Csv { path: name.clone(), line: 0, reason: format!("cannot read: {e}") })?;
+        let mut times = Vec::new();
+        let mut heights = Vec::new();
+        for (index, raw) in text.lines().enumerate() {
+            let line = raw.split('#').next().unwrap_or("").trim();
+            if line.is_empty() {
+                continue;
+            }
+            let fields: Vec<&str> = line.split(',').map(str::trim).collect();
+            let parsed: Option<Vec<f64>> = fields.iter().map(|f| f.parse::<f64>().ok()).collect();
+            match parsed {
+                Some(v) if v.len() == 2 && v.iter().all(|x| x.is_finite()) => {
+                    if let Some(&last) = times.last() {
+                        if !(v[0] > last) {
+                            return Err(RoadError::Csv {
+                                path: name,
+                                line: index + 1,
+                                reason: format!("time {} does not increase (previous {last})", v[0]),
+                            });
+                        }
+                    }
+                    times.push(v[0]);
+                    heights.push(v[1]);
+                }
+                _ if times.is_empty() && fields.len() == 2 => continue, // header
+                _ => {
+                    return Err(RoadError::Csv {
+                        path: name,
+                        line: index + 1,
+                        reason: format!("expected two finite numbers `t, zr`, got `{line}`"),
+                    })
+                }
+            }
+        }
+        SampledRoad::new(times, heights).map_err(|e| RoadError::Csv { path: name, line: 0, reason: e.to_string() })
+    }
+}
+
+impl RoadProfile for SampledRoad {
+    #[inline]
+    fn sample(&self, t_s: f64) -> RoadSample {
+        let n = self.times_s.len();
+        let t0 = self.times_s[0];
+        if t_s <= t0 {
+            return RoadSample { elevation_m: self.elevations_m[0], rate_mps: 0.0 };
+        }
+        if t_s >= self.times_s[n - 1] {
+            return RoadSample { elevation_m: self.elevations_m[n - 1], rate_mps: 0.0 };
+        }
+        let i = match self.uniform_step_s {
+            Some(step) => (((t_s - t0) / step) as usize).min(n - 2),
+            None => self.times_s.partition_point(|&t| t <= t_s).saturating_sub(1).min(n - 2),
+        };
+        let (ta, tb) = (self.times_s[i], self.times_s[i + 1]);
+        let (za, zb) = (self.elevations_m[i], self.elevations_m[i + 1]);
+        let slope = (zb - za) / (tb - ta);
+        RoadSample { elevation_m: za + slope * (t_s - ta), rate_mps: slope }
+    }
+}
+
+/// ISO 8608 road roughness class A (best) … H (worst).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Iso8608Class {
+    A,
+    B,
+    C,
+    D,
+    E,
+    F,
+    G,
+    H,
+}
+
+impl Iso8608Class {
+    pub fn parse(text: &str) -> Option<Self> {
+        use Iso8608Class::*;
+        Some(match text.trim().to_ascii_uppercase().as_str() {
+            "A" => A,
+            "B" => B,
+            "C" => C,
+            "D" => D,
+            "E" => E,
+            "F" => F,
+            "G" => G,
+            "H" => H,
+            _ => return None,
+        })
+    }
+
+    /// Gd(n0) at n0 = 0.1 cycles/m, m³: the geometric mean of the class band
+    /// (ISO 8608 Table 1): A = 16·10⁻⁶, each class ×4.
+    pub fn reference_psd_m3(self) -> f64 {
+        16e-6 * 4f64.powi(self as i32)
+    }
+}
+
+/// Parameters of an ISO 8608 random profile.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Iso8608 {
+    pub class: Iso8608Class,
+    pub speed_mps: f64,
+    pub duration_s: f64,
+    pub seed: u64,
+}
+
+/// Spatial frequency band of the synthesis, cycles/m: ISO 8608's
+/// classification band 0.011 … 2.83 cycles/m (wavelengths 91 m … 0.35 m).
+pub const ISO8608_BAND_CYCLES_PER_M: (f64, f64) = (0.011, 2.83);
+/// Spatial sample spacing of the generated profile, m.
+pub const ISO8608_SPACING_M: f64 = 0.01;
+
+impl Iso8608 {
+    /// Generates the profile by the harmonic-superposition method (ISO 8608
+    /// Annex; Cebon 1999): `zr(x) = Σ √(2·Gd(nᵢ)·Δn)·cos(2π·nᵢ·x + φᵢ)` with
+    /// `Gd(n) = Gd(n0)·(n/n0)⁻²`, φᵢ uniform in [0, 2π) from a seeded ChaCha8
+    /// stream (the same seed gives the same road on every machine), nᵢ on the
+    /// FFT grid Δn = 1/(N·dx) inside the band. It is evaluated with one
+    /// inverse FFT on a 1 cm grid and then turned into time with x = V·t.
+    pub fn generate(&self) -> Result<SampledRoad, RoadError> {
+        if !(self.speed_mps > 0.0) || !(self.duration_s > 0.0) {
+            return Err(RoadError::Invalid("ISO 8608 road needs speed > 0 and duration > 0".into()));
+        }
+        use rustfft::{num_complex::Complex, FftPlanner};
+        let length_m = self.speed_mps * self.duration_s + 1.0;
+        let dx = ISO8608_SPACING_M;
+        // At least two full periods of the longest wavelength, so the band's
+        // low end lands on the grid.
+        let needed = (length_m / dx).max(2.0 / (ISO8608_BAND_CYCLES_PER_M.0 * dx)) as usize;
+        let n = needed.next_power_of_two();
+        let dn = 1.0 / (n as f64 * dx);
+        let n0 = 0.1;
+        let gd0 = self.class.reference_psd_m3();
+        let mut rng = ChaCha8Rng::seed_from_u64(self.seed);
+        let mut spectrum = vec![Complex::new(0.0, 0.0); n];
+        for (k, bin) in spectrum.iter_mut().enumerate().take(n / 2).skip(1) {
+            let freq = k as f64 * dn;
+            let phase: f64 = rng.gen::<f64>() * std::f64::consts::TAU;
+            if freq < ISO8608_BAND_CYCLES_PER_M.0 || freq > ISO8608_BAND_CYCLES_PER_M.1 {
+                continue;
+            }
+            let amplitude = (2.0 * gd0 * (freq / n0).powi(-2) * dn).sqrt();
+            *bin = Complex::from_polar(amplitude, phase);
+        }
+        FftPlanner::new().plan_fft_inverse(n).process(&mut spectrum);
+        // Σ A·cos(2π k i/N + φ) = Re(inverse DFT without 1/N).
+        let samples = (length_m / dx).ceil() as usize + 1;
+        let times: Vec<f64> = (0..samples).map(|i| i as f64 * dx / self.speed_mps).collect();
+        let heights: Vec<f64> = spectrum.iter().take(samples).map(|c| c.re).collect();
+        SampledRoad::new(times, heights)
+    }
+}
+
+/// Any of the supported profiles, for tools that pick one at run time.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Road {
+    Bump(Bump),
+    Sampled(SampledRoad),
+}
+
+impl RoadProfile for Road {
+    #[inline]
+    fn sample(&self, t_s: f64) -> RoadSample {
+        match self {
+            Road::Bump(b) => b.sample(t_s),
+            Road::Sampled(s) => s.sample(t_s),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bump_shape_and_rate() {
+        let b = Bump { height_m: 0.06, length_m: 5.0, speed_mps: 5.0, start_time_s: 0.5 };
+        assert_eq!(b.sample(0.4), RoadSample::default());
+        assert!((b.sample(1.0).elevation_m - 0.06).abs() < 1e-12); // top at half length
+        assert_eq!(b.sample(1.6), RoadSample::default());
+        let h = 1e-6;
+        let numeric = (b.sample(0.8 + h).elevation_m - b.sample(0.8 - h).elevation_m) / (2.0 * h);
+        assert!((numeric - b.sample(0.8).rate_mps).abs() < 1e-6);
+    }
+
+    #[test]
+    fn iso_profile_is_reproducible_and_has_the_class_roughness() {
+        let spec = Iso8608 { class: Iso8608Class::A, speed_mps: 80.0 / 3.6, duration_s: 20.0, seed: 7 };
+        let a = spec.generate().unwrap();
+        assert_eq!(a, spec.generate().unwrap());
+        assert_ne!(a, Iso8608 { seed: 8, ..spec }.generate().unwrap());
+        // Variance of the profile = ∫ Gd(n) dn over the band.
+        let gd0 = Iso8608Class::A.reference_psd_m3();
+        let (n1, n2) = ISO8608_BAND_CYCLES_PER_M;
+        let expected = gd0 * 0.01 * (1.0 / n1 - 1.0 / n2);
+        let mean = a.elevations_m.iter().sum::<f64>() / a.elevations_m.len() as f64;
+        let var = a.elevations_m.iter().map(|z| (z - mean).powi(2)).sum::<f64>() / a.elevations_m.len() as f64;
+        assert!(var > 0.3 * expected && var < 2.0 * expected, "var {var:e} expected {expected:e}");
+        // Class B is four times rougher in PSD: twice in RMS.
+        assert!((Iso8608Class::B.reference_psd_m3() / gd0 - 4.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn sampled_road_interpolates_and_rejects_bad_csv() {
+        let r = SampledRoad::new(vec![0.0, 1.0, 3.0], vec![0.0, 0.1, 0.3]).unwrap();
+        assert!((r.sample(0.5).elevation_m - 0.05).abs() < 1e-12);
+        assert!((r.sample(2.0).rate_mps - 0.1).abs() < 1e-12);
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("road.csv");
+        std::fs::write(&p, "t,zr\n0,0\n0.1,0.01\n0.1,0.02\n").unwrap();
+        match SampledRoad::from_csv(&p) {
+            Err(RoadError::Csv { line, .. }) => assert_eq!(line, 4),
+            other => panic!("{other:?}"),
+        }
+        std::fs::write(&p, "t,zr\n0,0\n0.1,0.01\n0.2,0.02\n").unwrap();
+        assert_eq!(SampledRoad::from_csv(&p).unwrap().duration_s(), 0.2);
+    }
+}
