@@ -9,12 +9,17 @@
 //! emulator state machines ([`ecu`], [`emulator`]). Sockets, signals and
 //! clocks live only in [`shell`] and the binaries.
 
+pub mod config;
 pub mod control;
+pub mod dbc;
+pub mod ecu;
 pub mod damper;
 pub mod error;
+pub mod gain;
 pub mod metrics;
 pub mod model;
 pub mod plant;
 pub mod road;
+pub mod shell;
 pub mod sim;
 pub mod vehicle;
