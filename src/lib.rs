@@ -14,12 +14,17 @@ pub mod control;
 pub mod dbc;
 pub mod ecu;
 pub mod damper;
+pub mod emulator;
 pub mod error;
 pub mod gain;
+pub mod lab;
 pub mod metrics;
 pub mod model;
 pub mod plant;
+#[cfg(feature = "plot")]
+pub mod plot;
 pub mod road;
+pub mod scenario;
 pub mod shell;
 pub mod sim;
 pub mod vehicle;

@@ -1,0 +1,120 @@
+//! The six panels of the paper's Figures 10 and 11: body acceleration, its
+//! PSD, deflection, NDTL, damper force and current, one line per suspension.
+//! PNG or SVG by the file's extension. PNG text needs a TrueType font: the
+//! first of DejaVu Sans / Liberation Sans found (Debian: fonts-dejavu-core).
+
+use crate::metrics::welch_psd;
+use crate::sim::Trace;
+use plotters::prelude::*;
+use std::path::Path;
+use std::sync::Once;
+
+const FONTS: [&str; 3] = [
+    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
+    "/usr/share/fonts/TTF/DejaVuSans.ttf",
+];
+
+fn register_font() -> Result<(), String> {
+    static ONCE: Once = Once::new();
+    let mut result = Ok(());
+    ONCE.call_once(|| {
+        result = FONTS
+            .iter()
+            .find_map(|p| std::fs::read(p).ok())
+            .ok_or_else(|| "no TrueType font found (apt-get install fonts-dejavu-core), or write .svg".to_string())
+            .and_then(|bytes| {
+                plotters::style::register_font("sans-serif", FontStyle::Normal, Box::leak(bytes.into_boxed_slice()))
+                    .map_err(|_| "font file is not a valid TrueType font".to_string())
+            });
+    });
+    result
+}
+
+const COLOURS: [RGBColor; 4] = [RGBColor(120, 120, 120), RGBColor(200, 40, 40), RGBColor(30, 90, 200), RGBColor(40, 150, 60)];
+
+/// Draws the six panels for the named traces into `path` (.png or .svg).
+pub fn six_panels(path: &Path, title: &str, traces: &[(&str, &Trace)], sample_rate_hz: f64) -> Result<(), String> {
+    let svg = path.extension().is_some_and(|e| e == "svg");
+    if svg {
+        let root = SVGBackend::new(path, (1400, 1050)).into_drawing_area();
+        draw(&root, title, traces, sample_rate_hz)
+    } else {
+        register_font()?;
+        let root = BitMapBackend::new(path, (1400, 1050)).into_drawing_area();
+        draw(&root, title, traces, sample_rate_hz)
+    }
+}
+
+fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, plotters::coord::Shift>, title: &str, traces: &[(&str, &Trace)], fs: f64) -> Result<(), String>
+where
+    DB::ErrorType: 'static,
+{
+    let e = |err: DrawingAreaErrorKind<DB::ErrorType>| err.to_string();
+    root.fill(&WHITE).map_err(e)?;
+    let root = root.titled(title, ("sans-serif", 26)).map_err(e)?;
+    let panels = root.split_evenly((3, 2));
+    type Getter = fn(&Trace) -> &Vec<f64>;
+    let series: [(&str, &str, Getter); 5] = [
+        ("(a) Vertical acceleration", "m/s²", |t| &t.body_accel_mps2),
+        ("(c) Suspension deflection", "m", |t| &t.deflection_m),
+        ("(d) Normalised dynamic tyre load", "-", |t| &t.ndtl),
+        ("(e) Damper force", "N", |t| &t.damper_force_n),
+        ("(f) MR damper current", "A", |t| &t.current_a),
+    ];
+    let slots = [0usize, 2, 3, 4, 5];
+    for ((name, unit, get), slot) in series.iter().zip(slots) {
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        let mut t_end: f64 = 0.0;
+        for (_, tr) in traces {
+            for v in get(tr) {
+                lo = lo.min(*v);
+                hi = hi.max(*v);
+            }
+            t_end = t_end.max(tr.time_s.last().copied().unwrap_or(0.0));
+        }
+        if !(hi > lo) {
+            hi = lo + 1.0;
+        }
+        let pad = 0.05 * (hi - lo);
+        let mut chart = ChartBuilder::on(&panels[slot])
+            .caption(*name, ("sans-serif", 18))
+            .margin(8)
+            .x_label_area_size(30)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0.0..t_end.max(1e-3), (lo - pad)..(hi + pad))
+            .map_err(e)?;
+        chart.configure_mesh().x_desc("t [s]").y_desc(*unit).label_style(("sans-serif", 12)).draw().map_err(e)?;
+        for (i, (label, tr)) in traces.iter().enumerate() {
+            let colour = COLOURS[i % COLOURS.len()];
+            chart
+                .draw_series(LineSeries::new(tr.time_s.iter().zip(get(tr)).map(|(t, v)| (*t, *v)), colour.stroke_width(2)))
+                .map_err(e)?
+                .label(*label)
+                .legend(move |(x, y)| PathElement::new([(x, y), (x + 18, y)], colour.stroke_width(2)));
+        }
+        chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).label_font(("sans-serif", 12)).draw().map_err(e)?;
+    }
+    // (b) PSD of acceleration, 0–20 Hz.
+    let psds: Vec<(Vec<f64>, Vec<f64>)> = traces.iter().map(|(_, tr)| welch_psd(&tr.body_accel_mps2, fs)).collect();
+    let hi = psds.iter().flat_map(|(f, p)| f.iter().zip(p).filter(|(f, _)| **f <= 20.0).map(|(_, p)| *p)).fold(1e-12, f64::max);
+    let mut chart = ChartBuilder::on(&panels[1])
+        .caption("(b) Vertical acceleration PSD", ("sans-serif", 18))
+        .margin(8)
+        .x_label_area_size(30)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0.0..20.0, 0.0..hi * 1.05)
+        .map_err(e)?;
+    chart.configure_mesh().x_desc("f [Hz]").y_desc("(m/s²)²/Hz").label_style(("sans-serif", 12)).draw().map_err(e)?;
+    for (i, ((label, _), (f, p))) in traces.iter().zip(&psds).enumerate() {
+        let colour = COLOURS[i % COLOURS.len()];
+        chart
+            .draw_series(LineSeries::new(f.iter().zip(p).filter(|(f, _)| **f <= 20.0).map(|(f, p)| (*f, *p)), colour.stroke_width(2)))
+            .map_err(e)?
+            .label(*label)
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 18, y)], colour.stroke_width(2)));
+    }
+    chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).label_font(("sans-serif", 12)).draw().map_err(e)?;
+    root.present().map_err(e)?;
+    Ok(())
+}
