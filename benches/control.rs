@@ -1,1 +1,66 @@
-fn main(){}
+//! Benchmarks: one control step (K·y plus inverse model), one frame through
+//! the daemon core (decode → checks → control → encode), and a whole 5 s bump
+//! simulation at Td = 1 ms. Run: `cargo bench --bench control`.
+
+use criterion::{black_box, criterion_group, criterion_main, Criterion};
+use damper_ecu::config::LoadedConfig;
+use damper_ecu::control::{Controller, Measurement, OutputFeedbackGain};
+use damper_ecu::damper::MrDamper;
+use damper_ecu::ecu::Ecu;
+use damper_ecu::lab::paper_bump;
+use damper_ecu::sim::{simulate, SimConfig};
+use damper_ecu::vehicle::Vehicle;
+use std::path::Path;
+use std::time::Duration;
+
+fn benches(c: &mut Criterion) {
+    let vehicle = Vehicle::paper();
+    let controller = Controller::SemiActive {
+        gain: OutputFeedbackGain::PAPER,
+        damper: MrDamper::new(vehicle.damper),
+    };
+    let y = Measurement {
+        deflection_m: -0.0123,
+        deflection_rate_mps: 0.31,
+        body_velocity_mps: None,
+    };
+    c.bench_function("control_step_semi_active", |b| {
+        b.iter(|| black_box(&controller).step(black_box(&y)))
+    });
+
+    let config = LoadedConfig::load(Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/config/damper-ecu.toml"
+    )))
+    .unwrap();
+    let mut settings = config.settings.clone();
+    settings.lvdt_timeout = Duration::from_secs(3600);
+    let layout = settings.corners[0].lvdt;
+    let frames: Vec<[u8; 8]> = (0..16u8)
+        .map(|k| layout.encode(-0.0123 + k as f64 * 1e-4, 0.31, k))
+        .collect();
+    let mut ecu = Ecu::new(settings, Duration::ZERO);
+    let mut k = 0usize;
+    c.bench_function("frame_decode_control_encode", |b| {
+        b.iter(|| {
+            k += 1;
+            let out = ecu.on_frame(Duration::from_micros(k as u64), layout.id, &frames[k & 15]);
+            black_box(out)
+        })
+    });
+
+    let road = paper_bump(30.0);
+    let cfg = SimConfig {
+        duration_s: 5.0,
+        ..SimConfig::default()
+    };
+    let mut group = c.benchmark_group("simulation");
+    group.sample_size(20);
+    group.bench_function("bump_5s_td_1ms_semi_active", |b| {
+        b.iter(|| black_box(simulate(&vehicle, &road, &controller, &cfg)))
+    });
+    group.finish();
+}
+
+criterion_group!(control, benches);
+criterion_main!(control);

@@ -27,7 +27,10 @@ pub struct OutputFeedbackGain {
 
 impl OutputFeedbackGain {
     /// The paper's gain, K = [−2303.97, 955.70] (Section 3.2), at Td = 1 ms.
-    pub const PAPER: OutputFeedbackGain = OutputFeedbackGain { deflection_n_per_m: -2303.97, deflection_rate_ns_per_m: 955.70 };
+    pub const PAPER: OutputFeedbackGain = OutputFeedbackGain {
+        deflection_n_per_m: -2303.97,
+        deflection_rate_ns_per_m: 955.70,
+    };
 
     /// The force the controller asks for, `u = K·y`, N.
     #[inline]
@@ -65,7 +68,10 @@ pub enum Controller {
     Passive { current_a: f64 },
     /// The paper's controller: `u = K·y` (eq. 12), current by the inverse
     /// model (eq. 13), saturated to the damper's range.
-    SemiActive { gain: OutputFeedbackGain, damper: MrDamper },
+    SemiActive {
+        gain: OutputFeedbackGain,
+        damper: MrDamper,
+    },
     /// An ideal actuator producing `u = K·y` on top of the linear `a3·v` part.
     Active { gain: OutputFeedbackGain },
     /// Semi-active skyhook (Karnopp 1974): desired force `c_sky·żs` where the
@@ -73,7 +79,10 @@ pub enum Controller {
     /// the *absolute* body velocity, which this ECU does not measure (it has
     /// only an LVDT); it is here for comparison in simulation only. Without a
     /// body velocity it commands the minimum current.
-    Skyhook { sky_damping_ns_per_m: f64, damper: MrDamper },
+    Skyhook {
+        sky_damping_ns_per_m: f64,
+        damper: MrDamper,
+    },
 }
 
 impl Controller {
@@ -81,20 +90,39 @@ impl Controller {
     #[inline]
     pub fn step(&self, y: &Measurement) -> ControlOutput {
         match *self {
-            Controller::Passive { current_a } => ControlOutput { input: DamperInput::Current(current_a), desired_force_n: f64::NAN },
+            Controller::Passive { current_a } => ControlOutput {
+                input: DamperInput::Current(current_a),
+                desired_force_n: f64::NAN,
+            },
             Controller::SemiActive { gain, damper } => {
                 let desired = gain.desired_force_n(y.deflection_m, y.deflection_rate_mps);
-                let current = damper.current_for_force(desired, y.deflection_m, y.deflection_rate_mps);
-                ControlOutput { input: DamperInput::Current(current), desired_force_n: desired }
+                let current =
+                    damper.current_for_force(desired, y.deflection_m, y.deflection_rate_mps);
+                ControlOutput {
+                    input: DamperInput::Current(current),
+                    desired_force_n: desired,
+                }
             }
             Controller::Active { gain } => {
                 let desired = gain.desired_force_n(y.deflection_m, y.deflection_rate_mps);
-                ControlOutput { input: DamperInput::Force(desired), desired_force_n: desired }
+                ControlOutput {
+                    input: DamperInput::Force(desired),
+                    desired_force_n: desired,
+                }
             }
-            Controller::Skyhook { sky_damping_ns_per_m, damper } => {
-                let desired = y.body_velocity_mps.map_or(0.0, |v| sky_damping_ns_per_m * v);
-                let current = damper.current_for_force(desired, y.deflection_m, y.deflection_rate_mps);
-                ControlOutput { input: DamperInput::Current(current), desired_force_n: desired }
+            Controller::Skyhook {
+                sky_damping_ns_per_m,
+                damper,
+            } => {
+                let desired = y
+                    .body_velocity_mps
+                    .map_or(0.0, |v| sky_damping_ns_per_m * v);
+                let current =
+                    damper.current_for_force(desired, y.deflection_m, y.deflection_rate_mps);
+                ControlOutput {
+                    input: DamperInput::Current(current),
+                    desired_force_n: desired,
+                }
             }
         }
     }
@@ -117,8 +145,15 @@ mod tests {
     #[test]
     fn semi_active_step_is_k_then_inverse_model() {
         let damper = MrDamper::new(Vehicle::paper().damper);
-        let c = Controller::SemiActive { gain: OutputFeedbackGain::PAPER, damper };
-        let y = Measurement { deflection_m: -0.01, deflection_rate_mps: 0.3, body_velocity_mps: None };
+        let c = Controller::SemiActive {
+            gain: OutputFeedbackGain::PAPER,
+            damper,
+        };
+        let y = Measurement {
+            deflection_m: -0.01,
+            deflection_rate_mps: 0.3,
+            body_velocity_mps: None,
+        };
         let out = c.step(&y);
         let u = -2303.97 * -0.01 + 955.70 * 0.3;
         assert!((out.desired_force_n - u).abs() < 1e-9);
@@ -131,10 +166,20 @@ mod tests {
     #[test]
     fn skyhook_without_body_velocity_is_minimum_current() {
         let damper = MrDamper::new(Vehicle::paper().damper);
-        let c = Controller::Skyhook { sky_damping_ns_per_m: 2000.0, damper };
-        let y = Measurement { deflection_m: 0.0, deflection_rate_mps: 0.3, body_velocity_mps: None };
+        let c = Controller::Skyhook {
+            sky_damping_ns_per_m: 2000.0,
+            damper,
+        };
+        let y = Measurement {
+            deflection_m: 0.0,
+            deflection_rate_mps: 0.3,
+            body_velocity_mps: None,
+        };
         assert_eq!(c.step(&y).current_a(), 0.0);
-        let y = Measurement { body_velocity_mps: Some(0.2), ..y };
+        let y = Measurement {
+            body_velocity_mps: Some(0.2),
+            ..y
+        };
         assert!(c.step(&y).current_a() > 0.0);
     }
 }

@@ -58,9 +58,15 @@ impl MrDamper {
     /// that force and the least-resisting bound (`min_current_a`) is returned.
     /// Never divides by zero and never returns NaN, whatever the inputs.
     #[inline]
-    pub fn current_for_force(&self, desired_force_n: f64, deflection_m: f64, deflection_rate_mps: f64) -> f64 {
+    pub fn current_for_force(
+        &self,
+        desired_force_n: f64,
+        deflection_m: f64,
+        deflection_rate_mps: f64,
+    ) -> f64 {
         let p = &self.params;
-        let direction = (p.a2_s_per_m * self.hysteretic_velocity(deflection_m, deflection_rate_mps)).tanh();
+        let direction =
+            (p.a2_s_per_m * self.hysteretic_velocity(deflection_m, deflection_rate_mps)).tanh();
         // `!(x > 0)` also catches NaN in either factor.
         if !(desired_force_n * direction > 0.0) {
             return p.min_current_a;
@@ -192,11 +198,20 @@ mod tests {
         let d = paper();
         for i in 0..=36 {
             let current = i as f64 * 0.05;
-            for (defl, rate) in [(0.01, 0.3), (-0.02, -0.5), (0.0, 0.05), (0.03, -0.01), (-0.001, 1.2)] {
+            for (defl, rate) in [
+                (0.01, 0.3),
+                (-0.02, -0.5),
+                (0.0, 0.05),
+                (0.03, -0.01),
+                (-0.001, 1.2),
+            ] {
                 let v = d.hysteretic_velocity(defl, rate);
                 let u = d.controllable_force(v, current);
                 let back = d.current_for_force(u, defl, rate);
-                assert!((back - current).abs() < 1e-9, "i={current} back={back} v={v}");
+                assert!(
+                    (back - current).abs() < 1e-9,
+                    "i={current} back={back} v={v}"
+                );
             }
         }
     }
@@ -213,7 +228,12 @@ mod tests {
         // Tiny v with large demand: still the bound, not infinity.
         assert_eq!(d.current_for_force(1000.0, 0.0, 1e-300), 1.8);
         // NaN and infinite inputs give a bound, never NaN.
-        for (f, z, r) in [(f64::NAN, 0.0, 0.1), (1.0, f64::NAN, 0.1), (f64::INFINITY, 0.0, 0.1), (1.0, 0.0, f64::INFINITY)] {
+        for (f, z, r) in [
+            (f64::NAN, 0.0, 0.1),
+            (1.0, f64::NAN, 0.1),
+            (f64::INFINITY, 0.0, 0.1),
+            (1.0, 0.0, f64::INFINITY),
+        ] {
             let i = d.current_for_force(f, z, r);
             assert!((0.0..=1.8).contains(&i), "{f} {z} {r} -> {i}");
         }
@@ -221,7 +241,11 @@ mod tests {
 
     #[test]
     fn bingham_is_the_limit_of_eq1() {
-        let b = Bingham { friction_n: 236.3, friction_per_a: 655.8, viscous_ns_per_m: 343.1 };
+        let b = Bingham {
+            friction_n: 236.3,
+            friction_per_a: 655.8,
+            viscous_ns_per_m: 343.1,
+        };
         let mut p = Vehicle::paper().damper;
         p.v0_over_x0_per_s = 0.0;
         p.a2_s_per_m = 1e6;

@@ -54,11 +54,17 @@ impl SignalCodec {
 
     /// Highest byte index this signal touches.
     pub fn last_byte(&self) -> usize {
-        (0..self.length).map(|i| self.bit_at(i) as usize / 8).max().unwrap_or(0)
+        (0..self.length)
+            .map(|i| self.bit_at(i) as usize / 8)
+            .max()
+            .unwrap_or(0)
     }
 
     pub fn first_byte(&self) -> usize {
-        (0..self.length).map(|i| self.bit_at(i) as usize / 8).min().unwrap_or(0)
+        (0..self.length)
+            .map(|i| self.bit_at(i) as usize / 8)
+            .min()
+            .unwrap_or(0)
     }
 
     #[inline]
@@ -87,7 +93,10 @@ impl SignalCodec {
     /// Range of raw integers the signal can carry.
     fn raw_range(&self) -> (i64, i64) {
         if self.signed {
-            (-(1i64 << (self.length - 1)), (1i64 << (self.length - 1)) - 1)
+            (
+                -(1i64 << (self.length - 1)),
+                (1i64 << (self.length - 1)) - 1,
+            )
         } else {
             (0, ((1u128 << self.length) - 1) as i64)
         }
@@ -174,7 +183,12 @@ impl Database {
         let text = String::from_utf8(bytes).map_err(|e| {
             let offset = e.utf8_error().valid_up_to();
             let text = String::from_utf8_lossy(e.as_bytes()).to_string();
-            FileError::new(path, Some(line_of_offset(&text, offset)), None, "not valid UTF-8")
+            FileError::new(
+                path,
+                Some(line_of_offset(&text, offset)),
+                None,
+                "not valid UTF-8",
+            )
         })?;
         Self::parse(path, &text)
     }
@@ -185,9 +199,21 @@ impl Database {
             Err(can_dbc::Error::Incomplete(_, rest)) => {
                 let offset = text.len() - rest.len();
                 let snippet: String = rest.lines().next().unwrap_or("").chars().take(60).collect();
-                return Err(FileError::new(path, Some(line_of_offset(text, offset)), None, format!("DBC syntax error at `{snippet}`")));
+                return Err(FileError::new(
+                    path,
+                    Some(line_of_offset(text, offset)),
+                    None,
+                    format!("DBC syntax error at `{snippet}`"),
+                ));
             }
-            Err(e) => return Err(FileError::new(path, None, None, format!("DBC parse error: {e:?}"))),
+            Err(e) => {
+                return Err(FileError::new(
+                    path,
+                    None,
+                    None,
+                    format!("DBC parse error: {e:?}"),
+                ))
+            }
         };
         let line_of = |needle: &str| text.find(needle).map(|o| line_of_offset(text, o));
         let mut messages = Vec::new();
@@ -198,7 +224,12 @@ impl Database {
             };
             let dlc = *m.message_size() as u8;
             if *m.message_size() > 8 {
-                return Err(FileError::new(path, line_of(&format!("BO_ {id} ")), Some(m.message_name()), "classic CAN frames carry at most 8 bytes"));
+                return Err(FileError::new(
+                    path,
+                    line_of(&format!("BO_ {id} ")),
+                    Some(m.message_name()),
+                    "classic CAN frames carry at most 8 bytes",
+                ));
             }
             let mut signals = Vec::new();
             for s in m.signals() {
@@ -210,28 +241,55 @@ impl Database {
                     factor: s.factor,
                     offset: s.offset,
                 };
-                let bad = codec.length == 0 || codec.length > 64 || codec.factor == 0.0 || codec.last_byte() >= dlc as usize || {
-                    // Motorola start bits that walk off the front of the frame
-                    codec.big_endian && (codec.start_bit as usize / 8 >= dlc as usize)
-                };
+                let bad = codec.length == 0
+                    || codec.length > 64
+                    || codec.factor == 0.0
+                    || codec.last_byte() >= dlc as usize
+                    || {
+                        // Motorola start bits that walk off the front of the frame
+                        codec.big_endian && (codec.start_bit as usize / 8 >= dlc as usize)
+                    };
                 if bad {
                     return Err(FileError::new(
                         path,
                         line_of(&format!("SG_ {} ", s.name())),
                         Some(&format!("{}.{}", m.message_name(), s.name())),
-                        format!("signal does not fit a {dlc}-byte frame, or has zero length/factor"),
+                        format!(
+                            "signal does not fit a {dlc}-byte frame, or has zero length/factor"
+                        ),
                     ));
                 }
                 let values = dbc
                     .value_descriptions_for_signal(m.message_id().clone(), s.name())
                     .map(|v| v.iter().map(|d| (*d.a() as i64, d.b().clone())).collect())
                     .unwrap_or_default();
-                signals.push(SignalDef { name: s.name().clone(), unit: s.unit().clone(), codec, min: s.min, max: s.max, values });
+                signals.push(SignalDef {
+                    name: s.name().clone(),
+                    unit: s.unit().clone(),
+                    codec,
+                    min: s.min,
+                    max: s.max,
+                    values,
+                });
             }
-            messages.push(MessageDef { name: m.message_name().clone(), id, extended, dlc, signals });
+            messages.push(MessageDef {
+                name: m.message_name().clone(),
+                id,
+                extended,
+                dlc,
+                signals,
+            });
         }
-        let by_id = messages.iter().enumerate().map(|(i, m)| (m.id, i)).collect();
-        Ok(Database { path: path.to_path_buf(), messages, by_id })
+        let by_id = messages
+            .iter()
+            .enumerate()
+            .map(|(i, m)| (m.id, i))
+            .collect();
+        Ok(Database {
+            path: path.to_path_buf(),
+            messages,
+            by_id,
+        })
     }
 
     pub fn message(&self, name: &str) -> Option<&MessageDef> {
@@ -243,25 +301,42 @@ impl Database {
     }
 
     /// Looks up `message.signal`, with an error that names the DBC when absent.
-    pub fn require(&self, message: &str, signal: &str) -> Result<(&MessageDef, &SignalDef), FileError> {
-        let m = self
-            .message(message)
-            .ok_or_else(|| FileError::new(&self.path, None, Some(message), "message not in the DBC"))?;
-        let s = m
-            .signal(signal)
-            .ok_or_else(|| FileError::new(&self.path, None, Some(&format!("{message}.{signal}")), "signal not in the DBC"))?;
+    pub fn require(
+        &self,
+        message: &str,
+        signal: &str,
+    ) -> Result<(&MessageDef, &SignalDef), FileError> {
+        let m = self.message(message).ok_or_else(|| {
+            FileError::new(&self.path, None, Some(message), "message not in the DBC")
+        })?;
+        let s = m.signal(signal).ok_or_else(|| {
+            FileError::new(
+                &self.path,
+                None,
+                Some(&format!("{message}.{signal}")),
+                "signal not in the DBC",
+            )
+        })?;
         Ok((m, s))
     }
 
     /// Decodes one frame into (signal, value, unit, label) rows, for tools.
-    pub fn decode_frame(&self, id: u32, data: &[u8]) -> Option<(&MessageDef, Vec<(String, f64, String, Option<String>)>)> {
+    pub fn decode_frame(
+        &self,
+        id: u32,
+        data: &[u8],
+    ) -> Option<(&MessageDef, Vec<(String, f64, String, Option<String>)>)> {
         let m = self.message_by_id(id)?;
         let rows = m
             .signals
             .iter()
             .map(|s| {
                 let value = s.codec.decode(data);
-                let label = s.values.iter().find(|(raw, _)| *raw as f64 == s.codec.raw(data) as f64).map(|(_, l)| l.clone());
+                let label = s
+                    .values
+                    .iter()
+                    .find(|(raw, _)| *raw as f64 == s.codec.raw(data) as f64)
+                    .map(|(_, l)| l.clone());
                 (s.name.clone(), value, s.unit.clone(), label)
             })
             .collect();
@@ -274,12 +349,19 @@ mod tests {
     use super::*;
 
     fn shipped() -> Database {
-        Database::load(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/dbc/damper.dbc"))).unwrap()
+        Database::load(Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/dbc/damper.dbc"
+        )))
+        .unwrap()
     }
 
     /// Parses a cansend payload "0011223344556677".
     fn hex(s: &str) -> Vec<u8> {
-        (0..s.len()).step_by(2).map(|i| u8::from_str_radix(&s[i..i + 2], 16).unwrap()).collect()
+        (0..s.len())
+            .step_by(2)
+            .map(|i| u8::from_str_radix(&s[i..i + 2], 16).unwrap())
+            .collect()
     }
 
     #[test]
@@ -310,13 +392,20 @@ mod tests {
         let db = shipped();
         let m = db.message("DAMPER_CMD_FL").unwrap();
         let mut data = [0u8; 8];
-        assert!(m.signal("CurrentSetpoint").unwrap().codec.encode(1.234, &mut data));
+        assert!(m
+            .signal("CurrentSetpoint")
+            .unwrap()
+            .codec
+            .encode(1.234, &mut data));
         m.signal("Mode").unwrap().codec.encode(1.0, &mut data);
         m.signal("Counter").unwrap().codec.encode(5.0, &mut data);
         assert_eq!(&data[..3], &[0xD2, 0x04, 0x51]);
         let crc = frame_crc(0x120, &data, 7);
         // CRC by hand: CRC-8/SAE-J1850 over 20 01 D2 04 51 00 00 00 00.
-        assert_eq!(crc, CRC8.checksum(&[0x20, 0x01, 0xD2, 0x04, 0x51, 0, 0, 0, 0]));
+        assert_eq!(
+            crc,
+            CRC8.checksum(&[0x20, 0x01, 0xD2, 0x04, 0x51, 0, 0, 0, 0])
+        );
     }
 
     #[test]
@@ -341,7 +430,12 @@ mod tests {
     #[test]
     fn encode_saturates_instead_of_wrapping() {
         let db = shipped();
-        let c = db.message("DAMPER_CMD_FL").unwrap().signal("CurrentSetpoint").unwrap().codec;
+        let c = db
+            .message("DAMPER_CMD_FL")
+            .unwrap()
+            .signal("CurrentSetpoint")
+            .unwrap()
+            .codec;
         let mut data = [0u8; 8];
         assert!(!c.encode(-1.0, &mut data));
         assert_eq!(c.decode(&data), 0.0);

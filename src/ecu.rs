@@ -149,8 +149,16 @@ pub struct StatusLayout {
 }
 
 fn crc_byte(crc: &SignalCodec, message: &str, db: &Database) -> Result<usize, FileError> {
-    if crc.length != 8 || crc.big_endian && crc.start_bit % 8 != 7 || !crc.big_endian && crc.start_bit % 8 != 0 {
-        return Err(FileError::new(&db.path, None, Some(&format!("{message}.CRC")), "the CRC signal must be one whole byte"));
+    if crc.length != 8
+        || crc.big_endian && crc.start_bit % 8 != 7
+        || !crc.big_endian && crc.start_bit % 8 != 0
+    {
+        return Err(FileError::new(
+            &db.path,
+            None,
+            Some(&format!("{message}.CRC")),
+            "the CRC signal must be one whole byte",
+        ));
     }
     Ok(crc.first_byte())
 }
@@ -158,10 +166,21 @@ fn crc_byte(crc: &SignalCodec, message: &str, db: &Database) -> Result<usize, Fi
 impl LvdtLayout {
     pub fn from_dbc(db: &Database, message: &str, derive_rate: bool) -> Result<Self, FileError> {
         let (m, deflection) = db.require(message, "Deflection")?;
-        let deflection_rate = if derive_rate { None } else { Some(db.require(message, "DeflectionRate")?.1.codec) };
+        let deflection_rate = if derive_rate {
+            None
+        } else {
+            Some(db.require(message, "DeflectionRate")?.1.codec)
+        };
         let crc = db.require(message, "CRC")?.1.codec;
         crc_byte(&crc, message, db)?;
-        Ok(LvdtLayout { id: m.id, dlc: m.dlc, deflection: deflection.codec, deflection_rate, counter: db.require(message, "Counter")?.1.codec, crc })
+        Ok(LvdtLayout {
+            id: m.id,
+            dlc: m.dlc,
+            deflection: deflection.codec,
+            deflection_rate,
+            counter: db.require(message, "Counter")?.1.codec,
+            crc,
+        })
     }
 
     /// Encodes one LVDT frame (used by the plant emulator and tests).
@@ -212,7 +231,11 @@ impl CommandLayout {
         if frame_crc(self.id, data, self.crc.first_byte()) as u64 != self.crc.raw(data) {
             return None;
         }
-        Some((self.current_setpoint.decode(data), self.mode.raw(data) as u8, self.counter.raw(data) as u8))
+        Some((
+            self.current_setpoint.decode(data),
+            self.mode.raw(data) as u8,
+            self.counter.raw(data) as u8,
+        ))
     }
 }
 
@@ -224,7 +247,12 @@ impl StatusLayout {
         Ok(StatusLayout {
             id: m.id,
             dlc: m.dlc,
-            states: [corner("StateFL"), corner("StateFR"), corner("StateRL"), corner("StateRR")],
+            states: [
+                corner("StateFL"),
+                corner("StateFR"),
+                corner("StateRL"),
+                corner("StateRR"),
+            ],
             fault_bits: sig("FaultBits")?,
             dropped_crc: sig("DroppedCrc")?,
             dropped_sequence: sig("DroppedSequence")?,
@@ -249,7 +277,11 @@ pub struct RateEstimator {
 impl RateEstimator {
     pub fn new(cutoff_hz: f64, period_s: f64) -> Self {
         let rc = 1.0 / (std::f64::consts::TAU * cutoff_hz);
-        RateEstimator { alpha: period_s / (rc + period_s), last: None, rate: 0.0 }
+        RateEstimator {
+            alpha: period_s / (rc + period_s),
+            last: None,
+            rate: 0.0,
+        }
     }
 
     pub fn update(&mut self, deflection_m: f64, dt_s: f64) -> f64 {
@@ -329,7 +361,9 @@ impl Outgoing {
     }
 
     pub fn iter(&self) -> impl Iterator<Item = (u32, &[u8])> {
-        self.frames[..self.len].iter().map(|(id, data, dlc)| (*id, &data[..*dlc as usize]))
+        self.frames[..self.len]
+            .iter()
+            .map(|(id, data, dlc)| (*id, &data[..*dlc as usize]))
     }
 
     pub fn len(&self) -> usize {
@@ -425,7 +459,9 @@ impl Ecu {
         self.settings.corners.iter().map(|c| c.lvdt.id)
     }
 
-    pub fn corner_stats(&self) -> impl Iterator<Item = (&'static str, CornerState, CornerStats)> + '_ {
+    pub fn corner_stats(
+        &self,
+    ) -> impl Iterator<Item = (&'static str, CornerState, CornerStats)> + '_ {
         self.settings
             .corners
             .iter()
@@ -467,7 +503,9 @@ impl Ecu {
 
     fn command(&mut self, index: usize, current_a: f64, mode: Mode, out: &mut Outgoing) {
         let cfg = self.settings.corners[index];
-        let Some(rt) = self.corners[index].as_mut() else { return };
+        let Some(rt) = self.corners[index].as_mut() else {
+            return;
+        };
         // The last line of defence: whatever the controller or the config
         // produced, the bus only ever sees a current inside the limits.
         let safe = if current_a.is_finite() {
@@ -537,7 +575,9 @@ impl Ecu {
         let rate = match &layout.deflection_rate {
             Some(codec) => codec.decode(data),
             None => {
-                let dt = rt.last_valid_at.map_or(period_s, |t| (now.saturating_sub(t)).as_secs_f64());
+                let dt = rt
+                    .last_valid_at
+                    .map_or(period_s, |t| (now.saturating_sub(t)).as_secs_f64());
                 rt.rate.update(deflection, dt)
             }
         };
@@ -561,7 +601,11 @@ impl Ecu {
             // fail-safe setpoint keeps coming at the nominal period.
             return out;
         }
-        let y = Measurement { deflection_m: deflection, deflection_rate_mps: rate, body_velocity_mps: None };
+        let y = Measurement {
+            deflection_m: deflection,
+            deflection_rate_mps: rate,
+            body_velocity_mps: None,
+        };
         let control = self.settings.controller.step(&y);
         let mode = match self.settings.controller {
             Controller::Passive { .. } => Mode::Passive,
@@ -604,7 +648,9 @@ impl Ecu {
         }
         let deflection = layout.deflection.decode(data);
         let rate = layout.deflection_rate.map_or(0.0, |c| c.decode(data));
-        let step_ok = rt.last_deflection_m.is_none_or(|last| (deflection - last).abs() <= max_step)
+        let step_ok = rt
+            .last_deflection_m
+            .is_none_or(|last| (deflection - last).abs() <= max_step)
             || rt.state != CornerState::Ok;
         if !deflection.is_finite() || !rate.is_finite() || deflection.abs() > max_abs || !step_ok {
             return FrameCheck::Implausible;
@@ -619,7 +665,9 @@ impl Ecu {
             let timeout = self.settings.lvdt_timeout;
             let period = self.settings.period;
             let fail_safe_current = self.settings.fail_safe_current_a;
-            let Some(rt) = self.corners[index].as_mut() else { continue };
+            let Some(rt) = self.corners[index].as_mut() else {
+                continue;
+            };
             if rt.state == CornerState::Ok && rt.last_valid_at.is_some_and(|t| now >= t + timeout) {
                 rt.state = CornerState::FailSafe;
                 rt.valid_in_row = 0;
@@ -636,7 +684,9 @@ impl Ecu {
                     rt.next_fail_safe_at = now + period;
                 }
                 // A recovering corner whose data stopped again is back to plain fail-safe.
-                if rt.state == CornerState::Recovering && rt.last_valid_at.is_some_and(|t| now >= t + timeout) {
+                if rt.state == CornerState::Recovering
+                    && rt.last_valid_at.is_some_and(|t| now >= t + timeout)
+                {
                     rt.state = CornerState::FailSafe;
                     rt.valid_in_row = 0;
                 }
@@ -661,17 +711,31 @@ impl Ecu {
         for (cfg, rt) in self.settings.corners.iter().zip(self.corners.iter()) {
             if let (Some(codec), Some(rt)) = (layout.states[cfg.position], rt) {
                 // Startup is reported as fail-safe: that is what the bus sees.
-                let state = if rt.state == CornerState::Startup { CornerState::FailSafe } else { rt.state };
+                let state = if rt.state == CornerState::Startup {
+                    CornerState::FailSafe
+                } else {
+                    rt.state
+                };
                 codec.write_raw(state as u64, &mut data);
             }
         }
         let w = std::mem::take(&mut self.window);
         layout.fault_bits.write_raw(w.faults as u64, &mut data);
-        layout.dropped_crc.encode(w.dropped_crc.min(255) as f64, &mut data);
-        layout.dropped_sequence.encode(w.dropped_sequence.min(255) as f64, &mut data);
-        layout.dropped_implausible.encode(w.dropped_implausible.min(255) as f64, &mut data);
-        layout.worst_latency_us.encode(w.worst_latency_us.min(65_535) as f64, &mut data);
-        layout.counter.write_raw(self.status_counter as u64, &mut data);
+        layout
+            .dropped_crc
+            .encode(w.dropped_crc.min(255) as f64, &mut data);
+        layout
+            .dropped_sequence
+            .encode(w.dropped_sequence.min(255) as f64, &mut data);
+        layout
+            .dropped_implausible
+            .encode(w.dropped_implausible.min(255) as f64, &mut data);
+        layout
+            .worst_latency_us
+            .encode(w.worst_latency_us.min(65_535) as f64, &mut data);
+        layout
+            .counter
+            .write_raw(self.status_counter as u64, &mut data);
         self.status_counter = (self.status_counter + 1) & 0xF;
         Some((layout.id, data, layout.dlc))
     }
@@ -683,7 +747,12 @@ impl Ecu {
             if let Some(rt) = self.corners[index].as_mut() {
                 rt.state = CornerState::FailSafe;
             }
-            self.command(index, self.settings.fail_safe_current_a, Mode::FailSafe, &mut out);
+            self.command(
+                index,
+                self.settings.fail_safe_current_a,
+                Mode::FailSafe,
+                &mut out,
+            );
         }
         out
     }
@@ -698,7 +767,12 @@ mod tests {
     const MS: Duration = Duration::from_millis(1);
 
     fn settings() -> EcuSettings {
-        LoadedConfig::load(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/config/damper-ecu.toml"))).unwrap().settings
+        LoadedConfig::load(Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/config/damper-ecu.toml"
+        )))
+        .unwrap()
+        .settings
     }
 
     fn one_corner() -> EcuSettings {
@@ -713,10 +787,13 @@ mod tests {
 
     fn commands(s: &EcuSettings, out: &Outgoing) -> Vec<(f64, u8)> {
         let layout = s.corners[0].command;
-        out.iter().filter(|(id, _)| *id == layout.id).map(|(_, d)| {
-            let (i, mode, _) = layout.decode(d).expect("valid CRC");
-            (i, mode)
-        }).collect()
+        out.iter()
+            .filter(|(id, _)| *id == layout.id)
+            .map(|(_, d)| {
+                let (i, mode, _) = layout.decode(d).expect("valid CRC");
+                (i, mode)
+            })
+            .collect()
     }
 
     #[test]
@@ -730,7 +807,11 @@ mod tests {
         let v: f64 = 0.5 + 6.05 * -0.01234;
         let i = ((u / (4.67 * v).tanh() - 236.3) / 655.8).clamp(0.0, 1.8);
         assert_eq!(cmds.len(), 1);
-        assert!((cmds[0].0 - i).abs() <= 0.0005 + 1e-9, "{} vs {i}", cmds[0].0);
+        assert!(
+            (cmds[0].0 - i).abs() <= 0.0005 + 1e-9,
+            "{} vs {i}",
+            cmds[0].0
+        );
         assert_eq!(cmds[0].1, Mode::SemiActive as u8);
     }
 
@@ -754,9 +835,16 @@ mod tests {
         bad[7] ^= 0xFF;
         assert_eq!(step(&mut ecu, 12, Some(bad)), 0, "wrong CRC dropped");
         assert_eq!(step(&mut ecu, 12, None), 1);
-        assert_eq!(step(&mut ecu, 13, Some([0u8; 8])), 0, "all-zero frame fails its CRC");
+        assert_eq!(
+            step(&mut ecu, 13, Some([0u8; 8])),
+            0,
+            "all-zero frame fails its CRC"
+        );
         let st = ecu.corner_stats().next().unwrap().2;
-        assert_eq!((st.repeated, st.wrong_sequence, st.wrong_crc, st.frames_lost), (1, 1, 2, 1));
+        assert_eq!(
+            (st.repeated, st.wrong_sequence, st.wrong_crc, st.frames_lost),
+            (1, 1, 2, 1)
+        );
         assert_eq!(st.frames_ok, 5);
         // Wrapping 15 -> 0 is in sequence.
         let mut ecu = Ecu::new(s.clone(), Duration::ZERO);
@@ -768,10 +856,26 @@ mod tests {
     fn implausible_and_short_frames_are_dropped() {
         let s = one_corner();
         let mut ecu = Ecu::new(s.clone(), Duration::ZERO);
-        assert_eq!(ecu.on_frame(MS, 0x110, &lvdt(&s, 0.2, 0.0, 0)).len(), 0, "beyond max_abs_deflection");
-        assert_eq!(ecu.on_frame(2 * MS, 0x110, &lvdt(&s, 0.01, 0.0, 1)).len(), 1);
-        assert_eq!(ecu.on_frame(3 * MS, 0x110, &lvdt(&s, 0.05, 0.0, 2)).len(), 0, "4 cm in 1 ms: implausible step");
-        assert_eq!(ecu.on_frame(4 * MS, 0x110, &lvdt(&s, 0.01, 0.0, 3)[..6]).len(), 0, "short frame");
+        assert_eq!(
+            ecu.on_frame(MS, 0x110, &lvdt(&s, 0.2, 0.0, 0)).len(),
+            0,
+            "beyond max_abs_deflection"
+        );
+        assert_eq!(
+            ecu.on_frame(2 * MS, 0x110, &lvdt(&s, 0.01, 0.0, 1)).len(),
+            1
+        );
+        assert_eq!(
+            ecu.on_frame(3 * MS, 0x110, &lvdt(&s, 0.05, 0.0, 2)).len(),
+            0,
+            "4 cm in 1 ms: implausible step"
+        );
+        assert_eq!(
+            ecu.on_frame(4 * MS, 0x110, &lvdt(&s, 0.01, 0.0, 3)[..6])
+                .len(),
+            0,
+            "short frame"
+        );
         let st = ecu.corner_stats().next().unwrap().2;
         assert_eq!((st.implausible, st.bad_length), (2, 1));
     }
@@ -784,7 +888,10 @@ mod tests {
         let mut t = Duration::ZERO;
         for _ in 0..5 {
             t += MS;
-            assert_eq!(commands(&s, &ecu.on_frame(t, 0x110, &lvdt(&s, 0.01, 0.2, counter)))[0].1, Mode::SemiActive as u8);
+            assert_eq!(
+                commands(&s, &ecu.on_frame(t, 0x110, &lvdt(&s, 0.01, 0.2, counter)))[0].1,
+                Mode::SemiActive as u8
+            );
             counter = (counter + 1) & 15;
         }
         let last_frame = t;
@@ -795,8 +902,13 @@ mod tests {
         assert_eq!(cmds, vec![(0.5, Mode::FailSafe as u8)]);
         // Then at the nominal period.
         assert_eq!(ecu.next_deadline(), last_frame + s.lvdt_timeout + s.period);
-        assert!(ecu.on_timer(last_frame + s.lvdt_timeout + MS / 2).is_empty());
-        assert_eq!(commands(&s, &ecu.on_timer(last_frame + s.lvdt_timeout + s.period)).len(), 1);
+        assert!(ecu
+            .on_timer(last_frame + s.lvdt_timeout + MS / 2)
+            .is_empty());
+        assert_eq!(
+            commands(&s, &ecu.on_timer(last_frame + s.lvdt_timeout + s.period)).len(),
+            1
+        );
         // Valid frames again: recovery after `recovery_frames`, fail-safe until then.
         t = last_frame + s.lvdt_timeout + s.period;
         for n in 1..=s.recovery_frames {
@@ -850,7 +962,10 @@ mod tests {
         ecu.on_frame(2 * MS, 0x110, &bad);
         let out = ecu.on_timer(s.status_period);
         let status = s.status.unwrap();
-        let (_, data) = out.iter().find(|(id, _)| *id == status.id).expect("status sent");
+        let (_, data) = out
+            .iter()
+            .find(|(id, _)| *id == status.id)
+            .expect("status sent");
         assert_eq!(status.fault_bits.raw(data) as u8 & fault::CRC, fault::CRC);
         assert_eq!(status.dropped_crc.decode(data), 1.0);
         // FL timed out by then (fail-safe = 2); the others never had data.

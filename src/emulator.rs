@@ -79,7 +79,15 @@ pub struct PlantEmulator {
 }
 
 impl PlantEmulator {
-    pub fn new(vehicle: &Vehicle, road: Road, layouts: &[(LvdtLayout, CommandLayout)], td_s: f64, substeps: usize, current_lag_s: Option<f64>, faults: FaultPlan) -> Self {
+    pub fn new(
+        vehicle: &Vehicle,
+        road: Road,
+        layouts: &[(LvdtLayout, CommandLayout)],
+        td_s: f64,
+        substeps: usize,
+        current_lag_s: Option<f64>,
+        faults: FaultPlan,
+    ) -> Self {
         let corners = layouts
             .iter()
             .map(|(lvdt, command)| EmulatedCorner {
@@ -93,7 +101,14 @@ impl PlantEmulator {
                 awaiting_reply: false,
             })
             .collect();
-        PlantEmulator { corners, road, faults, figures: BusFigures::default(), rng: ChaCha8Rng::seed_from_u64(faults.seed), initial_current_a: 0.0 }
+        PlantEmulator {
+            corners,
+            road,
+            faults,
+            figures: BusFigures::default(),
+            rng: ChaCha8Rng::seed_from_u64(faults.seed),
+            initial_current_a: 0.0,
+        }
     }
 
     pub fn time_s(&self) -> f64 {
@@ -115,7 +130,9 @@ impl PlantEmulator {
             if self.faults.deflection_noise_m > 0.0 {
                 // Box–Muller from the seeded stream.
                 let (u1, u2): (f64, f64) = (self.rng.gen::<f64>().max(1e-300), self.rng.gen());
-                deflection += self.faults.deflection_noise_m * (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
+                deflection += self.faults.deflection_noise_m
+                    * (-2.0 * u1.ln()).sqrt()
+                    * (std::f64::consts::TAU * u2).cos();
             }
             deflection = crate::sim::quantise(deflection, self.faults.deflection_quantisation_m);
             let frozen = Self::in_window(self.faults.freeze_counter_s, t);
@@ -124,12 +141,15 @@ impl PlantEmulator {
             } else {
                 self.figures.frames_counter_frozen += 1;
             }
-            if Self::in_window(self.faults.silence_s, t) || (self.faults.drop_rate > 0.0 && self.rng.gen::<f64>() < self.faults.drop_rate) {
+            if Self::in_window(self.faults.silence_s, t)
+                || (self.faults.drop_rate > 0.0 && self.rng.gen::<f64>() < self.faults.drop_rate)
+            {
                 self.figures.frames_dropped += 1;
                 continue;
             }
             let mut data = c.lvdt.encode(deflection, y.deflection_rate_mps, c.counter);
-            let corrupt = self.faults.corrupt_crc_rate > 0.0 && self.rng.gen::<f64>() < self.faults.corrupt_crc_rate;
+            let corrupt = self.faults.corrupt_crc_rate > 0.0
+                && self.rng.gen::<f64>() < self.faults.corrupt_crc_rate;
             if corrupt {
                 let byte = c.lvdt.crc.first_byte();
                 data[byte] ^= 0xA5;
@@ -137,7 +157,11 @@ impl PlantEmulator {
             }
             c.awaiting_reply = !corrupt && !frozen;
             self.figures.frames_sent += 1;
-            out.push(LvdtOut { id: c.lvdt.id, data, dlc: c.lvdt.dlc });
+            out.push(LvdtOut {
+                id: c.lvdt.id,
+                data,
+                dlc: c.lvdt.dlc,
+            });
         }
         out
     }
@@ -182,7 +206,12 @@ impl PlantEmulator {
             let commanded = DamperInput::Current(c.acting_setpoint_a);
             let applied = c.corner.actuate(commanded);
             let out = c.corner.outputs(&self.road, applied);
-            c.trace.push(c.corner.time_s, crate::road::RoadProfile::sample(&self.road, c.corner.time_s).elevation_m, &out, applied);
+            c.trace.push(
+                c.corner.time_s,
+                crate::road::RoadProfile::sample(&self.road, c.corner.time_s).elevation_m,
+                &out,
+                applied,
+            );
             c.corner.advance(&self.road, applied);
             c.acting_setpoint_a = c.latest_setpoint_a;
         }

@@ -17,24 +17,59 @@ pub struct FileError {
 }
 
 impl FileError {
-    pub fn new(path: &Path, line: Option<usize>, key: Option<&str>, reason: impl Into<String>) -> Self {
-        FileError { path: path.to_path_buf(), line, key: key.map(str::to_string), reason: reason.into() }
+    pub fn new(
+        path: &Path,
+        line: Option<usize>,
+        key: Option<&str>,
+        reason: impl Into<String>,
+    ) -> Self {
+        FileError {
+            path: path.to_path_buf(),
+            line,
+            key: key.map(str::to_string),
+            reason: reason.into(),
+        }
     }
 
     /// An error about `key` in `[section]` of a TOML text: finds the line
     /// where the key is written (or the section header) for the message.
-    pub fn at_key(path: &Path, text: &str, section: &str, key: &str, reason: impl Into<String>) -> Self {
+    pub fn at_key(
+        path: &Path,
+        text: &str,
+        section: &str,
+        key: &str,
+        reason: impl Into<String>,
+    ) -> Self {
         let line = locate_toml_key(text, section, key);
-        let full = if section.is_empty() { key.to_string() } else { format!("{section}.{key}") };
-        FileError { path: path.to_path_buf(), line, key: Some(full), reason: reason.into() }
+        let full = if section.is_empty() {
+            key.to_string()
+        } else {
+            format!("{section}.{key}")
+        };
+        FileError {
+            path: path.to_path_buf(),
+            line,
+            key: Some(full),
+            reason: reason.into(),
+        }
     }
 
     /// Wraps a `toml` parse/deserialise error, turning its byte span into a line.
     pub fn from_toml(path: &Path, text: &str, err: &toml::de::Error) -> Self {
         let line = err.span().map(|s| line_of_offset(text, s.start));
         // toml's message carries its own excerpt; keep just the first line.
-        let reason = err.message().lines().next().unwrap_or("invalid TOML").to_string();
-        FileError { path: path.to_path_buf(), line, key: None, reason }
+        let reason = err
+            .message()
+            .lines()
+            .next()
+            .unwrap_or("invalid TOML")
+            .to_string();
+        FileError {
+            path: path.to_path_buf(),
+            line,
+            key: None,
+            reason,
+        }
     }
 
     pub fn io(path: &Path, err: &std::io::Error) -> Self {
@@ -60,7 +95,11 @@ impl std::error::Error for FileError {}
 
 /// 1-based line number of a byte offset in `text`.
 pub fn line_of_offset(text: &str, offset: usize) -> usize {
-    text[..offset.min(text.len())].bytes().filter(|&b| b == b'\n').count() + 1
+    text[..offset.min(text.len())]
+        .bytes()
+        .filter(|&b| b == b'\n')
+        .count()
+        + 1
 }
 
 /// 1-based line of `key = ...` inside `[section]` (dotted sections allowed),
@@ -72,9 +111,19 @@ pub fn locate_toml_key(text: &str, section: &str, key: &str) -> Option<usize> {
     for (index, raw) in text.lines().enumerate() {
         let line = raw.trim();
         if line.starts_with("[[") {
-            current = line.trim_start_matches('[').trim_end_matches(']').trim().to_string();
+            current = line
+                .trim_start_matches('[')
+                .trim_end_matches(']')
+                .trim()
+                .to_string();
         } else if line.starts_with('[') {
-            current = line.trim_start_matches('[').split(']').next().unwrap_or("").trim().to_string();
+            current = line
+                .trim_start_matches('[')
+                .split(']')
+                .next()
+                .unwrap_or("")
+                .trim()
+                .to_string();
             if current == section {
                 header_line = Some(index + 1);
             }

@@ -48,21 +48,43 @@ pub struct Design {
 
 impl GainFile {
     pub fn paper() -> Self {
-        GainFile { k: OutputFeedbackGain::PAPER.as_array(), td_s: 1e-3, source: "paper".into(), certificate: None, design: None }
+        GainFile {
+            k: OutputFeedbackGain::PAPER.as_array(),
+            td_s: 1e-3,
+            source: "paper".into(),
+            certificate: None,
+            design: None,
+        }
     }
 
     pub fn gain(&self) -> OutputFeedbackGain {
-        OutputFeedbackGain { deflection_n_per_m: self.k[0], deflection_rate_ns_per_m: self.k[1] }
+        OutputFeedbackGain {
+            deflection_n_per_m: self.k[0],
+            deflection_rate_ns_per_m: self.k[1],
+        }
     }
 
     pub fn load(path: &Path) -> Result<Self, FileError> {
         let text = std::fs::read_to_string(path).map_err(|e| FileError::io(path, &e))?;
-        let file: GainFile = toml::from_str(&text).map_err(|e| FileError::from_toml(path, &text, &e))?;
+        let file: GainFile =
+            toml::from_str(&text).map_err(|e| FileError::from_toml(path, &text, &e))?;
         if !file.k.iter().all(|v| v.is_finite()) {
-            return Err(FileError::at_key(path, &text, "", "k", "gain entries must be finite numbers"));
+            return Err(FileError::at_key(
+                path,
+                &text,
+                "",
+                "k",
+                "gain entries must be finite numbers",
+            ));
         }
         if !(file.td_s > 0.0 && file.td_s.is_finite()) {
-            return Err(FileError::at_key(path, &text, "", "td_s", "must be a finite number > 0"));
+            return Err(FileError::at_key(
+                path,
+                &text,
+                "",
+                "td_s",
+                "must be a finite number > 0",
+            ));
         }
         Ok(file)
     }

@@ -11,9 +11,9 @@
 
 pub mod config;
 pub mod control;
+pub mod damper;
 pub mod dbc;
 pub mod ecu;
-pub mod damper;
 pub mod emulator;
 pub mod error;
 pub mod gain;

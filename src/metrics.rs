@@ -25,10 +25,18 @@ pub struct Metrics {
 
 impl Metrics {
     /// Metrics of signals sampled at `sample_rate_hz`.
-    pub fn compute(body_accel: &[f64], deflection: &[f64], ndtl: &[f64], sample_rate_hz: f64) -> Self {
+    pub fn compute(
+        body_accel: &[f64],
+        deflection: &[f64],
+        ndtl: &[f64],
+        sample_rate_hz: f64,
+    ) -> Self {
         let (freqs, psd) = welch_psd(body_accel, sample_rate_hz);
         let (peak_index, peak) =
-            psd.iter().copied().enumerate().fold((0, 0.0), |best, (i, p)| if p > best.1 { (i, p) } else { best });
+            psd.iter().copied().enumerate().fold(
+                (0, 0.0),
+                |best, (i, p)| if p > best.1 { (i, p) } else { best },
+            );
         Metrics {
             rms_accel: rms(body_accel),
             rms_deflection: rms(deflection),
@@ -91,11 +99,17 @@ pub fn welch_psd(x: &[f64], sample_rate_hz: f64) -> (Vec<f64>, Vec<f64>) {
         .iter()
         .enumerate()
         .map(|(k, p)| {
-            let one_sided = if k == 0 || (k == bins - 1 && nfft % 2 == 0) { 1.0 } else { 2.0 };
+            let one_sided = if k == 0 || (k == bins - 1 && nfft % 2 == 0) {
+                1.0
+            } else {
+                2.0
+            };
             p * scale * one_sided
         })
         .collect();
-    let freqs = (0..bins).map(|k| k as f64 * sample_rate_hz / nfft as f64).collect();
+    let freqs = (0..bins)
+        .map(|k| k as f64 * sample_rate_hz / nfft as f64)
+        .collect();
     (freqs, psd)
 }
 
@@ -147,9 +161,14 @@ mod tests {
     #[test]
     fn welch_of_a_sine_peaks_at_its_frequency_with_its_power() {
         let fs = 1000.0;
-        let x: Vec<f64> = (0..20_000).map(|i| 2.0 * (std::f64::consts::TAU * 5.0 * i as f64 / fs).sin()).collect();
+        let x: Vec<f64> = (0..20_000)
+            .map(|i| 2.0 * (std::f64::consts::TAU * 5.0 * i as f64 / fs).sin())
+            .collect();
         let (f, p) = welch_psd(&x, fs);
-        let (k, _) = p.iter().enumerate().fold((0, 0.0), |b, (i, &v)| if v > b.1 { (i, v) } else { b });
+        let (k, _) = p
+            .iter()
+            .enumerate()
+            .fold((0, 0.0), |b, (i, &v)| if v > b.1 { (i, v) } else { b });
         assert!((f[k] - 5.0).abs() < 0.3, "peak at {}", f[k]);
         // Integral of the PSD = variance = A²/2 = 2.
         let df = f[1] - f[0];
@@ -160,7 +179,14 @@ mod tests {
     #[test]
     fn wk_weight_matches_iso_2631_table_values() {
         // ISO 2631-1 Table 3 (Wk, factor × 1000 at the one-third-octave centres).
-        for (f, w) in [(1.0, 0.482), (4.0, 0.967), (6.3, 1.054), (8.0, 1.036), (16.0, 0.768), (31.5, 0.405)] {
+        for (f, w) in [
+            (1.0, 0.482),
+            (4.0, 0.967),
+            (6.3, 1.054),
+            (8.0, 1.036),
+            (16.0, 0.768),
+            (31.5, 0.405),
+        ] {
             let got = wk_weight(f);
             assert!((got - w).abs() / w < 0.03, "Wk({f}) = {got}, table {w}");
         }
@@ -169,7 +195,9 @@ mod tests {
     #[test]
     fn wk_rms_of_an_8_hz_sine() {
         let fs = 1000.0;
-        let x: Vec<f64> = (0..10_000).map(|i| (std::f64::consts::TAU * 8.0 * i as f64 / fs).sin()).collect();
+        let x: Vec<f64> = (0..10_000)
+            .map(|i| (std::f64::consts::TAU * 8.0 * i as f64 / fs).sin())
+            .collect();
         let expected = wk_weight(8.0) / 2f64.sqrt();
         assert!((wk_weighted_rms(&x, fs) - expected).abs() < 1e-3);
     }

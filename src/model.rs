@@ -23,8 +23,13 @@ impl StateSpace {
     pub fn continuous(vehicle: &Vehicle) -> Self {
         let q = &vehicle.quarter_car;
         let d = &vehicle.damper;
-        let (ms, mu, ks, kt, ct) =
-            (q.sprung_mass_kg, q.unsprung_mass_kg, q.spring_stiffness_n_per_m, q.tyre_stiffness_n_per_m, q.tyre_damping_ns_per_m);
+        let (ms, mu, ks, kt, ct) = (
+            q.sprung_mass_kg,
+            q.unsprung_mass_kg,
+            q.spring_stiffness_n_per_m,
+            q.tyre_stiffness_n_per_m,
+            q.tyre_damping_ns_per_m,
+        );
         let kmr = d.a3_ns_per_m * d.v0_over_x0_per_s;
         let cmr = d.a3_ns_per_m;
         #[rustfmt::skip]
@@ -49,7 +54,14 @@ impl StateSpace {
             0.0, ndtl, 0.0, 0.0,
         );
         let d_z = Matrix3x1::new(-1.0 / ms, 0.0, 0.0);
-        StateSpace { a, b, b_road, c_y, c_z, d_z }
+        StateSpace {
+            a,
+            b,
+            b_road,
+            c_y,
+            c_z,
+            d_z,
+        }
     }
 
     /// Euler discretisation (9)–(11): Ad = I + Td·A, Bd = Td·B, Bωd = Td·Bω.
@@ -65,12 +77,20 @@ impl StateSpace {
     /// Closed loop with `u = K·y`: (A + B·K·Cy, Bω, Cz + Dz·K·Cy).
     pub fn closed_loop(&self, gain: &OutputFeedbackGain) -> ClosedLoop {
         let k = Matrix1x2::new(gain.deflection_n_per_m, gain.deflection_rate_ns_per_m);
-        ClosedLoop { a: self.a + self.b * k * self.c_y, b: self.b_road, c: self.c_z + self.d_z * k * self.c_y }
+        ClosedLoop {
+            a: self.a + self.b * k * self.c_y,
+            b: self.b_road,
+            c: self.c_z + self.d_z * k * self.c_y,
+        }
     }
 
     /// The passive suspension as a linear model (u = 0: only the a3·v part).
     pub fn open_loop(&self) -> ClosedLoop {
-        ClosedLoop { a: self.a, b: self.b_road, c: self.c_z }
+        ClosedLoop {
+            a: self.a,
+            b: self.b_road,
+            c: self.c_z,
+        }
     }
 }
 

@@ -90,7 +90,10 @@ impl QuarterCar {
         match input {
             DamperInput::Current(current_a) => self.damper.force(deflection, rate, current_a),
             DamperInput::Force(force_n) => {
-                force_n + self.damper.viscous_force(self.damper.hysteretic_velocity(deflection, rate))
+                force_n
+                    + self
+                        .damper
+                        .viscous_force(self.damper.hysteretic_velocity(deflection, rate))
             }
         }
     }
@@ -113,7 +116,14 @@ impl QuarterCar {
 
     /// One classical RK4 step of `dt_s` from `t_s`, with the damper input held.
     #[inline]
-    pub fn rk4_step(&self, state: &PlantState, t_s: f64, dt_s: f64, road: &impl RoadProfile, input: DamperInput) -> PlantState {
+    pub fn rk4_step(
+        &self,
+        state: &PlantState,
+        t_s: f64,
+        dt_s: f64,
+        road: &impl RoadProfile,
+        input: DamperInput,
+    ) -> PlantState {
         let half = 0.5 * dt_s;
         let r0 = road.sample(t_s);
         let rh = road.sample(t_s + half);
@@ -124,22 +134,39 @@ impl QuarterCar {
         let k4 = self.derivative(&state.axpy(dt_s, &k3), r1, input);
         PlantState {
             sprung_position_m: state.sprung_position_m
-                + dt_s / 6.0 * (k1.sprung_position_m + 2.0 * (k2.sprung_position_m + k3.sprung_position_m) + k4.sprung_position_m),
+                + dt_s / 6.0
+                    * (k1.sprung_position_m
+                        + 2.0 * (k2.sprung_position_m + k3.sprung_position_m)
+                        + k4.sprung_position_m),
             unsprung_position_m: state.unsprung_position_m
                 + dt_s / 6.0
-                    * (k1.unsprung_position_m + 2.0 * (k2.unsprung_position_m + k3.unsprung_position_m) + k4.unsprung_position_m),
+                    * (k1.unsprung_position_m
+                        + 2.0 * (k2.unsprung_position_m + k3.unsprung_position_m)
+                        + k4.unsprung_position_m),
             sprung_velocity_mps: state.sprung_velocity_mps
                 + dt_s / 6.0
-                    * (k1.sprung_velocity_mps + 2.0 * (k2.sprung_velocity_mps + k3.sprung_velocity_mps) + k4.sprung_velocity_mps),
+                    * (k1.sprung_velocity_mps
+                        + 2.0 * (k2.sprung_velocity_mps + k3.sprung_velocity_mps)
+                        + k4.sprung_velocity_mps),
             unsprung_velocity_mps: state.unsprung_velocity_mps
                 + dt_s / 6.0
-                    * (k1.unsprung_velocity_mps + 2.0 * (k2.unsprung_velocity_mps + k3.unsprung_velocity_mps) + k4.unsprung_velocity_mps),
+                    * (k1.unsprung_velocity_mps
+                        + 2.0 * (k2.unsprung_velocity_mps + k3.unsprung_velocity_mps)
+                        + k4.unsprung_velocity_mps),
         }
     }
 
     /// Advances one control period `td_s` in `substeps` RK4 steps.
     #[inline]
-    pub fn advance(&self, state: &PlantState, t_s: f64, td_s: f64, substeps: usize, road: &impl RoadProfile, input: DamperInput) -> PlantState {
+    pub fn advance(
+        &self,
+        state: &PlantState,
+        t_s: f64,
+        td_s: f64,
+        substeps: usize,
+        road: &impl RoadProfile,
+        input: DamperInput,
+    ) -> PlantState {
         let n = substeps.max(1);
         let h = td_s / n as f64;
         let mut s = *state;
@@ -149,14 +176,21 @@ impl QuarterCar {
         s
     }
 
-    pub fn outputs(&self, state: &PlantState, road: RoadSample, input: DamperInput) -> PlantOutputs {
+    pub fn outputs(
+        &self,
+        state: &PlantState,
+        road: RoadSample,
+        input: DamperInput,
+    ) -> PlantOutputs {
         let p = &self.params;
         let f_damper = self.damper_force_n(state, input);
         PlantOutputs {
-            body_acceleration_mps2: -(p.spring_stiffness_n_per_m * state.deflection_m() + f_damper) / p.sprung_mass_kg,
+            body_acceleration_mps2: -(p.spring_stiffness_n_per_m * state.deflection_m() + f_damper)
+                / p.sprung_mass_kg,
             deflection_m: state.deflection_m(),
             deflection_rate_mps: state.deflection_rate_mps(),
-            ndtl: p.tyre_stiffness_n_per_m * (state.unsprung_position_m - road.elevation_m) / self.static_tyre_load_n,
+            ndtl: p.tyre_stiffness_n_per_m * (state.unsprung_position_m - road.elevation_m)
+                / self.static_tyre_load_n,
             damper_force_n: f_damper,
         }
     }
@@ -172,7 +206,10 @@ pub struct CurrentLag {
 
 impl CurrentLag {
     pub fn new(time_constant_s: f64) -> Self {
-        CurrentLag { time_constant_s, current_a: 0.0 }
+        CurrentLag {
+            time_constant_s,
+            current_a: 0.0,
+        }
     }
 
     /// The current effective during the next `dt_s`, given the setpoint now.
@@ -205,7 +242,12 @@ mod tests {
     fn rk4_converges_at_fourth_order() {
         let car = QuarterCar::new(&Vehicle::paper());
         // A smooth road (the bump, C¹), integrated to a time after the bump.
-        let road = Bump { height_m: 0.06, length_m: 5.0, speed_mps: 30.0 / 3.6, start_time_s: 0.0 };
+        let road = Bump {
+            height_m: 0.06,
+            length_m: 5.0,
+            speed_mps: 30.0 / 3.6,
+            start_time_s: 0.0,
+        };
         let t_end = 0.6;
         let reference = end_state(&car, &road, 1e-5, t_end);
         let err = |dt| {
@@ -216,14 +258,29 @@ mod tests {
         let e1 = err(4e-3);
         let e2 = err(2e-3);
         let order = (e1 / e2).log2();
-        assert!(order > 3.5 && order < 4.6, "observed order {order} (e1={e1:e}, e2={e2:e})");
+        assert!(
+            order > 3.5 && order < 4.6,
+            "observed order {order} (e1={e1:e}, e2={e2:e})"
+        );
     }
 
     #[test]
     fn at_rest_stays_at_rest_on_flat_road() {
         let car = QuarterCar::new(&Vehicle::paper());
-        let road = Bump { height_m: 0.0, length_m: 5.0, speed_mps: 1.0, start_time_s: 0.0 };
-        let s = car.advance(&PlantState::default(), 0.0, 0.001, 4, &road, DamperInput::Current(1.0));
+        let road = Bump {
+            height_m: 0.0,
+            length_m: 5.0,
+            speed_mps: 1.0,
+            start_time_s: 0.0,
+        };
+        let s = car.advance(
+            &PlantState::default(),
+            0.0,
+            0.001,
+            4,
+            &road,
+            DamperInput::Current(1.0),
+        );
         assert_eq!(s, PlantState::default());
     }
 

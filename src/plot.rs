@@ -22,19 +22,36 @@ fn register_font() -> Result<(), String> {
         result = FONTS
             .iter()
             .find_map(|p| std::fs::read(p).ok())
-            .ok_or_else(|| "no TrueType font found (apt-get install fonts-dejavu-core), or write .svg".to_string())
+            .ok_or_else(|| {
+                "no TrueType font found (apt-get install fonts-dejavu-core), or write .svg"
+                    .to_string()
+            })
             .and_then(|bytes| {
-                plotters::style::register_font("sans-serif", FontStyle::Normal, Box::leak(bytes.into_boxed_slice()))
-                    .map_err(|_| "font file is not a valid TrueType font".to_string())
+                plotters::style::register_font(
+                    "sans-serif",
+                    FontStyle::Normal,
+                    Box::leak(bytes.into_boxed_slice()),
+                )
+                .map_err(|_| "font file is not a valid TrueType font".to_string())
             });
     });
     result
 }
 
-const COLOURS: [RGBColor; 4] = [RGBColor(120, 120, 120), RGBColor(200, 40, 40), RGBColor(30, 90, 200), RGBColor(40, 150, 60)];
+const COLOURS: [RGBColor; 4] = [
+    RGBColor(120, 120, 120),
+    RGBColor(200, 40, 40),
+    RGBColor(30, 90, 200),
+    RGBColor(40, 150, 60),
+];
 
 /// Draws the six panels for the named traces into `path` (.png or .svg).
-pub fn six_panels(path: &Path, title: &str, traces: &[(&str, &Trace)], sample_rate_hz: f64) -> Result<(), String> {
+pub fn six_panels(
+    path: &Path,
+    title: &str,
+    traces: &[(&str, &Trace)],
+    sample_rate_hz: f64,
+) -> Result<(), String> {
     let svg = path.extension().is_some_and(|e| e == "svg");
     if svg {
         let root = SVGBackend::new(path, (1400, 1050)).into_drawing_area();
@@ -46,7 +63,12 @@ pub fn six_panels(path: &Path, title: &str, traces: &[(&str, &Trace)], sample_ra
     }
 }
 
-fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, plotters::coord::Shift>, title: &str, traces: &[(&str, &Trace)], fs: f64) -> Result<(), String>
+fn draw<DB: DrawingBackend>(
+    root: &DrawingArea<DB, plotters::coord::Shift>,
+    title: &str,
+    traces: &[(&str, &Trace)],
+    fs: f64,
+) -> Result<(), String>
 where
     DB::ErrorType: 'static,
 {
@@ -84,20 +106,48 @@ where
             .y_label_area_size(60)
             .build_cartesian_2d(0.0..t_end.max(1e-3), (lo - pad)..(hi + pad))
             .map_err(e)?;
-        chart.configure_mesh().x_desc("t [s]").y_desc(*unit).label_style(("sans-serif", 12)).draw().map_err(e)?;
+        chart
+            .configure_mesh()
+            .x_desc("t [s]")
+            .y_desc(*unit)
+            .label_style(("sans-serif", 12))
+            .draw()
+            .map_err(e)?;
         for (i, (label, tr)) in traces.iter().enumerate() {
             let colour = COLOURS[i % COLOURS.len()];
             chart
-                .draw_series(LineSeries::new(tr.time_s.iter().zip(get(tr)).map(|(t, v)| (*t, *v)), colour.stroke_width(2)))
+                .draw_series(LineSeries::new(
+                    tr.time_s.iter().zip(get(tr)).map(|(t, v)| (*t, *v)),
+                    colour.stroke_width(2),
+                ))
                 .map_err(e)?
                 .label(*label)
-                .legend(move |(x, y)| PathElement::new([(x, y), (x + 18, y)], colour.stroke_width(2)));
+                .legend(move |(x, y)| {
+                    PathElement::new([(x, y), (x + 18, y)], colour.stroke_width(2))
+                });
         }
-        chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).label_font(("sans-serif", 12)).draw().map_err(e)?;
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 12))
+            .draw()
+            .map_err(e)?;
     }
     // (b) PSD of acceleration, 0–20 Hz.
-    let psds: Vec<(Vec<f64>, Vec<f64>)> = traces.iter().map(|(_, tr)| welch_psd(&tr.body_accel_mps2, fs)).collect();
-    let hi = psds.iter().flat_map(|(f, p)| f.iter().zip(p).filter(|(f, _)| **f <= 20.0).map(|(_, p)| *p)).fold(1e-12, f64::max);
+    let psds: Vec<(Vec<f64>, Vec<f64>)> = traces
+        .iter()
+        .map(|(_, tr)| welch_psd(&tr.body_accel_mps2, fs))
+        .collect();
+    let hi = psds
+        .iter()
+        .flat_map(|(f, p)| {
+            f.iter()
+                .zip(p)
+                .filter(|(f, _)| **f <= 20.0)
+                .map(|(_, p)| *p)
+        })
+        .fold(1e-12, f64::max);
     let mut chart = ChartBuilder::on(&panels[1])
         .caption("(b) Vertical acceleration PSD", ("sans-serif", 18))
         .margin(8)
@@ -105,16 +155,34 @@ where
         .y_label_area_size(60)
         .build_cartesian_2d(0.0..20.0, 0.0..hi * 1.05)
         .map_err(e)?;
-    chart.configure_mesh().x_desc("f [Hz]").y_desc("(m/s²)²/Hz").label_style(("sans-serif", 12)).draw().map_err(e)?;
+    chart
+        .configure_mesh()
+        .x_desc("f [Hz]")
+        .y_desc("(m/s²)²/Hz")
+        .label_style(("sans-serif", 12))
+        .draw()
+        .map_err(e)?;
     for (i, ((label, _), (f, p))) in traces.iter().zip(&psds).enumerate() {
         let colour = COLOURS[i % COLOURS.len()];
         chart
-            .draw_series(LineSeries::new(f.iter().zip(p).filter(|(f, _)| **f <= 20.0).map(|(f, p)| (*f, *p)), colour.stroke_width(2)))
+            .draw_series(LineSeries::new(
+                f.iter()
+                    .zip(p)
+                    .filter(|(f, _)| **f <= 20.0)
+                    .map(|(f, p)| (*f, *p)),
+                colour.stroke_width(2),
+            ))
             .map_err(e)?
             .label(*label)
             .legend(move |(x, y)| PathElement::new([(x, y), (x + 18, y)], colour.stroke_width(2)));
     }
-    chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).label_font(("sans-serif", 12)).draw().map_err(e)?;
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 12))
+        .draw()
+        .map_err(e)?;
     root.present().map_err(e)?;
     Ok(())
 }

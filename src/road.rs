@@ -56,7 +56,11 @@ pub struct SampledRoad {
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum RoadError {
     #[error("{path}:{line}: {reason}")]
-    Csv { path: String, line: usize, reason: String },
+    Csv {
+        path: String,
+        line: usize,
+        reason: String,
+    },
     #[error("{0}")]
     Invalid(String),
 }
@@ -64,16 +68,27 @@ pub enum RoadError {
 impl SampledRoad {
     pub fn new(times_s: Vec<f64>, elevations_m: Vec<f64>) -> Result<Self, RoadError> {
         if times_s.len() != elevations_m.len() || times_s.len() < 2 {
-            return Err(RoadError::Invalid("a sampled road needs at least two (t, zr) pairs".into()));
+            return Err(RoadError::Invalid(
+                "a sampled road needs at least two (t, zr) pairs".into(),
+            ));
         }
         for w in times_s.windows(2) {
             if !(w[1] > w[0]) {
-                return Err(RoadError::Invalid(format!("time must increase strictly ({} then {})", w[0], w[1])));
+                return Err(RoadError::Invalid(format!(
+                    "time must increase strictly ({} then {})",
+                    w[0], w[1]
+                )));
             }
         }
         let step = times_s[1] - times_s[0];
-        let uniform = times_s.windows(2).all(|w| ((w[1] - w[0]) - step).abs() <= 1e-9 * step.max(1.0));
-        Ok(SampledRoad { times_s, elevations_m, uniform_step_s: uniform.then_some(step) })
+        let uniform = times_s
+            .windows(2)
+            .all(|w| ((w[1] - w[0]) - step).abs() <= 1e-9 * step.max(1.0));
+        Ok(SampledRoad {
+            times_s,
+            elevations_m,
+            uniform_step_s: uniform.then_some(step),
+        })
     }
 
     pub fn duration_s(&self) -> f64 {
@@ -84,8 +99,11 @@ impl SampledRoad {
     /// header line is allowed; `#` starts a comment.
     pub fn from_csv(path: &Path) -> Result<Self, RoadError> {
         let name = path.display().to_string();
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| RoadError::Csv { path: name.clone(), line: 0, reason: format!("cannot read: {e}") })?;
+        let text = std::fs::read_to_string(path).map_err(|e| RoadError::Csv {
+            path: name.clone(),
+            line: 0,
+            reason: format!("cannot read: {e}"),
+        })?;
         let mut times = Vec::new();
         let mut heights = Vec::new();
         for (index, raw) in text.lines().enumerate() {
@@ -102,7 +120,10 @@ impl SampledRoad {
                             return Err(RoadError::Csv {
                                 path: name,
                                 line: index + 1,
-                                reason: format!("time {} does not increase (previous {last})", v[0]),
+                                reason: format!(
+                                    "time {} does not increase (previous {last})",
+                                    v[0]
+                                ),
                             });
                         }
                     }
@@ -119,7 +140,11 @@ impl SampledRoad {
                 }
             }
         }
-        SampledRoad::new(times, heights).map_err(|e| RoadError::Csv { path: name, line: 0, reason: e.to_string() })
+        SampledRoad::new(times, heights).map_err(|e| RoadError::Csv {
+            path: name,
+            line: 0,
+            reason: e.to_string(),
+        })
     }
 }
 
@@ -129,19 +154,32 @@ impl RoadProfile for SampledRoad {
         let n = self.times_s.len();
         let t0 = self.times_s[0];
         if t_s <= t0 {
-            return RoadSample { elevation_m: self.elevations_m[0], rate_mps: 0.0 };
+            return RoadSample {
+                elevation_m: self.elevations_m[0],
+                rate_mps: 0.0,
+            };
         }
         if t_s >= self.times_s[n - 1] {
-            return RoadSample { elevation_m: self.elevations_m[n - 1], rate_mps: 0.0 };
+            return RoadSample {
+                elevation_m: self.elevations_m[n - 1],
+                rate_mps: 0.0,
+            };
         }
         let i = match self.uniform_step_s {
             Some(step) => (((t_s - t0) / step) as usize).min(n - 2),
-            None => self.times_s.partition_point(|&t| t <= t_s).saturating_sub(1).min(n - 2),
+            None => self
+                .times_s
+                .partition_point(|&t| t <= t_s)
+                .saturating_sub(1)
+                .min(n - 2),
         };
         let (ta, tb) = (self.times_s[i], self.times_s[i + 1]);
         let (za, zb) = (self.elevations_m[i], self.elevations_m[i + 1]);
         let slope = (zb - za) / (tb - ta);
-        RoadSample { elevation_m: za + slope * (t_s - ta), rate_mps: slope }
+        RoadSample {
+            elevation_m: za + slope * (t_s - ta),
+            rate_mps: slope,
+        }
     }
 }
 
@@ -205,7 +243,9 @@ impl Iso8608 {
     /// inverse FFT on a 1 cm grid and then turned into time with x = V·t.
     pub fn generate(&self) -> Result<SampledRoad, RoadError> {
         if !(self.speed_mps > 0.0) || !(self.duration_s > 0.0) {
-            return Err(RoadError::Invalid("ISO 8608 road needs speed > 0 and duration > 0".into()));
+            return Err(RoadError::Invalid(
+                "ISO 8608 road needs speed > 0 and duration > 0".into(),
+            ));
         }
         use rustfft::{num_complex::Complex, FftPlanner};
         let length_m = self.speed_mps * self.duration_s + 1.0;
@@ -231,7 +271,9 @@ impl Iso8608 {
         FftPlanner::new().plan_fft_inverse(n).process(&mut spectrum);
         // Σ A·cos(2π k i/N + φ) = Re(inverse DFT without 1/N).
         let samples = (length_m / dx).ceil() as usize + 1;
-        let times: Vec<f64> = (0..samples).map(|i| i as f64 * dx / self.speed_mps).collect();
+        let times: Vec<f64> = (0..samples)
+            .map(|i| i as f64 * dx / self.speed_mps)
+            .collect();
         let heights: Vec<f64> = spectrum.iter().take(samples).map(|c| c.re).collect();
         SampledRoad::new(times, heights)
     }
@@ -260,7 +302,12 @@ mod tests {
 
     #[test]
     fn bump_shape_and_rate() {
-        let b = Bump { height_m: 0.06, length_m: 5.0, speed_mps: 5.0, start_time_s: 0.5 };
+        let b = Bump {
+            height_m: 0.06,
+            length_m: 5.0,
+            speed_mps: 5.0,
+            start_time_s: 0.5,
+        };
         assert_eq!(b.sample(0.4), RoadSample::default());
         assert!((b.sample(1.0).elevation_m - 0.06).abs() < 1e-12); // top at half length
         assert_eq!(b.sample(1.6), RoadSample::default());
@@ -271,7 +318,12 @@ mod tests {
 
     #[test]
     fn iso_profile_is_reproducible_and_has_the_class_roughness() {
-        let spec = Iso8608 { class: Iso8608Class::A, speed_mps: 80.0 / 3.6, duration_s: 20.0, seed: 7 };
+        let spec = Iso8608 {
+            class: Iso8608Class::A,
+            speed_mps: 80.0 / 3.6,
+            duration_s: 20.0,
+            seed: 7,
+        };
         let a = spec.generate().unwrap();
         assert_eq!(a, spec.generate().unwrap());
         assert_ne!(a, Iso8608 { seed: 8, ..spec }.generate().unwrap());
@@ -280,8 +332,16 @@ mod tests {
         let (n1, n2) = ISO8608_BAND_CYCLES_PER_M;
         let expected = gd0 * 0.01 * (1.0 / n1 - 1.0 / n2);
         let mean = a.elevations_m.iter().sum::<f64>() / a.elevations_m.len() as f64;
-        let var = a.elevations_m.iter().map(|z| (z - mean).powi(2)).sum::<f64>() / a.elevations_m.len() as f64;
-        assert!(var > 0.3 * expected && var < 2.0 * expected, "var {var:e} expected {expected:e}");
+        let var = a
+            .elevations_m
+            .iter()
+            .map(|z| (z - mean).powi(2))
+            .sum::<f64>()
+            / a.elevations_m.len() as f64;
+        assert!(
+            var > 0.3 * expected && var < 2.0 * expected,
+            "var {var:e} expected {expected:e}"
+        );
         // Class B is four times rougher in PSD: twice in RMS.
         assert!((Iso8608Class::B.reference_psd_m3() / gd0 - 4.0).abs() < 1e-12);
     }

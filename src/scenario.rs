@@ -53,16 +53,38 @@ impl ScenarioArgs {
         match self.scenario {
             ScenarioKind::Bump => {
                 let duration = self.duration.unwrap_or(5.0);
-                Ok((Road::Bump(Bump { height_m: 0.06, length_m: 5.0, speed_mps: v, start_time_s: 0.0 }), duration))
+                Ok((
+                    Road::Bump(Bump {
+                        height_m: 0.06,
+                        length_m: 5.0,
+                        speed_mps: v,
+                        start_time_s: 0.0,
+                    }),
+                    duration,
+                ))
             }
             ScenarioKind::Iso8608 => {
-                let class = Iso8608Class::parse(&self.class)
-                    .ok_or_else(|| RoadError::Invalid(format!("--class {}: expected A..H", self.class)))?;
+                let class = Iso8608Class::parse(&self.class).ok_or_else(|| {
+                    RoadError::Invalid(format!("--class {}: expected A..H", self.class))
+                })?;
                 let duration = self.duration.unwrap_or(10.0);
-                Ok((Road::Sampled(Iso8608 { class, speed_mps: v, duration_s: duration, seed: self.seed }.generate()?), duration))
+                Ok((
+                    Road::Sampled(
+                        Iso8608 {
+                            class,
+                            speed_mps: v,
+                            duration_s: duration,
+                            seed: self.seed,
+                        }
+                        .generate()?,
+                    ),
+                    duration,
+                ))
             }
             ScenarioKind::Csv => {
-                let path = self.road_csv.as_ref().ok_or_else(|| RoadError::Invalid("--scenario csv needs --road-csv FILE".into()))?;
+                let path = self.road_csv.as_ref().ok_or_else(|| {
+                    RoadError::Invalid("--scenario csv needs --road-csv FILE".into())
+                })?;
                 let road = SampledRoad::from_csv(path)?;
                 let duration = self.duration.unwrap_or(road.duration_s());
                 Ok((Road::Sampled(road), duration))

@@ -49,7 +49,10 @@ impl SocketCanBus {
     pub fn open(iface: &str, rx_ids: Option<&[u32]>) -> io::Result<Self> {
         let socket = socketcan::tokio::CanSocket::open(iface)?;
         if let Some(ids) = rx_ids {
-            let filters: Vec<CanFilter> = ids.iter().map(|&id| CanFilter::new(id, 0x7FF | libc::CAN_EFF_FLAG | libc::CAN_RTR_FLAG)).collect();
+            let filters: Vec<CanFilter> = ids
+                .iter()
+                .map(|&id| CanFilter::new(id, 0x7FF | libc::CAN_EFF_FLAG | libc::CAN_RTR_FLAG))
+                .collect();
             if filters.is_empty() {
                 socket.set_filter_drop_all()?;
             } else {
@@ -71,7 +74,13 @@ fn copy_frame(frame: &CanFrame, rx_time: Option<SystemTime>) -> RxFrame {
         Id::Standard(s) => s.as_raw() as u32,
         Id::Extended(e) => e.as_raw() | libc::CAN_EFF_FLAG,
     };
-    RxFrame { id, data, len: len as u8, error: matches!(frame, CanFrame::Error(_)), rx_time }
+    RxFrame {
+        id,
+        data,
+        len: len as u8,
+        error: matches!(frame, CanFrame::Error(_)),
+        rx_time,
+    }
 }
 
 impl CanIo for SocketCanBus {
@@ -81,8 +90,10 @@ impl CanIo for SocketCanBus {
     }
 
     async fn send(&self, id: u32, data: &[u8]) -> io::Result<()> {
-        let sid = embedded_can::StandardId::new(id as u16).ok_or_else(|| io::Error::new(io::ErrorKind::InvalidInput, "id is not 11-bit"))?;
-        let frame = CanFrame::new(sid, data).ok_or_else(|| io::Error::new(io::ErrorKind::InvalidInput, "payload over 8 bytes"))?;
+        let sid = embedded_can::StandardId::new(id as u16)
+            .ok_or_else(|| io::Error::new(io::ErrorKind::InvalidInput, "id is not 11-bit"))?;
+        let frame = CanFrame::new(sid, data)
+            .ok_or_else(|| io::Error::new(io::ErrorKind::InvalidInput, "payload over 8 bytes"))?;
         self.socket.write_frame(frame).await
     }
 }
@@ -147,14 +158,19 @@ pub struct RunSummary {
 
 /// The daemon's event loop. Returns after a [`ControlRequest::Shutdown`]
 /// with fail-safe sent on every corner.
-pub async fn run_ecu<O: BusOpener>(mut config: LoadedConfig, opener: O, mut requests: mpsc::Receiver<ControlRequest>) -> Result<RunSummary, ShellError> {
+pub async fn run_ecu<O: BusOpener>(
+    mut config: LoadedConfig,
+    opener: O,
+    mut requests: mpsc::Receiver<ControlRequest>,
+) -> Result<RunSummary, ShellError> {
     let epoch = Instant::now();
     let now = || Instant::now().duration_since(epoch);
     let mut ecu = Ecu::new(config.settings.clone(), now());
     let mut summary = RunSummary::default();
     let mut backoff = Duration::from_millis(10);
     let mut watchdog_usec = 0u64;
-    let watchdog = sd_notify::watchdog_enabled(false, &mut watchdog_usec).then(|| Duration::from_micros(watchdog_usec / 2));
+    let watchdog = sd_notify::watchdog_enabled(false, &mut watchdog_usec)
+        .then(|| Duration::from_micros(watchdog_usec / 2));
     let mut next_watchdog = Instant::now();
     let mut next_stats_log = Instant::now() + config.stats_log_period;
     let mut ready_sent = false;
@@ -324,7 +340,13 @@ pub enum Pacing {
 }
 
 /// Runs the emulated vehicle for `steps` control periods on `bus`.
-pub async fn run_plant(bus: &impl CanIo, plant: &mut crate::emulator::PlantEmulator, steps: usize, pacing: Pacing, td: Duration) -> io::Result<()> {
+pub async fn run_plant(
+    bus: &impl CanIo,
+    plant: &mut crate::emulator::PlantEmulator,
+    steps: usize,
+    pacing: Pacing,
+    td: Duration,
+) -> io::Result<()> {
     match pacing {
         Pacing::Lockstep { reply_timeout } => {
             for _ in 0..steps {

@@ -98,7 +98,12 @@ impl Trace {
     }
 
     pub fn metrics(&self, sample_rate_hz: f64) -> Metrics {
-        Metrics::compute(&self.body_accel_mps2, &self.deflection_m, &self.ndtl, sample_rate_hz)
+        Metrics::compute(
+            &self.body_accel_mps2,
+            &self.deflection_m,
+            &self.ndtl,
+            sample_rate_hz,
+        )
     }
 
     /// CSV with a header, one row per sample.
@@ -136,7 +141,13 @@ pub struct Corner {
 }
 
 impl Corner {
-    pub fn new(vehicle: &Vehicle, road: &impl RoadProfile, td_s: f64, substeps: usize, current_time_constant_s: Option<f64>) -> Self {
+    pub fn new(
+        vehicle: &Vehicle,
+        road: &impl RoadProfile,
+        td_s: f64,
+        substeps: usize,
+        current_time_constant_s: Option<f64>,
+    ) -> Self {
         Corner {
             car: QuarterCar::new(vehicle),
             state: PlantState::at_rest_on(road.sample(0.0)),
@@ -167,12 +178,20 @@ impl Corner {
 
     /// Outputs now, with `applied` acting on the damper.
     pub fn outputs(&self, road: &impl RoadProfile, applied: DamperInput) -> PlantOutputs {
-        self.car.outputs(&self.state, road.sample(self.time_s), applied)
+        self.car
+            .outputs(&self.state, road.sample(self.time_s), applied)
     }
 
     /// Integrates one control period with `applied` held.
     pub fn advance(&mut self, road: &impl RoadProfile, applied: DamperInput) {
-        self.state = self.car.advance(&self.state, self.time_s, self.td_s, self.substeps, road, applied);
+        self.state = self.car.advance(
+            &self.state,
+            self.time_s,
+            self.td_s,
+            self.substeps,
+            road,
+            applied,
+        );
         self.time_s += self.td_s;
     }
 }
@@ -205,9 +224,20 @@ pub fn initial_input(controller: &Controller) -> DamperInput {
 }
 
 /// Runs the closed loop for `cfg.duration_s` and returns the trace.
-pub fn simulate(vehicle: &Vehicle, road: &impl RoadProfile, controller: &Controller, cfg: &SimConfig) -> Trace {
+pub fn simulate(
+    vehicle: &Vehicle,
+    road: &impl RoadProfile,
+    controller: &Controller,
+    cfg: &SimConfig,
+) -> Trace {
     let steps = (cfg.duration_s / cfg.td_s).round() as usize;
-    let mut corner = Corner::new(vehicle, road, cfg.td_s, cfg.substeps, cfg.current_time_constant_s);
+    let mut corner = Corner::new(
+        vehicle,
+        road,
+        cfg.td_s,
+        cfg.substeps,
+        cfg.current_time_constant_s,
+    );
     let mut trace = Trace::with_capacity(steps);
     let mut pending: VecDeque<DamperInput> = VecDeque::with_capacity(cfg.actuation_delay_steps + 1);
     for _ in 0..cfg.actuation_delay_steps {
@@ -219,7 +249,12 @@ pub fn simulate(vehicle: &Vehicle, road: &impl RoadProfile, controller: &Control
         let commanded = pending.pop_front().expect("queue holds delay + 1 entries");
         let applied = corner.actuate(commanded);
         let out = corner.outputs(road, applied);
-        trace.push(corner.time_s, road.sample(corner.time_s).elevation_m, &out, applied);
+        trace.push(
+            corner.time_s,
+            road.sample(corner.time_s).elevation_m,
+            &out,
+            applied,
+        );
         corner.advance(road, applied);
     }
     trace

@@ -83,8 +83,11 @@ impl Vehicle {
     }
 
     pub fn parse(path: &Path, text: &str) -> Result<Self, FileError> {
-        let vehicle: Vehicle = toml::from_str(text).map_err(|e| FileError::from_toml(path, text, &e))?;
-        vehicle.validate().map_err(|(section, key, reason)| FileError::at_key(path, text, section, key, reason))?;
+        let vehicle: Vehicle =
+            toml::from_str(text).map_err(|e| FileError::from_toml(path, text, &e))?;
+        vehicle.validate().map_err(|(section, key, reason)| {
+            FileError::at_key(path, text, section, key, reason)
+        })?;
         Ok(vehicle)
     }
 
@@ -95,19 +98,35 @@ impl Vehicle {
         let positive = [
             ("quarter_car", "sprung_mass_kg", q.sprung_mass_kg),
             ("quarter_car", "unsprung_mass_kg", q.unsprung_mass_kg),
-            ("quarter_car", "spring_stiffness_n_per_m", q.spring_stiffness_n_per_m),
-            ("quarter_car", "tyre_stiffness_n_per_m", q.tyre_stiffness_n_per_m),
+            (
+                "quarter_car",
+                "spring_stiffness_n_per_m",
+                q.spring_stiffness_n_per_m,
+            ),
+            (
+                "quarter_car",
+                "tyre_stiffness_n_per_m",
+                q.tyre_stiffness_n_per_m,
+            ),
             ("quarter_car", "max_deflection_m", q.max_deflection_m),
             ("damper", "a2_s_per_m", d.a2_s_per_m),
             ("damper", "max_current_a", d.max_current_a),
         ];
         for (section, key, value) in positive {
             if !value.is_finite() || value <= 0.0 {
-                return Err((section, key, format!("must be a finite number > 0, got {value}")));
+                return Err((
+                    section,
+                    key,
+                    format!("must be a finite number > 0, got {value}"),
+                ));
             }
         }
         let non_negative = [
-            ("quarter_car", "tyre_damping_ns_per_m", q.tyre_damping_ns_per_m),
+            (
+                "quarter_car",
+                "tyre_damping_ns_per_m",
+                q.tyre_damping_ns_per_m,
+            ),
             ("damper", "a0_n", d.a0_n),
             ("damper", "a1_n_per_a", d.a1_n_per_a),
             ("damper", "a3_ns_per_m", d.a3_ns_per_m),
@@ -116,11 +135,19 @@ impl Vehicle {
         ];
         for (section, key, value) in non_negative {
             if !value.is_finite() || value < 0.0 {
-                return Err((section, key, format!("must be a finite number >= 0, got {value}")));
+                return Err((
+                    section,
+                    key,
+                    format!("must be a finite number >= 0, got {value}"),
+                ));
             }
         }
         if d.min_current_a >= d.max_current_a {
-            return Err(("damper", "min_current_a", format!("must be below max_current_a ({})", d.max_current_a)));
+            return Err((
+                "damper",
+                "min_current_a",
+                format!("must be below max_current_a ({})", d.max_current_a),
+            ));
         }
         Ok(())
     }
@@ -145,7 +172,8 @@ mod tests {
     use super::*;
 
     fn shipped() -> String {
-        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/vehicle.toml")).unwrap()
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/vehicle.toml"))
+            .unwrap()
     }
 
     #[test]
@@ -158,7 +186,11 @@ mod tests {
     fn non_physical_mass_is_rejected_with_line_and_key() {
         let text = shipped().replace("sprung_mass_kg = 243.2", "sprung_mass_kg = -1.0");
         let err = Vehicle::parse(Path::new("v.toml"), &text).unwrap_err();
-        let line = text.lines().position(|l| l.starts_with("sprung_mass_kg")).unwrap() + 1;
+        let line = text
+            .lines()
+            .position(|l| l.starts_with("sprung_mass_kg"))
+            .unwrap()
+            + 1;
         assert_eq!(err.line, Some(line));
         assert_eq!(err.key.as_deref(), Some("quarter_car.sprung_mass_kg"));
         assert!(err.to_string().contains("> 0"), "{err}");
@@ -177,7 +209,11 @@ mod tests {
     fn unknown_key_is_rejected_with_its_line() {
         let text = shipped().replace("[damper]", "[damper]\nsprung_mas = 3");
         let err = Vehicle::parse(Path::new("v.toml"), &text).unwrap_err();
-        let line = text.lines().position(|l| l.starts_with("sprung_mas ")).unwrap() + 1;
+        let line = text
+            .lines()
+            .position(|l| l.starts_with("sprung_mas "))
+            .unwrap()
+            + 1;
         assert_eq!(err.line, Some(line), "{err}");
         assert!(err.reason.contains("unknown field"), "{err}");
     }

@@ -11,7 +11,10 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Parser, Debug)]
-#[command(version, about = "Semi-active MR damper controller on SocketCAN (static output feedback, eq. 12-13)")]
+#[command(
+    version,
+    about = "Semi-active MR damper controller on SocketCAN (static output feedback, eq. 12-13)"
+)]
 struct Args {
     /// Configuration file.
     #[arg(long, default_value_os_t = default_config_path())]
@@ -47,7 +50,13 @@ fn main() -> ExitCode {
     }
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(&config.file.log_level));
-    tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).init();
+    // Colour only on a terminal: the journal and log files get plain text.
+    let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_ansi(ansi)
+        .with_writer(std::io::stderr)
+        .init();
     match run(config) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
@@ -60,7 +69,9 @@ fn main() -> ExitCode {
 fn run(config: LoadedConfig) -> anyhow::Result<()> {
     // One thread: the loop is I/O bound and a single thread keeps the
     // latency free of cross-thread wake-ups.
-    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
     runtime.block_on(async {
         let requests = forward_signals().context("installing signal handlers")?;
         run_ecu(config, SocketCanOpener, requests).await?;

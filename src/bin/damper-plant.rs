@@ -16,7 +16,10 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 #[derive(Parser, Debug)]
-#[command(version, about = "Emulated quarter-car vehicle answering damper setpoints with LVDT frames")]
+#[command(
+    version,
+    about = "Emulated quarter-car vehicle answering damper setpoints with LVDT frames"
+)]
 struct Args {
     /// The daemon's configuration: interface, DBC, vehicle and corner messages.
     #[arg(long, default_value = "config/damper-ecu.toml")]
@@ -70,8 +73,13 @@ struct Args {
 }
 
 fn parse_window(text: &str) -> Result<(f64, f64), String> {
-    let (a, b) = text.split_once(':').ok_or("expected START:END in seconds")?;
-    let (a, b): (f64, f64) = (a.parse().map_err(|_| "bad START")?, b.parse().map_err(|_| "bad END")?);
+    let (a, b) = text
+        .split_once(':')
+        .ok_or("expected START:END in seconds")?;
+    let (a, b): (f64, f64) = (
+        a.parse().map_err(|_| "bad START")?,
+        b.parse().map_err(|_| "bad END")?,
+    );
     if !(b > a && a >= 0.0) {
         return Err("need 0 <= START < END".into());
     }
@@ -95,7 +103,11 @@ fn main() -> ExitCode {
         }
     };
     if (args.corners as usize) > config.settings.corners.len() {
-        eprintln!("damper-plant: --corners {} but the config has {}", args.corners, config.settings.corners.len());
+        eprintln!(
+            "damper-plant: --corners {} but the config has {}",
+            args.corners,
+            config.settings.corners.len()
+        );
         return ExitCode::from(2);
     }
     match run(&args, &config, road, duration) {
@@ -107,9 +119,20 @@ fn main() -> ExitCode {
     }
 }
 
-fn run(args: &Args, config: &LoadedConfig, road: damper_ecu::road::Road, duration: f64) -> anyhow::Result<()> {
+fn run(
+    args: &Args,
+    config: &LoadedConfig,
+    road: damper_ecu::road::Road,
+    duration: f64,
+) -> anyhow::Result<()> {
     let td = config.settings.period;
-    let layouts: Vec<_> = config.settings.corners.iter().take(args.corners as usize).map(|c| (c.lvdt, c.command)).collect();
+    let layouts: Vec<_> = config
+        .settings
+        .corners
+        .iter()
+        .take(args.corners as usize)
+        .map(|c| (c.lvdt, c.command))
+        .collect();
     let faults = FaultPlan {
         drop_rate: args.drop_rate,
         silence_s: args.silence,
@@ -120,15 +143,34 @@ fn run(args: &Args, config: &LoadedConfig, road: damper_ecu::road::Road, duratio
         seed: args.fault_seed,
     };
     let lag = (args.current_lag_ms > 0.0).then_some(args.current_lag_ms / 1000.0);
-    let mut plant = PlantEmulator::new(&config.vehicle, road, &layouts, td.as_secs_f64(), args.substeps, lag, faults);
+    let mut plant = PlantEmulator::new(
+        &config.vehicle,
+        road,
+        &layouts,
+        td.as_secs_f64(),
+        args.substeps,
+        lag,
+        faults,
+    );
     let steps = (duration / td.as_secs_f64()).round() as usize;
-    let pacing = if args.realtime { Pacing::Realtime } else { Pacing::Lockstep { reply_timeout: Duration::from_secs_f64(args.reply_timeout_ms / 1000.0) } };
-    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    let pacing = if args.realtime {
+        Pacing::Realtime
+    } else {
+        Pacing::Lockstep {
+            reply_timeout: Duration::from_secs_f64(args.reply_timeout_ms / 1000.0),
+        }
+    };
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
     let started = std::time::Instant::now();
     runtime.block_on(async {
         let cmd_ids: Vec<u32> = layouts.iter().map(|(_, c)| c.id).collect();
-        let bus = SocketCanBus::open(&config.file.interface, Some(&cmd_ids)).with_context(|| format!("opening {}", config.file.interface))?;
-        run_plant(&bus, &mut plant, steps, pacing, td).await.context("CAN bus")
+        let bus = SocketCanBus::open(&config.file.interface, Some(&cmd_ids))
+            .with_context(|| format!("opening {}", config.file.interface))?;
+        run_plant(&bus, &mut plant, steps, pacing, td)
+            .await
+            .context("CAN bus")
     })?;
     let wall_s = started.elapsed().as_secs_f64();
     let fs = 1.0 / td.as_secs_f64();
@@ -136,11 +178,18 @@ fn run(args: &Args, config: &LoadedConfig, road: damper_ecu::road::Road, duratio
         .corners
         .iter()
         .zip(config.settings.corners.iter())
-        .map(|(c, cfg)| (cfg.name.to_string(), serde_json::to_value(c.trace.metrics(fs)).expect("metrics serialise")))
+        .map(|(c, cfg)| {
+            (
+                cfg.name.to_string(),
+                serde_json::to_value(c.trace.metrics(fs)).expect("metrics serialise"),
+            )
+        })
         .collect();
     let first = plant.corners[0].trace.metrics(fs);
     if let Some(path) = &args.csv {
-        let mut file = std::io::BufWriter::new(std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?);
+        let mut file = std::io::BufWriter::new(
+            std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?,
+        );
         plant.corners[0].trace.write_csv(&mut file)?;
     }
     let summary = json!({
@@ -159,7 +208,17 @@ fn run(args: &Args, config: &LoadedConfig, road: damper_ecu::road::Road, duratio
         println!("{summary}");
     } else {
         let b = &plant.figures;
-        println!("damper-plant: {} {:.0} km/h, {duration} s, {} corner(s), {} in {wall_s:.1} s wall", args.scenario.scenario.to_possible_value_name(), args.scenario.speed_kmh(), args.corners, if args.realtime { "realtime" } else { "lockstep" });
+        println!(
+            "damper-plant: {} {:.0} km/h, {duration} s, {} corner(s), {} in {wall_s:.1} s wall",
+            args.scenario.scenario.to_possible_value_name(),
+            args.scenario.speed_kmh(),
+            args.corners,
+            if args.realtime {
+                "realtime"
+            } else {
+                "lockstep"
+            }
+        );
         println!("  observed (FL): rms accel {:.3} m/s², rms deflection {:.4} m, max deflection {:.4} m, max |NDTL| {:.3}", first.rms_accel, first.rms_deflection, first.max_deflection, first.max_ndtl);
         println!(
             "  bus: {} LVDT sent ({} dropped, {} bad CRC, {} frozen counter), {} setpoints ({} fail-safe, {} bad), {} late, {} missing, {} overruns",
@@ -176,6 +235,8 @@ trait ValueName {
 impl ValueName for damper_ecu::scenario::ScenarioKind {
     fn to_possible_value_name(&self) -> String {
         use clap::ValueEnum;
-        self.to_possible_value().map(|v| v.get_name().to_string()).unwrap_or_default()
+        self.to_possible_value()
+            .map(|v| v.get_name().to_string())
+            .unwrap_or_default()
     }
 }

@@ -1,0 +1,353 @@
+//! Tests on a real (virtual) CAN bus. They need the interface `vcan0` and are
+//! marked ignored so that a plain `cargo test` on a machine without CAN does
+//! not fail for that reason; `scripts/test` runs them inside
+//! `scripts/vcan-run`, which provides vcan0 (directly or in a guest kernel).
+
+use damper_ecu::config::LoadedConfig;
+use damper_ecu::lab::paper_bump;
+use damper_ecu::sim::{simulate, Quantisation, SimConfig};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+const ECU: &str = env!("CARGO_BIN_EXE_damper-ecu");
+const PLANT: &str = env!("CARGO_BIN_EXE_damper-plant");
+
+fn require_vcan() {
+    let ok = Command::new("ip")
+        .args(["link", "show", "vcan0"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(
+        ok,
+        "vcan0 is missing: run these tests through scripts/vcan-run (scripts/test does)"
+    );
+}
+
+/// A config derived from the shipped one, with absolute paths and edits.
+fn config(dir: &Path, edits: &[(&str, &str)], corners: usize) -> PathBuf {
+    let mut text = std::fs::read_to_string(Path::new(ROOT).join("config/damper-ecu.toml")).unwrap();
+    text = text
+        .replace(
+            "dbc = \"../dbc/damper.dbc\"",
+            &format!("dbc = \"{ROOT}/dbc/damper.dbc\""),
+        )
+        .replace(
+            "vehicle = \"vehicle.toml\"",
+            &format!("vehicle = \"{ROOT}/config/vehicle.toml\""),
+        )
+        .replace(
+            "gain = \"gain.toml\"",
+            &format!("gain = \"{ROOT}/config/gain.toml\""),
+        );
+    for (from, to) in edits {
+        assert!(text.contains(from), "{from}");
+        text = text.replace(from, to);
+    }
+    // Keep the first `corners` [[corner]] tables.
+    let parts: Vec<&str> = text.split("[[corner]]").collect();
+    let mut out = parts[0].to_string();
+    for p in parts.iter().skip(1).take(corners) {
+        out.push_str("[[corner]]");
+        out.push_str(p);
+    }
+    let path = dir.join("ecu.toml");
+    std::fs::write(&path, out).unwrap();
+    path
+}
+
+struct Daemon {
+    child: Child,
+    log: PathBuf,
+}
+
+impl Daemon {
+    fn start(config: &Path, dir: &Path) -> Daemon {
+        let log = dir.join("ecu.log");
+        let child = Command::new(ECU)
+            .args(["--config", config.to_str().unwrap()])
+            .env("RUST_LOG", "info")
+            .stderr(std::fs::File::create(&log).unwrap())
+            .spawn()
+            .unwrap();
+        let started = Instant::now();
+        while !std::fs::read_to_string(&log)
+            .unwrap_or_default()
+            .contains("damper-ecu running")
+        {
+            assert!(
+                started.elapsed() < Duration::from_secs(60),
+                "daemon did not start: {}",
+                std::fs::read_to_string(&log).unwrap_or_default()
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        Daemon { child, log }
+    }
+
+    /// SIGTERM, then the exit status and the log.
+    fn stop(mut self) -> (std::process::ExitStatus, String) {
+        unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
+        let status = self.child.wait().unwrap();
+        (status, std::fs::read_to_string(&self.log).unwrap())
+    }
+}
+
+struct Dump {
+    child: Child,
+    path: PathBuf,
+}
+
+fn candump(dir: &Path, filter: &str) -> Dump {
+    let path = dir.join(format!("dump-{}.log", filter.replace([':', ','], "_")));
+    let child = Command::new("candump")
+        .args(["-L", &format!("vcan0,{filter}")])
+        .stdout(std::fs::File::create(&path).unwrap())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    Dump { child, path }
+}
+
+impl Dump {
+    /// Frames as (timestamp s, id, bytes).
+    fn finish(mut self) -> Vec<(f64, u32, Vec<u8>)> {
+        std::thread::sleep(Duration::from_millis(300));
+        self.child.kill().ok();
+        self.child.wait().ok();
+        std::fs::read_to_string(&self.path)
+            .unwrap()
+            .lines()
+            .filter_map(|l| {
+                let mut it = l.split_whitespace();
+                let ts: f64 = it
+                    .next()?
+                    .trim_matches(|c| c == '(' || c == ')')
+                    .parse()
+                    .ok()?;
+                let (id, data) = it.nth(1)?.split_once('#')?;
+                let bytes = (0..data.len())
+                    .step_by(2)
+                    .map(|i| u8::from_str_radix(&data[i..i + 2], 16).unwrap())
+                    .collect();
+                Some((ts, u32::from_str_radix(id, 16).ok()?, bytes))
+            })
+            .collect()
+    }
+}
+
+fn cansend(frame: &str) {
+    assert!(Command::new("cansend")
+        .args(["vcan0", frame])
+        .status()
+        .unwrap()
+        .success());
+}
+
+/// cansend string made by scripts/lvdt-frame.py (an independent encoder).
+fn lvdt_frame(id: &str, deflection: f64, rate: f64, counter: u8) -> String {
+    let out = Command::new("python3")
+        .args([
+            &format!("{ROOT}/scripts/lvdt-frame.py"),
+            id,
+            &deflection.to_string(),
+            &rate.to_string(),
+            &counter.to_string(),
+        ])
+        .output()
+        .unwrap();
+    String::from_utf8(out.stdout).unwrap().trim().to_string()
+}
+
+fn setpoint(bytes: &[u8]) -> (f64, u8) {
+    (
+        u16::from_le_bytes([bytes[0], bytes[1]]) as f64 * 0.001,
+        bytes[2] & 0x3,
+    )
+}
+
+#[test]
+#[ignore = "needs vcan0: run through scripts/vcan-run (scripts/test does)"]
+fn cansend_lvdt_frame_gets_the_eq13_setpoint_then_fail_safe_on_silence_and_sigterm() {
+    require_vcan();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path(), &[], 1);
+    let dump = candump(dir.path(), "120:7FF");
+    let daemon = Daemon::start(&cfg, dir.path());
+    std::thread::sleep(Duration::from_millis(200));
+    let (deflection, rate) = (-0.01234, 0.5);
+    cansend(&lvdt_frame("110", deflection, rate, 3));
+    std::thread::sleep(Duration::from_millis(300));
+    let (status, log) = daemon.stop();
+    let frames = dump.finish();
+    assert!(status.success(), "exit {status:?}: {log}");
+
+    // eq. (12)-(13) by hand, on the values the DBC carries.
+    let u = -2303.97 * deflection + 955.70 * rate;
+    let v: f64 = rate + 6.05 * deflection;
+    let expected = ((u / (4.67 * v).tanh() - 236.3) / 655.8).clamp(0.0, 1.8);
+    let (index, semi) = frames
+        .iter()
+        .enumerate()
+        .find(|(_, f)| setpoint(&f.2).1 == 1)
+        .expect("a semi-active setpoint on the bus");
+    let (current, _) = setpoint(&semi.2);
+    assert!(
+        (current - expected).abs() <= 0.0005 + 1e-9,
+        "setpoint {current} A, eq. 13 gives {expected} A"
+    );
+
+    // Silence: fail-safe (mode 2, 0.5 A) follows, at the nominal period.
+    let after: Vec<_> = frames[index + 1..].iter().collect();
+    assert!(after.len() > 5, "fail-safe frames keep coming: {after:?}");
+    assert!(
+        after.iter().all(|f| setpoint(&f.2) == (0.5, 2)),
+        "all fail-safe after silence"
+    );
+    let gap = after[0].0 - semi.0;
+    // 3 ms timeout; the bound is loose because the test may run in an
+    // emulated CPU. The exact timing is pinned by the core's unit tests.
+    assert!(gap < 0.25, "fail-safe {gap} s after the last setpoint");
+    // SIGTERM leaves fail-safe on the bus.
+    assert_eq!(setpoint(&frames.last().unwrap().2), (0.5, 2));
+    assert!(log.contains("fail-safe sent on every corner"));
+}
+
+fn lockstep_config(dir: &Path, controller: &str) -> PathBuf {
+    // Lockstep runs on emulated time, not wall time: a step may take longer
+    // than 3 ms of wall clock, so the daemon's LVDT timeout is relaxed.
+    config(
+        dir,
+        &[
+            ("lvdt_timeout_periods = 3", "lvdt_timeout_periods = 5000"),
+            (
+                "controller = \"semi_active\"",
+                &format!("controller = \"{controller}\""),
+            ),
+        ],
+        1,
+    )
+}
+
+fn run_plant(cfg: &Path, extra: &[&str]) -> serde_json::Value {
+    let out = Command::new(PLANT)
+        .args([
+            "--config",
+            cfg.to_str().unwrap(),
+            "--scenario",
+            "bump",
+            "--speed-kmh",
+            "30",
+            "--lockstep",
+            "--json",
+        ])
+        .args(extra)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "damper-plant: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+#[test]
+#[ignore = "needs vcan0: run through scripts/vcan-run (scripts/test does)"]
+fn closed_loop_over_can_matches_offline_simulation_and_beats_passive() {
+    require_vcan();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = lockstep_config(dir.path(), "semi_active");
+    let daemon = Daemon::start(&cfg, dir.path());
+    let semi = run_plant(&cfg, &["--duration", "5"]);
+    let (status, log) = daemon.stop();
+    assert!(status.success(), "{log}");
+    assert_eq!(semi["bus"]["missing"], 0, "{semi}");
+
+    // The same loop offline: Td, the DBC's quantisation, one-sample delay.
+    let loaded = LoadedConfig::load(&cfg).unwrap();
+    let sim_cfg = SimConfig {
+        duration_s: 5.0,
+        actuation_delay_steps: 1,
+        quantisation: Quantisation {
+            deflection_m: Some(1e-5),
+            deflection_rate_mps: Some(1e-4),
+            current_a: Some(1e-3),
+        },
+        ..SimConfig::default()
+    };
+    let offline = simulate(
+        &loaded.vehicle,
+        &paper_bump(30.0),
+        &loaded.settings.controller,
+        &sim_cfg,
+    )
+    .metrics(1000.0);
+    for (key, offline_value) in [
+        ("rms_accel", offline.rms_accel),
+        ("rms_deflection", offline.rms_deflection),
+        ("max_ndtl", offline.max_ndtl),
+    ] {
+        let can = semi["metrics"][key].as_f64().unwrap();
+        let rel = (can - offline_value).abs() / offline_value;
+        eprintln!(
+            "closed loop {key}: over CAN {can:.6}, offline {offline_value:.6}, difference {:.4} %",
+            rel * 100.0
+        );
+        assert!(
+            rel < 0.01,
+            "{key}: over CAN {can}, offline {offline_value} ({:.3} %)",
+            rel * 100.0
+        );
+    }
+
+    let dir2 = tempfile::tempdir().unwrap();
+    let cfg = lockstep_config(dir2.path(), "passive");
+    let daemon = Daemon::start(&cfg, dir2.path());
+    let passive = run_plant(&cfg, &["--duration", "5"]);
+    daemon.stop();
+    let (s, p) = (
+        semi["metrics"]["rms_accel"].as_f64().unwrap(),
+        passive["metrics"]["rms_accel"].as_f64().unwrap(),
+    );
+    assert!(s < p, "semi-active {s} should beat passive {p} over CAN");
+}
+
+#[test]
+#[ignore = "needs vcan0: run through scripts/vcan-run (scripts/test does)"]
+fn corrupt_crc_frames_are_dropped_and_counted() {
+    require_vcan();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = lockstep_config(dir.path(), "semi_active");
+    let daemon = Daemon::start(&cfg, dir.path());
+    let run = run_plant(
+        &cfg,
+        &[
+            "--duration",
+            "1",
+            "--corrupt-crc-rate",
+            "0.05",
+            "--reply-timeout-ms",
+            "30",
+        ],
+    );
+    let (status, log) = daemon.stop();
+    assert!(status.success());
+    let corrupted = run["bus"]["frames_corrupted"].as_u64().unwrap();
+    assert!(corrupted > 10, "{run}");
+    let counted = log
+        .lines()
+        .find(|l| l.contains("corner counters") && l.contains("FL"))
+        .and_then(|l| l.split("crc=").nth(1))
+        .and_then(|s| s.split(|c: char| !c.is_ascii_digit()).next())
+        .and_then(|n| n.parse::<u64>().ok())
+        .expect("crc counter in the log");
+    assert_eq!(
+        counted, corrupted,
+        "every corrupted frame counted, none answered: {log}"
+    );
+    assert_eq!(run["bus"]["missing"], 0);
+}
