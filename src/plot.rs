@@ -126,13 +126,7 @@ where
                     PathElement::new([(x, y), (x + 18, y)], colour.stroke_width(2))
                 });
         }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 12))
-            .draw()
-            .map_err(e)?;
+        legend(&mut chart).map_err(e)?;
     }
     // (b) PSD of acceleration, 0–20 Hz.
     let psds: Vec<(Vec<f64>, Vec<f64>)> = traces
@@ -176,13 +170,23 @@ where
             .label(*label)
             .legend(move |(x, y)| PathElement::new([(x, y), (x + 18, y)], colour.stroke_width(2)));
     }
+    legend(&mut chart).map_err(e)?;
+    root.present().map_err(e)?;
+    Ok(())
+}
+
+/// The legend box, the same on every panel.
+fn legend<'a, DB: DrawingBackend + 'a>(
+    chart: &mut ChartContext<
+        'a,
+        DB,
+        Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+    >,
+) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
     chart
         .configure_series_labels()
         .background_style(WHITE.mix(0.8))
         .border_style(BLACK)
         .label_font(("sans-serif", 12))
         .draw()
-        .map_err(e)?;
-    root.present().map_err(e)?;
-    Ok(())
 }
