@@ -99,6 +99,9 @@ pub struct LoadedConfig {
     pub vehicle: Vehicle,
     pub gain: GainFile,
     pub stats_log_period: Duration,
+    /// Things the user should know that do not stop start-up (a gain made
+    /// for another vehicle or period); logged at start and by --check-config.
+    pub warnings: Vec<String>,
 }
 
 const CORNER_NAMES: [&str; MAX_CORNERS] = ["FL", "FR", "RL", "RR"];
@@ -237,6 +240,18 @@ impl LoadedConfig {
                 ))
             }
         };
+        // The gain is checked against the vehicle it will run on, whatever
+        // its file claims: an unstable linear loop stops start-up.
+        let gain_key = if file.gain.is_some() {
+            "gain"
+        } else {
+            "inline_gain"
+        };
+        let check = gain.check_against(&vehicle, t.period_ms / 1000.0);
+        if let Some(e) = check.errors.first() {
+            return Err(at("", gain_key, e.clone()));
+        }
+        let warnings = check.warnings;
         let mut damper_params = vehicle.damper;
         damper_params.min_current_a = l.min_current_a;
         damper_params.max_current_a = l.max_current_a;
@@ -349,6 +364,7 @@ impl LoadedConfig {
             settings,
             vehicle,
             gain,
+            warnings,
         })
     }
 }

@@ -9,6 +9,7 @@
 //! emulator state machines ([`ecu`], [`emulator`]). Sockets, signals and
 //! clocks live only in [`shell`] and the binaries.
 
+pub mod analysis;
 pub mod config;
 pub mod control;
 pub mod damper;
@@ -18,6 +19,7 @@ pub mod emulator;
 pub mod error;
 pub mod gain;
 pub mod lab;
+pub mod lmi;
 pub mod metrics;
 pub mod model;
 pub mod plant;
@@ -27,4 +29,6 @@ pub mod road;
 pub mod scenario;
 pub mod shell;
 pub mod sim;
+#[cfg(feature = "synth")]
+pub mod synth;
 pub mod vehicle;

@@ -190,3 +190,101 @@ fn legend<'a, DB: DrawingBackend + 'a>(
         .label_font(("sans-serif", 12))
         .draw()
 }
+
+/// Magnitude from road velocity ω = żr to each performance output (body
+/// acceleration, deflection/zmax, NDTL), one line per system, log-log:
+/// what `damper-lab analyze --plot` draws.
+pub fn bode_magnitudes(
+    path: &Path,
+    title: &str,
+    frequencies_hz: &[f64],
+    systems: &[(&str, Vec<[f64; 3]>)],
+) -> Result<(), String> {
+    let svg = path.extension().is_some_and(|e| e == "svg");
+    if svg {
+        let root = SVGBackend::new(path, (1400, 500)).into_drawing_area();
+        draw_bode(&root, title, frequencies_hz, systems)
+    } else {
+        register_font()?;
+        let root = BitMapBackend::new(path, (1400, 500)).into_drawing_area();
+        draw_bode(&root, title, frequencies_hz, systems)
+    }
+}
+
+fn draw_bode<DB: DrawingBackend>(
+    root: &DrawingArea<DB, plotters::coord::Shift>,
+    title: &str,
+    frequencies_hz: &[f64],
+    systems: &[(&str, Vec<[f64; 3]>)],
+) -> Result<(), String>
+where
+    DB::ErrorType: 'static,
+{
+    let e = |err: DrawingAreaErrorKind<DB::ErrorType>| err.to_string();
+    root.fill(&WHITE).map_err(e)?;
+    let root = root.titled(title, ("sans-serif", 24)).map_err(e)?;
+    let panels = root.split_evenly((1, 3));
+    let names = [
+        ("Body acceleration / road velocity", "(m/s²)/(m/s)"),
+        ("Deflection/zmax / road velocity", "1/(m/s)"),
+        ("NDTL / road velocity", "1/(m/s)"),
+    ];
+    let (f_lo, f_hi) = (
+        frequencies_hz.first().copied().unwrap_or(0.1),
+        frequencies_hz.last().copied().unwrap_or(100.0),
+    );
+    for (output, (name, unit)) in names.iter().enumerate() {
+        let values = systems
+            .iter()
+            .flat_map(|(_, m)| m.iter().map(move |r| r[output]))
+            .filter(|v| v.is_finite() && *v > 0.0);
+        let (lo, hi) = values.fold((f64::INFINITY, 0.0f64), |(lo, hi), v| {
+            (lo.min(v), hi.max(v))
+        });
+        let (lo, hi) = if hi > 0.0 {
+            (lo * 0.8, hi * 1.25)
+        } else {
+            (1e-3, 1.0)
+        };
+        let mut chart = ChartBuilder::on(&panels[output])
+            .caption(*name, ("sans-serif", 16))
+            .margin(8)
+            .x_label_area_size(30)
+            .y_label_area_size(60)
+            .build_cartesian_2d((f_lo..f_hi).log_scale(), (lo..hi).log_scale())
+            .map_err(e)?;
+        chart
+            .configure_mesh()
+            .x_desc("f [Hz]")
+            .y_desc(*unit)
+            .label_style(("sans-serif", 12))
+            .draw()
+            .map_err(e)?;
+        for (i, (label, mags)) in systems.iter().enumerate() {
+            let colour = COLOURS[i % COLOURS.len()];
+            chart
+                .draw_series(LineSeries::new(
+                    frequencies_hz
+                        .iter()
+                        .zip(mags)
+                        .filter(|(_, m)| m[output].is_finite() && m[output] > 0.0)
+                        .map(|(f, m)| (*f, m[output])),
+                    colour.stroke_width(2),
+                ))
+                .map_err(e)?
+                .label(*label)
+                .legend(move |(x, y)| {
+                    PathElement::new([(x, y), (x + 18, y)], colour.stroke_width(2))
+                });
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 12))
+            .draw()
+            .map_err(e)?;
+    }
+    root.present().map_err(e)?;
+    Ok(())
+}

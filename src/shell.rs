@@ -210,6 +210,9 @@ pub async fn run_ecu<O: BusOpener>(
                         Ok(new) => {
                             let reopen = new.file.interface != config.file.interface
                                 || new.settings.corners.iter().map(|c| c.lvdt.id).ne(ecu.rx_ids());
+                            for w in &new.warnings {
+                                warn!("{w}");
+                            }
                             ecu.reconfigure(new.settings.clone(), now());
                             config = new;
                             summary.reloads += 1;

@@ -34,6 +34,9 @@ fn main() -> ExitCode {
         }
     };
     if args.check_config {
+        for w in &config.warnings {
+            eprintln!("damper-ecu: warning: {w}");
+        }
         let k = config.gain.k;
         println!(
             "{}: ok ({} corner(s) on {}, K = [{}, {}], current {}..{} A, fail-safe {} A)",
@@ -57,6 +60,9 @@ fn main() -> ExitCode {
         .with_ansi(ansi)
         .with_writer(std::io::stderr)
         .init();
+    for w in &config.warnings {
+        tracing::warn!("{w}");
+    }
     match run(config) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

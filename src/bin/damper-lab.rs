@@ -43,6 +43,25 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Theorem 1: solve LMI (14) for K = F·G⁻¹ and check the certificate.
+    Synth(SynthArgs),
+    /// Closed-loop poles, damping ratios and H∞ norms of a gain, passive
+    /// against closed loop, with a Bode magnitude plot.
+    Analyze {
+        /// Gain file (default: the paper's K).
+        #[arg(long)]
+        gain: Option<PathBuf>,
+        #[arg(long, default_value = "config/vehicle.toml")]
+        vehicle: PathBuf,
+        /// Control period, s (default: the gain file's td_s).
+        #[arg(long)]
+        td: Option<f64>,
+        /// Magnitude plot, road velocity to each output (.png or .svg).
+        #[arg(long)]
+        plot: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
     /// Decode a candump log (default or -L format) through the DBC.
     Decode {
         #[arg(long, default_value = "dbc/damper.dbc")]
@@ -50,6 +69,31 @@ enum Command {
         /// Log file; standard input if absent.
         file: Option<PathBuf>,
     },
+}
+
+#[derive(clap::Args)]
+struct SynthArgs {
+    #[arg(long, default_value = "config/vehicle.toml")]
+    vehicle: PathBuf,
+    /// Sample time Td, s (tested from 0.5 ms to 10 ms).
+    #[arg(long, default_value_t = 0.001)]
+    td: f64,
+    #[arg(long, default_value_t = 200.0)]
+    eps1: f64,
+    #[arg(long, default_value_t = 200.0)]
+    eps2: f64,
+    /// Search ε1, ε2 for a smaller γ (grid over 0.1…1e4, then pattern search).
+    #[arg(long, conflicts_with_all = ["eps1", "eps2"])]
+    search_eps: bool,
+    /// Further vehicle parameter sets ([[vertex]] tables overriding --vehicle):
+    /// one K and one Q for all of them and the nominal vehicle.
+    #[arg(long)]
+    vertices: Option<PathBuf>,
+    /// Write the verified gain here (nothing is written unless every check passes).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(clap::Args)]
@@ -99,29 +143,37 @@ fn main() -> ExitCode {
             json,
         } => run_reproduce(&vehicle, gain.as_deref(), &out_dir, json),
         Command::Decode { dbc, file } => decode(&dbc, file.as_deref()),
+        Command::Synth(args) => synth(args),
+        Command::Analyze {
+            gain,
+            vehicle,
+            td,
+            plot,
+            json,
+        } => analyze(gain.as_deref(), &vehicle, td, plot.as_deref(), json),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("damper-lab: {e:#}");
             let input = e.chain().any(|c| {
-                c.is::<damper_ecu::error::FileError>() || c.is::<damper_ecu::road::RoadError>()
+                c.is::<damper_ecu::error::FileError>()
+                    || c.is::<damper_ecu::road::RoadError>()
+                    || c.is::<InvalidInput>()
             });
             ExitCode::from(if input { 2 } else { 1 })
         }
     }
 }
 
-fn load_gain(path: Option<&Path>, td: f64) -> anyhow::Result<GainFile> {
+fn load_gain(path: Option<&Path>, td: f64, vehicle: &Vehicle) -> anyhow::Result<GainFile> {
     let gain = match path {
         Some(p) => GainFile::load(p)?,
         None => GainFile::paper(),
     };
-    if (gain.td_s - td).abs() > 1e-12 {
-        eprintln!(
-            "damper-lab: warning: the gain was designed for Td = {} s, simulating Td = {td} s",
-            gain.td_s
-        );
+    let check = gain.check_against(vehicle, td);
+    for w in check.warnings.iter().chain(&check.errors) {
+        eprintln!("damper-lab: warning: {w}");
     }
     Ok(gain)
 }
@@ -131,7 +183,7 @@ fn sim(args: SimArgs) -> anyhow::Result<()> {
         bail!("--td must be in (0, 0.1] s");
     }
     let vehicle = Vehicle::load(&args.vehicle)?;
-    let gain = load_gain(args.gain.as_deref(), args.td)?;
+    let gain = load_gain(args.gain.as_deref(), args.td, &vehicle)?;
     let (road, duration) = args.scenario.build()?;
     let cfg = SimConfig {
         td_s: args.td,
@@ -250,7 +302,7 @@ fn run_reproduce(
     json: bool,
 ) -> anyhow::Result<()> {
     let vehicle = Vehicle::load(vehicle)?;
-    let gain = load_gain(gain, 1e-3)?;
+    let gain = load_gain(gain, 1e-3, &vehicle)?;
     let (rows, figures) = reproduce(&vehicle, gain.gain(), &SimConfig::default());
     std::fs::create_dir_all(out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
     let mut written = Vec::new();
@@ -377,4 +429,266 @@ fn decode(dbc: &Path, file: Option<&Path>) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+/// An argument that is wrong before any work is done (exit status 2).
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+struct InvalidInput(String);
+
+#[cfg(feature = "synth")]
+fn synth(args: SynthArgs) -> anyhow::Result<()> {
+    use damper_ecu::lmi::Multipliers;
+    use damper_ecu::model::StateSpace;
+    use damper_ecu::synth::{search_multipliers, synthesize, SynthError, SynthOptions, TD_RANGE_S};
+    use damper_ecu::vehicle::load_vertices;
+
+    let vehicle = Vehicle::load(&args.vehicle)?;
+    let vertices = match &args.vertices {
+        Some(p) => load_vertices(&vehicle, p)?,
+        None => Vec::new(),
+    };
+    if !(args.td > 0.0 && args.td.is_finite()) {
+        return Err(InvalidInput(format!("--td must be a time > 0 s, got {}", args.td)).into());
+    }
+    if args.td < TD_RANGE_S.0 || args.td > TD_RANGE_S.1 {
+        eprintln!(
+            "damper-lab synth: warning: Td = {} s is outside the tested range {}–{} s",
+            args.td, TD_RANGE_S.0, TD_RANGE_S.1
+        );
+    }
+    let mut vehicles = vec![vehicle];
+    vehicles.extend(vertices.iter().map(|v| v.vehicle));
+    let result = if args.search_eps {
+        search_multipliers(&vehicles, args.td).map(|s| {
+            eprintln!(
+                "damper-lab synth: ε search: {} solves, {} verified; best ε1 = {:.4}, ε2 = {:.4}",
+                s.tried, s.verified, s.eps.eps1, s.eps.eps2
+            );
+            (s.best, s.eps)
+        })
+    } else {
+        let eps = Multipliers {
+            eps1: args.eps1,
+            eps2: args.eps2,
+        };
+        synthesize(&vehicles, SynthOptions { td_s: args.td, eps }).map(|s| (s, eps))
+    };
+    let (synthesis, eps) = match result {
+        Ok(r) => r,
+        Err(e @ (SynthError::InvalidVehicle { .. } | SynthError::InvalidOption(_))) => {
+            return Err(InvalidInput(e.to_string()).into())
+        }
+        Err(e) => {
+            if args.json {
+                let verification = match &e {
+                    SynthError::CheckFailed { verification } => Some(verification.as_ref()),
+                    _ => None,
+                };
+                println!(
+                    "{}",
+                    json!({"status": "failed", "error": e.to_string(), "td_s": args.td,
+                           "eps1": args.eps1, "eps2": args.eps2, "verification": verification})
+                );
+            }
+            bail!("no certified gain, nothing written: {e}");
+        }
+    };
+    let v = &synthesis.verification;
+    let k = v.gain.expect("verified");
+    let models: Vec<StateSpace> = vehicles
+        .iter()
+        .map(|veh| StateSpace::continuous(veh).euler(args.td))
+        .collect();
+    let file = synthesis.gain_file(args.td, eps, &vehicles[0], &vertices, &models);
+    if let Some(out) = &args.out {
+        write_atomically(out, &file.to_toml())?;
+    }
+    if args.json {
+        println!(
+            "{}",
+            json!({"status": "verified", "gamma": v.gamma, "k": k.as_array(), "td_s": args.td,
+                   "eps1": eps.eps1, "eps2": eps.eps2, "spectral_radius": v.spectral_radius,
+                   "hinf_norm": v.hinf_norm, "hinf_frequency_hz": v.hinf_frequency_hz,
+                   "lmi_max_eig": v.lmi_max_eig, "q_min_eig": v.q_min_eig,
+                   "solver_status": synthesis.solver_status, "solve_ms": synthesis.solve_ms,
+                   "vertices": vehicles.len(),
+                   "out": args.out.as_ref().map(|p| p.display().to_string())})
+        );
+        return Ok(());
+    }
+    let paper = damper_ecu::control::OutputFeedbackGain::PAPER;
+    let (paper_radius, paper_hinf) =
+        damper_ecu::lmi::closed_loop_figures(&models[0], args.td, &paper);
+    println!(
+        "Theorem 1, LMI (14): Td = {} s, ε1 = {}, ε2 = {}, {} vehicle model(s)",
+        args.td,
+        eps.eps1,
+        eps.eps2,
+        vehicles.len()
+    );
+    println!(
+        "K = [{:.2}, {:.2}]   (paper [{:.2}, {:.2}]; {:+.1} %, {:+.1} %)",
+        k.deflection_n_per_m,
+        k.deflection_rate_ns_per_m,
+        paper.deflection_n_per_m,
+        paper.deflection_rate_ns_per_m,
+        100.0 * (k.deflection_n_per_m / paper.deflection_n_per_m - 1.0),
+        100.0 * (k.deflection_rate_ns_per_m / paper.deflection_rate_ns_per_m - 1.0)
+    );
+    println!("γ = {:.4}   (paper reports 6.82)", v.gamma);
+    println!("checks (independent of the solver):");
+    println!(
+        "  Q > 0                      smallest eigenvalue {:.3e}",
+        v.q_min_eig
+    );
+    println!(
+        "  LMI (14) < 0               largest eigenvalue {:.3e} (equilibrated)",
+        v.lmi_max_eig
+    );
+    println!("  spectral radius < 1        {:.6}", v.spectral_radius);
+    println!(
+        "  H∞ norm ω→z ≤ γ            {:.4} at {:.2} Hz",
+        v.hinf_norm, v.hinf_frequency_hz
+    );
+    println!("paper's K on this model: spectral radius {paper_radius:.6}, H∞ norm {paper_hinf:.4}");
+    println!(
+        "solver: {} in {} iterations, {:.1} ms",
+        synthesis.solver_status, synthesis.iterations, synthesis.solve_ms
+    );
+    match &args.out {
+        Some(out) => println!("wrote {}", out.display()),
+        None => println!("(no --out: nothing written)"),
+    }
+    Ok(())
+}
+
+#[cfg(not(feature = "synth"))]
+fn synth(_: SynthArgs) -> anyhow::Result<()> {
+    bail!("built without the `synth` feature (Clarabel, BLAS): rebuild with default features")
+}
+
+/// Writes `text` to `path` through a temporary file and a rename, so a gain
+/// file is never seen half written.
+fn write_atomically(path: &Path, text: &str) -> anyhow::Result<()> {
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let tmp = dir.join(format!(
+        ".{}.tmp{}",
+        path.file_name().unwrap_or_default().to_string_lossy(),
+        std::process::id()
+    ));
+    std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
+    Ok(())
+}
+
+fn analyze(
+    gain: Option<&Path>,
+    vehicle: &Path,
+    td: Option<f64>,
+    plot_path: Option<&Path>,
+    json: bool,
+) -> anyhow::Result<()> {
+    use damper_ecu::analysis::{analyze_gain, log_frequencies, magnitude_response};
+    let vehicle = Vehicle::load(vehicle)?;
+    let gain = match gain {
+        Some(p) => GainFile::load(p)?,
+        None => GainFile::paper(),
+    };
+    let td = td.unwrap_or(gain.td_s);
+    if !(td > 0.0 && td.is_finite()) {
+        return Err(InvalidInput(format!("--td must be a time > 0 s, got {td}")).into());
+    }
+    let check = gain.check_against(&vehicle, td);
+    for w in &check.warnings {
+        eprintln!("damper-lab analyze: warning: {w}");
+    }
+    let report = analyze_gain(&vehicle, &gain.gain(), td);
+    let certificate = gain.certificate.as_ref().map(|c| {
+        let holds = report.closed_loop.hinf.norm
+            <= c.gamma * (1.0 + damper_ecu::lmi::HINF_TOLERANCE)
+            && report.closed_loop.spectral_radius < 1.0;
+        (c.gamma, holds)
+    });
+    if let Some(path) = plot_path {
+        let freqs = log_frequencies(0.1, 100.0_f64.min(0.45 / td), 600);
+        let sys = damper_ecu::model::StateSpace::continuous(&vehicle).euler(td);
+        let passive = magnitude_response(&sys.open_loop(), td, &freqs);
+        let closed = magnitude_response(&sys.closed_loop(&gain.gain()), td, &freqs);
+        let label = format!("closed loop K = [{:.0}, {:.0}]", gain.k[0], gain.k[1]);
+        bode(
+            path,
+            &freqs,
+            &[("passive (0 A, linear)", passive), (&label, closed)],
+        )?;
+    }
+    if json {
+        println!(
+            "{}",
+            json!({"report": report, "source": gain.source,
+                   "certificate_gamma": certificate.map(|c| c.0),
+                   "certificate_holds": certificate.map(|c| c.1),
+                   "errors": check.errors, "warnings": check.warnings})
+        );
+    } else {
+        println!(
+            "K = [{}, {}] ({}), Td = {td} s",
+            gain.k[0], gain.k[1], gain.source
+        );
+        for (name, l) in [
+            ("passive", &report.passive),
+            ("closed loop", &report.closed_loop),
+        ] {
+            println!("{name}: spectral radius {:.6}", l.spectral_radius);
+            println!("  {:>24} {:>10} {:>10}", "pole z", "f_n [Hz]", "ζ");
+            for p in &l.poles {
+                println!(
+                    "  {:>24} {:>10.3} {:>10.3}",
+                    format!("{:.6}{:+.6}j", p.re, p.im),
+                    p.natural_frequency_hz,
+                    p.damping_ratio
+                );
+            }
+            let o = &l.hinf_per_output;
+            println!(
+                "  H∞ ω→z {:.4} at {:.2} Hz; to body accel {:.3}, deflection/zmax {:.3}, NDTL {:.3}",
+                l.hinf.norm, l.hinf.frequency_hz, o[0].norm, o[1].norm, o[2].norm
+            );
+        }
+        match certificate {
+            Some((gamma, true)) => println!(
+                "certificate: γ = {gamma:.4} holds (H∞ recomputed {:.4})",
+                report.closed_loop.hinf.norm
+            ),
+            Some((gamma, false)) => println!(
+                "certificate: γ = {gamma:.4} DOES NOT HOLD (H∞ recomputed {:.4})",
+                report.closed_loop.hinf.norm
+            ),
+            None => println!("certificate: none in the file"),
+        }
+        if let Some(p) = plot_path {
+            println!("figure: {}", p.display());
+        }
+    }
+    if let Some(e) = check.errors.first() {
+        bail!("{e}");
+    }
+    if let Some((_, false)) = certificate {
+        bail!("the gain file's certificate does not hold for this vehicle and Td");
+    }
+    Ok(())
+}
+
+#[cfg(feature = "plot")]
+fn bode(path: &Path, freqs: &[f64], systems: &[(&str, Vec<[f64; 3]>)]) -> anyhow::Result<()> {
+    damper_ecu::plot::bode_magnitudes(path, "Magnitude from road velocity", freqs, systems)
+        .map_err(|e| anyhow::anyhow!("plot {}: {e}", path.display()))
+}
+
+#[cfg(not(feature = "plot"))]
+fn bode(_: &Path, _: &[f64], _: &[(&str, Vec<[f64; 3]>)]) -> anyhow::Result<()> {
+    bail!("built without the `plot` feature")
 }
