@@ -17,6 +17,7 @@ pub mod dbc;
 pub mod ecu;
 pub mod emulator;
 pub mod error;
+pub mod fit;
 pub mod gain;
 pub mod lab;
 pub mod lmi;
@@ -25,6 +26,7 @@ pub mod model;
 pub mod plant;
 #[cfg(feature = "plot")]
 pub mod plot;
+pub mod rig;
 pub mod road;
 pub mod scenario;
 pub mod shell;

@@ -288,3 +288,146 @@ where
     root.present().map_err(e)?;
     Ok(())
 }
+
+/// Figures 5–7: force against displacement and against velocity for the
+/// tests of one amplitude and frequency (every current), measured (black)
+/// and fitted (colour by current), one row per model.
+pub fn force_loops(
+    path: &Path,
+    samples: &[crate::rig::RigSample],
+    fits: &[(&str, &crate::fit::ModelFit)],
+    amplitude_m: f64,
+    frequency_hz: f64,
+) -> Result<(), String> {
+    let rows = fits.len().max(1) as u32;
+    let size = (1200, 380 * rows);
+    let svg = path.extension().is_some_and(|e| e == "svg");
+    if svg {
+        let root = SVGBackend::new(path, size).into_drawing_area();
+        draw_loops(&root, samples, fits, amplitude_m, frequency_hz)
+    } else {
+        register_font()?;
+        let root = BitMapBackend::new(path, size).into_drawing_area();
+        draw_loops(&root, samples, fits, amplitude_m, frequency_hz)
+    }
+}
+
+fn draw_loops<DB: DrawingBackend>(
+    root: &DrawingArea<DB, plotters::coord::Shift>,
+    samples: &[crate::rig::RigSample],
+    fits: &[(&str, &crate::fit::ModelFit)],
+    amplitude_m: f64,
+    frequency_hz: f64,
+) -> Result<(), String>
+where
+    DB::ErrorType: 'static,
+{
+    let e = |err: DrawingAreaErrorKind<DB::ErrorType>| err.to_string();
+    root.fill(&WHITE).map_err(e)?;
+    let title = format!(
+        "Damper force, {:.0} mm at {:.1} Hz, all currents: measured (black) and fitted",
+        amplitude_m * 1000.0,
+        frequency_hz
+    );
+    let root = root.titled(&title, ("sans-serif", 22)).map_err(e)?;
+    let selected: Vec<(crate::fit::TestSummary, std::ops::Range<usize>)> =
+        crate::fit::summarise_tests(samples)
+            .into_iter()
+            .filter(|(t, _)| {
+                (t.amplitude_m - amplitude_m).abs() <= 0.1 * amplitude_m
+                    && (t.frequency_hz - frequency_hz).abs() <= 0.1 * frequency_hz
+            })
+            .collect();
+    if selected.is_empty() {
+        return Err(format!(
+            "no test of {:.0} mm at {frequency_hz} Hz in the data",
+            amplitude_m * 1000.0
+        ));
+    }
+    let panels = root.split_evenly((fits.len().max(1), 2));
+    let (mut f_lo, mut f_hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for (_, r) in &selected {
+        for s in &samples[r.clone()] {
+            f_lo = f_lo.min(s.force_n);
+            f_hi = f_hi.max(s.force_n);
+        }
+    }
+    let pad = 0.08 * (f_hi - f_lo).max(1.0);
+    let v_max = selected
+        .iter()
+        .flat_map(|(_, r)| samples[r.clone()].iter().map(|s| s.velocity_mps.abs()))
+        .fold(1e-6, f64::max);
+    let x_max = selected
+        .iter()
+        .map(|(t, _)| t.amplitude_m)
+        .fold(1e-6, f64::max);
+    for (row, (name, fit)) in fits.iter().enumerate() {
+        for col in 0..2 {
+            let (x_range, x_desc) = if col == 0 {
+                (-x_max * 1.05..x_max * 1.05, "displacement [m]")
+            } else {
+                (-v_max * 1.05..v_max * 1.05, "velocity [m/s]")
+            };
+            let mut chart = ChartBuilder::on(&panels[row * 2 + col])
+                .caption(
+                    format!(
+                        "{name}: force vs {}",
+                        if col == 0 { "displacement" } else { "velocity" }
+                    ),
+                    ("sans-serif", 16),
+                )
+                .margin(8)
+                .x_label_area_size(30)
+                .y_label_area_size(60)
+                .build_cartesian_2d(x_range, (f_lo - pad)..(f_hi + pad))
+                .map_err(e)?;
+            chart
+                .configure_mesh()
+                .x_desc(x_desc)
+                .y_desc("force [N]")
+                .label_style(("sans-serif", 12))
+                .draw()
+                .map_err(e)?;
+            for (i, (test, range)) in selected.iter().enumerate() {
+                let xs = |s: &crate::rig::RigSample| {
+                    if col == 0 {
+                        s.displacement_m
+                    } else {
+                        s.velocity_mps
+                    }
+                };
+                let rows = &samples[range.clone()];
+                chart
+                    .draw_series(LineSeries::new(
+                        rows.iter().map(|s| (xs(s), s.force_n)),
+                        BLACK.stroke_width(1),
+                    ))
+                    .map_err(e)?;
+                const BY_CURRENT: [RGBColor; 6] = [
+                    RGBColor(200, 40, 40),
+                    RGBColor(30, 90, 200),
+                    RGBColor(40, 150, 60),
+                    RGBColor(230, 140, 20),
+                    RGBColor(150, 60, 180),
+                    RGBColor(20, 170, 190),
+                ];
+                let colour = BY_CURRENT[i % BY_CURRENT.len()];
+                chart
+                    .draw_series(LineSeries::new(
+                        rows.iter()
+                            .zip(&fit.fitted_force_n[range.clone()])
+                            .map(|(s, f)| (xs(s), *f)),
+                        colour.stroke_width(2),
+                    ))
+                    .map_err(e)?
+                    .label(format!("{:.2} A", test.current_a))
+                    .legend(move |(x, y)| {
+                        PathElement::new([(x, y), (x + 18, y)], colour.stroke_width(2))
+                    });
+            }
+            legend(&mut chart).map_err(e)?;
+        }
+    }
+    root.present().map_err(e)?;
+    Ok(())
+}
