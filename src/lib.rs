@@ -26,6 +26,7 @@ pub mod model;
 pub mod plant;
 #[cfg(feature = "plot")]
 pub mod plot;
+pub mod probe;
 pub mod rig;
 pub mod road;
 pub mod scenario;

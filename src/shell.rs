@@ -191,7 +191,9 @@ pub async fn run_ecu<O: BusOpener>(
                 continue;
             }
         };
-        backoff = Duration::from_millis(10);
+        // The back-off is reset only once the new socket has carried a frame:
+        // an interface that is down still opens, and would otherwise be
+        // reopened every few milliseconds for as long as it stays down.
         if !ready_sent {
             info!(interface = %config.file.interface, corners = ecu.settings().corners.len(), "damper-ecu running");
             systemd_notify(&[sd_notify::NotifyState::Ready]);
@@ -228,7 +230,7 @@ pub async fn run_ecu<O: BusOpener>(
                         systemd_notify(&[sd_notify::NotifyState::Stopping]);
                         let out = ecu.fail_safe_all();
                         send_all(&bus, &mut ecu, &out).await;
-                        info!("fail-safe sent on every corner; stopping");
+                        info!(reopened = summary.reopened, reloads = summary.reloads, "fail-safe sent on every corner; stopping");
                         log_stats(&ecu);
                         return Ok(summary);
                     }
@@ -236,6 +238,7 @@ pub async fn run_ecu<O: BusOpener>(
                 received = bus.recv() => match received {
                     Ok(frame) if frame.error => ecu.on_error_frame(),
                     Ok(frame) => {
+                        backoff = Duration::from_millis(10);
                         let out = ecu.on_frame(now(), frame.id, frame.payload());
                         if !out.is_empty() {
                             let failures = send_all(&bus, &mut ecu, &out).await;
@@ -256,6 +259,9 @@ pub async fn run_ecu<O: BusOpener>(
                     let out = ecu.on_timer(now());
                     let failures = send_all(&bus, &mut ecu, &out).await;
                     consecutive_tx_failures = if failures > 0 { consecutive_tx_failures + 1 } else { 0 };
+                    if failures == 0 && !out.is_empty() {
+                        backoff = Duration::from_millis(10);
+                    }
                     if let Some(period) = watchdog {
                         if Instant::now() >= next_watchdog {
                             systemd_notify(&[sd_notify::NotifyState::Watchdog]);
@@ -301,6 +307,7 @@ fn log_stats(ecu: &Ecu) {
         max_us = ecu.latency.max_us,
         error_frames = ecu.error_frames,
         tx_errors = ecu.tx_errors,
+        unknown_frames = ecu.unknown_frames,
         "latency (kernel rx to send)"
     );
 }

@@ -351,3 +351,274 @@ fn corrupt_crc_frames_are_dropped_and_counted() {
     );
     assert_eq!(run["bus"]["missing"], 0);
 }
+
+/// (timestamp, mode) of each DAMPER_CMD_FL frame and timestamps of LVDT_FL.
+fn split_dump(frames: &[(f64, u32, Vec<u8>)]) -> (Vec<f64>, Vec<(f64, u8, f64)>) {
+    let lvdt = frames
+        .iter()
+        .filter(|f| f.1 == 0x110)
+        .map(|f| f.0)
+        .collect();
+    let cmd = frames
+        .iter()
+        .filter(|f| f.1 == 0x120)
+        .map(|f| {
+            let (current, mode) = setpoint(&f.2);
+            (f.0, mode, current)
+        })
+        .collect();
+    (lvdt, cmd)
+}
+
+#[test]
+#[ignore = "needs vcan0: run through scripts/vcan-run (scripts/test does)"]
+fn plant_silence_gives_fail_safe_within_the_timeout_then_recovery_and_the_log_decodes() {
+    require_vcan();
+    let dir = tempfile::tempdir().unwrap();
+    // 10 ms period (timeout 3 periods = 30 ms, recovery after 10 frames):
+    // long enough that an emulated CPU keeps real time.
+    let cfg = config(dir.path(), &[("period_ms = 1.0", "period_ms = 10.0")], 1);
+    let dump = candump(dir.path(), "110:7FF,120:7FF");
+    let daemon = Daemon::start(&cfg, dir.path());
+    let out = Command::new(PLANT)
+        .args([
+            "--config",
+            cfg.to_str().unwrap(),
+            "--scenario",
+            "bump",
+            "--realtime",
+        ])
+        .args(["--duration", "2.5", "--silence", "0.8:1.4", "--json"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let run: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    std::thread::sleep(Duration::from_millis(200));
+    let (status, log) = daemon.stop();
+    let dump_path = dump.path.clone();
+    let frames = dump.finish();
+    assert!(status.success(), "{log}");
+    let (lvdt, cmd) = split_dump(&frames);
+
+    // The silence: the longest gap between LVDT frames, ≈ 0.6 s.
+    let (gap_at, gap) = lvdt
+        .windows(2)
+        .enumerate()
+        .map(|(i, w)| (i, w[1] - w[0]))
+        .max_by(|a, b| a.1.total_cmp(&b.1))
+        .unwrap();
+    let (last, resumed) = (lvdt[gap_at], lvdt[gap_at + 1]);
+    assert!((gap - 0.6).abs() < 0.15, "silence of {gap} s in the dump");
+    assert!(
+        cmd.iter().any(|c| c.0 < last && c.1 == 1),
+        "semi-active before the silence"
+    );
+
+    // Fail-safe (mode 2, 0.5 A) within the timeout of the last frame, then
+    // at the nominal period for as long as the silence lasts.
+    // (The first frame after `last` may be the answer to it.)
+    let in_gap: Vec<_> = cmd
+        .iter()
+        .filter(|c| c.0 > last && c.0 < resumed)
+        .skip_while(|c| c.1 == 1)
+        .collect();
+    let first = in_gap.first().expect("frames during the silence");
+    assert_eq!((first.1, first.2), (2, 0.5), "{first:?}");
+    assert!(
+        first.0 - last < 0.030 + 0.15,
+        "fail-safe {} s after the last LVDT frame",
+        first.0 - last
+    );
+    assert!(
+        in_gap.iter().all(|c| c.1 == 2 && c.2 == 0.5),
+        "only fail-safe during the silence"
+    );
+    let expected = gap / 0.010;
+    assert!(
+        in_gap.len() as f64 > 0.6 * expected && (in_gap.len() as f64) < 1.2 * expected,
+        "{} fail-safe frames in a {gap} s silence at a 10 ms period",
+        in_gap.len()
+    );
+    // Recovery: semi-active again after the configured 10 valid frames.
+    let back = cmd
+        .iter()
+        .find(|c| c.0 > resumed && c.1 == 1)
+        .expect("semi-active after the silence");
+    let frames_before_back = lvdt.iter().filter(|&&t| t >= resumed && t < back.0).count();
+    assert!(
+        (9..=12).contains(&frames_before_back),
+        "recovered after {frames_before_back} LVDT frames (configured: 10)"
+    );
+    assert!(
+        run["bus"]["fail_safe_setpoints"].as_u64().unwrap() > 10,
+        "{run}"
+    );
+    // One timeout for the silence and one when the plant stops at the end
+    // (an emulated CPU may add one for a late step).
+    let timeouts: u64 = log
+        .split("timeouts=")
+        .nth(1)
+        .and_then(|s| s.split(|c: char| !c.is_ascii_digit()).next())
+        .and_then(|n| n.parse().ok())
+        .expect("timeouts counter in the log");
+    assert!((2..=3).contains(&timeouts), "{timeouts} timeouts: {log}");
+
+    // The same candump log, decoded through the DBC by damper-lab decode.
+    let out = Command::new(env!("CARGO_BIN_EXE_damper-lab"))
+        .args(["decode", "--dbc", &format!("{ROOT}/dbc/damper.dbc")])
+        .arg(&dump_path)
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let text = String::from_utf8_lossy(&out.stdout);
+    let lvdt_decoded = text.matches("LVDT_FL(").count();
+    let cmd_decoded = text.matches("DAMPER_CMD_FL(").count();
+    assert_eq!(lvdt_decoded, lvdt.len(), "every LVDT frame decoded");
+    assert_eq!(cmd_decoded, cmd.len(), "every setpoint decoded");
+    assert!(
+        !text.contains("CRC WRONG") && !text.contains("unknown"),
+        "{text}"
+    );
+    assert!(
+        text.contains("Mode: fail_safe") || text.contains("Mode: fail-safe"),
+        "{}",
+        &text[..text.len().min(2000)]
+    );
+    assert!(
+        text.contains("Deflection: ") && text.contains(" m,"),
+        "{}",
+        &text[..text.len().min(2000)]
+    );
+}
+
+fn ip_link(args: &[&str]) {
+    let status = Command::new("ip").arg("link").args(args).status().unwrap();
+    assert!(status.success(), "ip link {args:?}");
+}
+
+#[test]
+#[ignore = "needs vcan0: run through scripts/vcan-run (scripts/test does)"]
+fn interface_down_and_up_is_survived_and_the_loop_answers_again() {
+    require_vcan();
+    let dir = tempfile::tempdir().unwrap();
+    // 10 ms period: fail-safe frames at 100 Hz while the LVDT is absent keep
+    // an emulated guest responsive.
+    let cfg = config(dir.path(), &[("period_ms = 1.0", "period_ms = 10.0")], 1);
+    let mut daemon = Daemon::start(&cfg, dir.path());
+    std::thread::sleep(Duration::from_millis(300));
+    ip_link(&["set", "vcan0", "down"]);
+    std::thread::sleep(Duration::from_millis(700));
+    ip_link(&["set", "vcan0", "up"]);
+    // Back-off is at most 1 s; give the daemon time to reopen.
+    let started = Instant::now();
+    while !std::fs::read_to_string(&daemon.log)
+        .unwrap()
+        .contains("CAN interface reopened")
+    {
+        assert!(
+            started.elapsed() < Duration::from_secs(20),
+            "no reopen: {}",
+            std::fs::read_to_string(&daemon.log).unwrap()
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert!(
+        daemon.child.try_wait().unwrap().is_none(),
+        "the process kept running"
+    );
+    // An LVDT keeps sending: frames every 100 ms until the daemon answers
+    // one (it may still be between sockets when the first arrive).
+    let dump = candump(dir.path(), "120:7FF");
+    let mut answered = false;
+    for counter in 0..100u8 {
+        cansend(&lvdt_frame("110", 0.01, -0.3, counter % 16));
+        std::thread::sleep(Duration::from_millis(100));
+        let log = std::fs::read_to_string(&dump.path).unwrap();
+        let semi_active = |l: &str| {
+            l.split('#')
+                .nth(1)
+                .and_then(|d| d.get(4..6))
+                .and_then(|b| u8::from_str_radix(b, 16).ok())
+                .is_some_and(|b| b & 0x3 == 1)
+        };
+        if log.lines().any(semi_active) {
+            answered = true;
+            break;
+        }
+    }
+    let (status, log) = daemon.stop();
+    let frames = dump.finish();
+    assert!(
+        answered,
+        "no semi-active answer after the interface came back: {log}"
+    );
+    assert!(status.success(), "{log}");
+    let u: f64 = -2303.97 * 0.01 + 955.70 * -0.3;
+    let v: f64 = -0.3 + 6.05 * 0.01;
+    let expected = ((u / (4.67 * v).tanh() - 236.3) / 655.8).clamp(0.0, 1.8);
+    let semi = frames
+        .iter()
+        .map(|f| setpoint(&f.2))
+        .find(|s| s.1 == 1)
+        .expect("a semi-active answer after the interface came back");
+    assert!(
+        (semi.0 - expected).abs() <= 0.0005 + 1e-9,
+        "{semi:?} vs {expected}"
+    );
+    let reopened: u64 = log
+        .split("reopened=")
+        .nth(1)
+        .and_then(|s| s.split(|c: char| !c.is_ascii_digit()).next())
+        .and_then(|n| n.parse().ok())
+        .expect("reopen count in the stop line");
+    // Reopened, and with back-off: not once per failed send.
+    assert!(
+        (1..=8).contains(&reopened),
+        "reopened {reopened} times: {log}"
+    );
+}
+
+#[test]
+#[ignore = "needs vcan0: run through scripts/vcan-run (scripts/test does)"]
+fn a_flood_of_unrelated_ids_neither_reaches_the_daemon_nor_changes_the_loop() {
+    require_vcan();
+    let quiet_dir = tempfile::tempdir().unwrap();
+    let cfg = lockstep_config(quiet_dir.path(), "semi_active");
+    let daemon = Daemon::start(&cfg, quiet_dir.path());
+    let quiet = run_plant(&cfg, &["--duration", "1"]);
+    daemon.stop();
+
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = lockstep_config(dir.path(), "semi_active");
+    let daemon = Daemon::start(&cfg, dir.path());
+    // cangen at full rate (no gap, ignore ENOBUFS) on ids the DBC does not use.
+    let mut flood = Command::new("cangen")
+        .args(["vcan0", "-I", "7A0", "-L", "8", "-D", "r", "-g", "0", "-i"])
+        .spawn()
+        .unwrap();
+    let flood_counter = candump(dir.path(), "7A0:7FF");
+    std::thread::sleep(Duration::from_millis(300));
+    let flooded = run_plant(&cfg, &["--duration", "1"]);
+    flood.kill().ok();
+    flood.wait().ok();
+    let flood_frames = flood_counter.finish().len();
+    let (status, log) = daemon.stop();
+    assert!(status.success(), "{log}");
+    assert!(flood_frames > 1000, "the flood ran: {flood_frames} frames");
+    // The kernel filter kept every one of them away from the daemon.
+    assert!(log.contains("unknown_frames=0"), "{log}");
+    assert_eq!(flooded["bus"]["missing"], 0, "{flooded}");
+    assert_eq!(flooded["bus"]["late"], 0, "{flooded}");
+    // Lockstep is deterministic: the flood changes nothing in the loop.
+    for key in ["rms_accel", "rms_deflection", "max_ndtl"] {
+        assert_eq!(flooded["metrics"][key], quiet["metrics"][key], "{key}");
+    }
+    let ratio = flooded["wall_s"].as_f64().unwrap() / quiet["wall_s"].as_f64().unwrap();
+    eprintln!(
+        "flood: {flood_frames} unrelated frames; loop wall time ×{ratio:.2} against a quiet bus"
+    );
+}

@@ -1,0 +1,133 @@
+//! damper-probe: the measuring tool behind `scripts/bench-latency`.
+//! `echo` answers LVDT frames with the same bytes on the command ids (the
+//! raw baseline); `latency` times LVDT → setpoint round trips; `rate`
+//! measures the sustained round rate over several corners. Frames are made
+//! through the same DBC and config the daemon reads.
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+use damper_ecu::config::LoadedConfig;
+use damper_ecu::probe;
+use std::path::PathBuf;
+use std::time::Duration;
+
+#[derive(Parser)]
+#[command(
+    version,
+    about = "Bus latency probe and raw echo for scripts/bench-latency"
+)]
+struct Cli {
+    /// The daemon's configuration (interface, DBC, corner messages).
+    #[arg(long, default_value = "config/damper-ecu.toml")]
+    config: PathBuf,
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Answer each corner's LVDT frames on its command id, bytes unchanged.
+    Echo {
+        #[arg(long, default_value_t = 4)]
+        corners: usize,
+    },
+    /// Time LVDT → setpoint round trips on the first corner.
+    Latency {
+        /// What answers: the raw echo (same bytes) or the daemon (a setpoint).
+        #[arg(long, value_enum)]
+        answer: AnswerKind,
+        #[arg(long, default_value_t = 10_000)]
+        frames: usize,
+        #[arg(long, default_value_t = 1000)]
+        timeout_ms: u64,
+    },
+    /// Sustained rounds of one frame per corner.
+    Rate {
+        #[arg(long, value_enum)]
+        answer: AnswerKind,
+        #[arg(long, default_value_t = 4)]
+        corners: usize,
+        #[arg(long, default_value_t = 3.0)]
+        seconds: f64,
+        #[arg(long, default_value_t = 1000)]
+        timeout_ms: u64,
+    },
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum AnswerKind {
+    Echo,
+    Setpoint,
+}
+
+impl From<AnswerKind> for probe::Answer {
+    fn from(a: AnswerKind) -> Self {
+        match a {
+            AnswerKind::Echo => probe::Answer::Echo,
+            AnswerKind::Setpoint => probe::Answer::Setpoint,
+        }
+    }
+}
+
+fn main() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    let config = LoadedConfig::load(&cli.config)?;
+    let iface = config.file.interface.clone();
+    let corners: Vec<_> = config
+        .settings
+        .corners
+        .iter()
+        .map(|c| (c.lvdt, c.command))
+        .collect();
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    runtime.block_on(async {
+        match cli.command {
+            Cmd::Echo { corners: n } => {
+                let n = n.min(corners.len());
+                let rx: Vec<u32> = corners[..n].iter().map(|(l, _)| l.id).collect();
+                let tx: Vec<u32> = corners[..n].iter().map(|(_, c)| c.id).collect();
+                eprintln!("damper-probe: echo running on {iface}");
+                probe::echo(&iface, &rx, &tx, None).await.context("echo")?;
+            }
+            Cmd::Latency {
+                answer,
+                frames,
+                timeout_ms,
+            } => {
+                let (lvdt, cmd) = corners.first().context("no corner configured")?;
+                let f = probe::latency(
+                    &iface,
+                    lvdt,
+                    cmd,
+                    answer.into(),
+                    frames,
+                    Duration::from_millis(timeout_ms),
+                )
+                .await
+                .context("latency probe")?;
+                println!("{}", serde_json::to_string(&f)?);
+            }
+            Cmd::Rate {
+                answer,
+                corners: n,
+                seconds,
+                timeout_ms,
+            } => {
+                let n = n.min(corners.len());
+                let f = probe::rate(
+                    &iface,
+                    &corners[..n],
+                    answer.into(),
+                    Duration::from_secs_f64(seconds),
+                    Duration::from_millis(timeout_ms),
+                )
+                .await
+                .context("rate probe")?;
+                println!("{}", serde_json::to_string(&f)?);
+            }
+        }
+        Ok(())
+    })
+}
