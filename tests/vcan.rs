@@ -622,3 +622,74 @@ fn a_flood_of_unrelated_ids_neither_reaches_the_daemon_nor_changes_the_loop() {
         "flood: {flood_frames} unrelated frames; loop wall time ×{ratio:.2} against a quiet bus"
     );
 }
+
+#[test]
+#[ignore = "needs vcan0: run through scripts/vcan-run (scripts/test does)"]
+fn systemd_notify_protocol_ready_watchdog_and_stopping() {
+    // systemd's side of Type=notify played by the test: a datagram socket in
+    // NOTIFY_SOCKET, a watchdog interval in WATCHDOG_USEC.
+    require_vcan();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path(), &[], 1);
+    // A socket file needs a local filesystem (the test tree may be on 9p in
+    // the guest): /run, as systemd's own, else /dev/shm, else the temp dir.
+    let (_socket_dir, socket_path, socket) = ["/run", "/dev/shm", "/tmp"]
+        .iter()
+        .find_map(|base| {
+            let d = tempfile::tempdir_in(base).ok()?;
+            let p = d.path().join("notify.sock");
+            let s = std::os::unix::net::UnixDatagram::bind(&p).ok()?;
+            Some((d, p, s))
+        })
+        .expect("a directory that can hold a unix socket");
+    socket
+        .set_read_timeout(Some(Duration::from_secs(30)))
+        .unwrap();
+    let log = dir.path().join("ecu.log");
+    // systemd sets WATCHDOG_PID to the service's pid: `exec` keeps the
+    // shell's pid for the daemon.
+    let mut child = Command::new("sh")
+        .args(["-c", "WATCHDOG_PID=$$ exec \"$0\" --config \"$1\""])
+        .arg(ECU)
+        .arg(&cfg)
+        .env("NOTIFY_SOCKET", &socket_path)
+        .env("WATCHDOG_USEC", "400000")
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .unwrap();
+    let mut buf = [0u8; 512];
+    let mut receive = || {
+        let n = socket.recv(&mut buf).expect("a notify message");
+        (
+            Instant::now(),
+            String::from_utf8_lossy(&buf[..n]).to_string(),
+        )
+    };
+    let (_, first) = receive();
+    assert!(first.contains("READY=1"), "{first}");
+    // WATCHDOG=1 at half the interval (200 ms) from the control loop.
+    let mut pets = Vec::new();
+    while pets.len() < 6 {
+        let (t, msg) = receive();
+        assert!(msg.contains("WATCHDOG=1"), "{msg}");
+        pets.push(t);
+    }
+    let worst = pets.windows(2).map(|w| w[1] - w[0]).max().unwrap();
+    assert!(
+        worst < Duration::from_millis(400),
+        "watchdog fed every {worst:?} (WatchdogSec/2 = 200 ms)"
+    );
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    let stopping = loop {
+        let (_, msg) = receive();
+        if !msg.contains("WATCHDOG=1") {
+            break msg;
+        }
+    };
+    assert!(stopping.contains("STOPPING=1"), "{stopping}");
+    assert!(
+        child.wait().unwrap().success(),
+        "{}",
+        std::fs::read_to_string(&log).unwrap()
+    );
+}
