@@ -194,28 +194,20 @@ fn linear_lsq(columns: &[Vec<f64>], b: &[f64]) -> Option<Vec<f64>> {
     Some(p.iter().zip(&scale).map(|(p, s)| p / s).collect())
 }
 
-/// Eq. (1) as a least-squares problem for the LM crate.
-struct ProposedProblem<'a> {
-    samples: &'a [RigSample],
-    /// a0, a1, a2, a3, V0/X0.
+/// A model whose parameters are fitted: residuals and Jacobian at `p`.
+trait Residuals {
+    fn residuals(&self, p: &DVector<f64>) -> DVector<f64>;
+    fn jacobian(&self, p: &DVector<f64>) -> DMatrix<f64>;
+}
+
+/// The one adaptor from a [`Residuals`] model to the LM crate's problem
+/// trait: the parameter vector lives here, the model does the physics.
+struct Lsq<M> {
+    model: M,
     p: DVector<f64>,
 }
 
-impl ProposedProblem<'_> {
-    fn model(p: &DVector<f64>) -> MrDamper {
-        MrDamper::new(MrDamperParams {
-            a0_n: p[0],
-            a1_n_per_a: p[1],
-            a2_s_per_m: p[2],
-            a3_ns_per_m: p[3],
-            v0_over_x0_per_s: p[4],
-            min_current_a: 0.0,
-            max_current_a: f64::MAX,
-        })
-    }
-}
-
-impl LeastSquaresProblem<f64, Dyn, Dyn> for ProposedProblem<'_> {
+impl<M: Residuals> LeastSquaresProblem<f64, Dyn, Dyn> for Lsq<M> {
     type ResidualStorage = Owned<f64, Dyn>;
     type JacobianStorage = Owned<f64, Dyn, Dyn>;
     type ParameterStorage = Owned<f64, Dyn>;
@@ -229,17 +221,47 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for ProposedProblem<'_> {
     }
 
     fn residuals(&self) -> Option<DVector<f64>> {
-        let d = Self::model(&self.p);
-        Some(DVector::from_iterator(
+        Some(self.model.residuals(&self.p))
+    }
+
+    fn jacobian(&self) -> Option<DMatrix<f64>> {
+        Some(self.model.jacobian(&self.p))
+    }
+}
+
+/// Eq. (1) as a least-squares problem for the LM crate.
+struct ProposedProblem<'a> {
+    samples: &'a [RigSample],
+}
+
+impl ProposedProblem<'_> {
+    /// a0, a1, a2, a3, V0/X0 as a damper.
+    fn model(p: &DVector<f64>) -> MrDamper {
+        MrDamper::new(MrDamperParams {
+            a0_n: p[0],
+            a1_n_per_a: p[1],
+            a2_s_per_m: p[2],
+            a3_ns_per_m: p[3],
+            v0_over_x0_per_s: p[4],
+            min_current_a: 0.0,
+            max_current_a: f64::MAX,
+        })
+    }
+}
+
+impl Residuals for ProposedProblem<'_> {
+    fn residuals(&self, p: &DVector<f64>) -> DVector<f64> {
+        let d = Self::model(p);
+        DVector::from_iterator(
             self.samples.len(),
             self.samples
                 .iter()
                 .map(|s| d.force(s.displacement_m, s.velocity_mps, s.current_a) - s.force_n),
-        ))
+        )
     }
 
-    fn jacobian(&self) -> Option<DMatrix<f64>> {
-        let (a0, a1, a2, a3, r) = (self.p[0], self.p[1], self.p[2], self.p[3], self.p[4]);
+    fn jacobian(&self, p: &DVector<f64>) -> DMatrix<f64> {
+        let (a0, a1, a2, a3, r) = (p[0], p[1], p[2], p[3], p[4]);
         let mut j = DMatrix::zeros(self.samples.len(), 5);
         for (k, s) in self.samples.iter().enumerate() {
             let v = s.velocity_mps + r * s.displacement_m;
@@ -252,7 +274,7 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for ProposedProblem<'_> {
             j[(k, 3)] = v;
             j[(k, 4)] = (yield_force * sech2 * a2 + a3) * s.displacement_m;
         }
-        Some(j)
+        j
     }
 }
 
@@ -298,8 +320,8 @@ pub fn fit_proposed(samples: &[RigSample]) -> Result<(MrDamperParams, ModelFit),
         model: "proposed",
         reason: "no starting point: the linear sub-problems were singular".into(),
     })?;
-    let problem = ProposedProblem {
-        samples,
+    let problem = Lsq {
+        model: ProposedProblem { samples },
         p: DVector::from_column_slice(&start),
     };
     let (problem, report) = LevenbergMarquardt::new()
@@ -421,11 +443,10 @@ pub fn fit_bingham(samples: &[RigSample]) -> Result<(Bingham, ModelFit), FitErro
 struct BiViscousProblem<'a> {
     samples: &'a [RigSample],
     accelerating: &'a [bool],
-    /// Cpr, Cpo, Fy0, Fy1, v0.
-    p: DVector<f64>,
 }
 
 impl BiViscousProblem<'_> {
+    /// Cpr, Cpo, Fy0, Fy1, v0 as a model.
     fn model(p: &DVector<f64>) -> BiViscous {
         BiViscous {
             pre_yield_damping_ns_per_m: p[0],
@@ -436,7 +457,7 @@ impl BiViscousProblem<'_> {
         }
     }
 
-    fn forces(&self, p: &DVector<f64>) -> impl Iterator<Item = f64> + '_ {
+    fn forces<'s>(&'s self, p: &DVector<f64>) -> impl Iterator<Item = f64> + 's {
         let m = Self::model(p);
         self.samples
             .iter()
@@ -445,40 +466,26 @@ impl BiViscousProblem<'_> {
     }
 }
 
-impl LeastSquaresProblem<f64, Dyn, Dyn> for BiViscousProblem<'_> {
-    type ResidualStorage = Owned<f64, Dyn>;
-    type JacobianStorage = Owned<f64, Dyn, Dyn>;
-    type ParameterStorage = Owned<f64, Dyn>;
-
-    fn set_params(&mut self, x: &DVector<f64>) {
-        self.p.copy_from(x);
-    }
-
-    fn params(&self) -> DVector<f64> {
-        self.p.clone()
-    }
-
-    fn residuals(&self) -> Option<DVector<f64>> {
-        Some(DVector::from_iterator(
+impl Residuals for BiViscousProblem<'_> {
+    fn residuals(&self, p: &DVector<f64>) -> DVector<f64> {
+        DVector::from_iterator(
             self.samples.len(),
-            self.forces(&self.p)
-                .zip(self.samples)
-                .map(|(f, s)| f - s.force_n),
-        ))
+            self.forces(p).zip(self.samples).map(|(f, s)| f - s.force_n),
+        )
     }
 
-    fn jacobian(&self) -> Option<DMatrix<f64>> {
-        let base: Vec<f64> = self.forces(&self.p).collect();
+    fn jacobian(&self, p: &DVector<f64>) -> DMatrix<f64> {
+        let base: Vec<f64> = self.forces(p).collect();
         let mut j = DMatrix::zeros(self.samples.len(), 5);
         for c in 0..5 {
-            let h = 1e-6 * self.p[c].abs().max(1e-3);
-            let mut q = self.p.clone();
+            let h = 1e-6 * p[c].abs().max(1e-3);
+            let mut q = p.clone();
             q[c] += h;
             for (k, f) in self.forces(&q).enumerate() {
                 j[(k, c)] = (f - base[k]) / h;
             }
         }
-        Some(j)
+        j
     }
 }
 
@@ -499,9 +506,11 @@ pub fn fit_biviscous(
                 bingham.friction_per_a,
                 v0,
             ]);
-            let problem = BiViscousProblem {
-                samples,
-                accelerating: &acc,
+            let problem = Lsq {
+                model: BiViscousProblem {
+                    samples,
+                    accelerating: &acc,
+                },
                 p: start,
             };
             let (problem, report) = LevenbergMarquardt::new()

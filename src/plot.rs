@@ -38,6 +38,21 @@ fn register_font() -> Result<(), String> {
     result
 }
 
+/// PNG or SVG by the file's extension, one drawing function for both
+/// backends (PNG text needs the TrueType font registered first).
+macro_rules! render {
+    ($path:expr, $size:expr, |$root:ident| $draw:expr) => {{
+        if $path.extension().is_some_and(|e| e == "svg") {
+            let $root = SVGBackend::new($path, $size).into_drawing_area();
+            $draw
+        } else {
+            register_font()?;
+            let $root = BitMapBackend::new($path, $size).into_drawing_area();
+            $draw
+        }
+    }};
+}
+
 const COLOURS: [RGBColor; 4] = [
     RGBColor(120, 120, 120),
     RGBColor(200, 40, 40),
@@ -52,15 +67,12 @@ pub fn six_panels(
     traces: &[(&str, &Trace)],
     sample_rate_hz: f64,
 ) -> Result<(), String> {
-    let svg = path.extension().is_some_and(|e| e == "svg");
-    if svg {
-        let root = SVGBackend::new(path, (1400, 1050)).into_drawing_area();
-        draw(&root, title, traces, sample_rate_hz)
-    } else {
-        register_font()?;
-        let root = BitMapBackend::new(path, (1400, 1050)).into_drawing_area();
-        draw(&root, title, traces, sample_rate_hz)
-    }
+    render!(path, (1400, 1050), |root| draw(
+        &root,
+        title,
+        traces,
+        sample_rate_hz
+    ))
 }
 
 fn draw<DB: DrawingBackend>(
@@ -200,15 +212,12 @@ pub fn bode_magnitudes(
     frequencies_hz: &[f64],
     systems: &[(&str, Vec<[f64; 3]>)],
 ) -> Result<(), String> {
-    let svg = path.extension().is_some_and(|e| e == "svg");
-    if svg {
-        let root = SVGBackend::new(path, (1400, 500)).into_drawing_area();
-        draw_bode(&root, title, frequencies_hz, systems)
-    } else {
-        register_font()?;
-        let root = BitMapBackend::new(path, (1400, 500)).into_drawing_area();
-        draw_bode(&root, title, frequencies_hz, systems)
-    }
+    render!(path, (1400, 500), |root| draw_bode(
+        &root,
+        title,
+        frequencies_hz,
+        systems
+    ))
 }
 
 fn draw_bode<DB: DrawingBackend>(
@@ -301,15 +310,13 @@ pub fn force_loops(
 ) -> Result<(), String> {
     let rows = fits.len().max(1) as u32;
     let size = (1200, 380 * rows);
-    let svg = path.extension().is_some_and(|e| e == "svg");
-    if svg {
-        let root = SVGBackend::new(path, size).into_drawing_area();
-        draw_loops(&root, samples, fits, amplitude_m, frequency_hz)
-    } else {
-        register_font()?;
-        let root = BitMapBackend::new(path, size).into_drawing_area();
-        draw_loops(&root, samples, fits, amplitude_m, frequency_hz)
-    }
+    render!(path, size, |root| draw_loops(
+        &root,
+        samples,
+        fits,
+        amplitude_m,
+        frequency_hz
+    ))
 }
 
 fn draw_loops<DB: DrawingBackend>(

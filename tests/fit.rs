@@ -6,8 +6,9 @@
 use damper_ecu::fit::{fit, fit_proposed, Model};
 use damper_ecu::rig::{generate, paper_test_matrix, read_csv, BoucWen, RigDamper, RigNoise};
 use damper_ecu::vehicle::Vehicle;
-use std::path::Path;
-use std::process::Command;
+mod common;
+use common::{json, run, run_ok};
+use std::ffi::OsStr;
 
 const LAB: &str = env!("CARGO_BIN_EXE_damper-lab");
 
@@ -90,18 +91,16 @@ fn on_bouc_wen_data_the_proposed_model_has_the_smallest_maximum_error() {
 #[test]
 fn cli_fit_writes_a_vehicle_file_that_the_other_tools_read() {
     let dir = tempfile::tempdir().unwrap();
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let rig = dir.path().join("rig.csv");
-    let out = Command::new(LAB)
-        .args(["rig", "--noise", "5", "--out"])
-        .arg(&rig)
-        .current_dir(root)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    run_ok(
+        LAB,
+        [
+            OsStr::new("rig"),
+            "--noise".as_ref(),
+            "5".as_ref(),
+            "--out".as_ref(),
+            rig.as_os_str(),
+        ],
     );
     let text = std::fs::read_to_string(&rig).unwrap();
     assert!(text.starts_with("t,test,displacement,velocity,current,force\n"));
@@ -111,20 +110,18 @@ fn cli_fit_writes_a_vehicle_file_that_the_other_tools_read() {
     );
 
     let vehicle = dir.path().join("fitted.toml");
-    let out = Command::new(LAB)
-        .args(["fit", "--json", "--data"])
-        .arg(&rig)
-        .arg("--out")
-        .arg(&vehicle)
-        .current_dir(root)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let out = run_ok(
+        LAB,
+        [
+            OsStr::new("fit"),
+            "--json".as_ref(),
+            "--data".as_ref(),
+            rig.as_os_str(),
+            "--out".as_ref(),
+            vehicle.as_os_str(),
+        ],
     );
-    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let json = json(&out);
     for model in ["proposed", "bingham", "biviscous"] {
         let m = &json["models"][model];
         for key in ["r2", "rmse_n", "max_error_n"] {
@@ -145,66 +142,49 @@ fn cli_fit_writes_a_vehicle_file_that_the_other_tools_read() {
         fitted.damper
     );
 
-    // Synthesis and simulation take the fitted vehicle file.
-    let out = Command::new(LAB)
-        .args(["sim", "--scenario", "bump", "--json", "--vehicle"])
-        .arg(&vehicle)
-        .current_dir(root)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    // Simulation and synthesis take the fitted vehicle file.
+    run_ok(
+        LAB,
+        [
+            OsStr::new("sim"),
+            "--scenario".as_ref(),
+            "bump".as_ref(),
+            "--json".as_ref(),
+            "--vehicle".as_ref(),
+            vehicle.as_os_str(),
+        ],
     );
     #[cfg(feature = "synth")]
-    {
-        let out = Command::new(LAB)
-            .args(["synth", "--json", "--vehicle"])
-            .arg(&vehicle)
-            .current_dir(root)
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-    }
+    run_ok(
+        LAB,
+        [
+            OsStr::new("synth"),
+            "--json".as_ref(),
+            "--vehicle".as_ref(),
+            vehicle.as_os_str(),
+        ],
+    );
 }
 
 #[test]
 fn cli_refuses_bad_rig_files_with_the_line() {
     let dir = tempfile::tempdir().unwrap();
     let bad = dir.path().join("bad.csv");
-    std::fs::write(&bad, "t,test,displacement,current\n0,0,0,0\n").unwrap();
-    let out = Command::new(LAB)
-        .args(["fit", "--data"])
-        .arg(&bad)
-        .output()
-        .unwrap();
-    assert_eq!(out.status.code(), Some(2));
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        stderr.contains("bad.csv:1") && stderr.contains("force"),
-        "{stderr}"
+    let refused = |text: &str, expect: &[&str]| {
+        std::fs::write(&bad, text).unwrap();
+        let out = run(LAB, [OsStr::new("fit"), "--data".as_ref(), bad.as_os_str()]);
+        assert_eq!(out.status.code(), Some(2));
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(expect.iter().all(|e| stderr.contains(e)), "{stderr}");
+    };
+    refused(
+        "t,test,displacement,current\n0,0,0,0\n",
+        &["bad.csv:1", "force"],
     );
-
     let mut text = String::from("t,test,displacement,velocity,current,force\n");
     for k in 0..100 {
         text.push_str(&format!("{},0,0.001,0.1,{},10\n", k as f64 * 0.002, k % 2));
     }
     text.push_str("0.1,0,0.001,0.1,1,10\n");
-    std::fs::write(&bad, &text).unwrap();
-    let out = Command::new(LAB)
-        .args(["fit", "--data"])
-        .arg(&bad)
-        .output()
-        .unwrap();
-    assert_eq!(out.status.code(), Some(2));
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        stderr.contains("bad.csv:102") && stderr.contains("does not increase"),
-        "{stderr}"
-    );
+    refused(&text, &["bad.csv:102", "does not increase"]);
 }

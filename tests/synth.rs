@@ -10,8 +10,10 @@ use damper_ecu::lmi::{closed_loop_figures, verify, Multipliers};
 use damper_ecu::model::StateSpace;
 use damper_ecu::synth::{discrete_models, synthesize, SynthError, SynthOptions};
 use damper_ecu::vehicle::{parse_vertices, Vehicle};
+mod common;
+use common::{json, run, run_ok, ROOT};
+use std::ffi::OsStr;
 use std::path::Path;
-use std::process::Command;
 
 const LAB: &str = env!("CARGO_BIN_EXE_damper-lab");
 const ECU: &str = env!("CARGO_BIN_EXE_damper-ecu");
@@ -188,25 +190,17 @@ fn one_gain_holds_at_every_vertex() {
 fn cli_writes_a_verified_gain_that_the_daemon_and_simulator_load() {
     let dir = tempfile::tempdir().unwrap();
     let gain_path = dir.path().join("gain.toml");
-    let out = Command::new(LAB)
-        .args([
-            "synth",
-            "--vehicle",
-            "config/vehicle.toml",
-            "--json",
-            "--out",
-        ])
-        .arg(&gain_path)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    assert_eq!(json["status"], "verified");
+    let gain = gain_path.as_os_str();
+    let synth = json(&run_ok(
+        LAB,
+        [
+            OsStr::new("synth"),
+            "--json".as_ref(),
+            "--out".as_ref(),
+            gain,
+        ],
+    ));
+    assert_eq!(synth["status"], "verified");
     for key in [
         "gamma",
         "td_s",
@@ -217,15 +211,15 @@ fn cli_writes_a_verified_gain_that_the_daemon_and_simulator_load() {
         "lmi_max_eig",
         "solve_ms",
     ] {
-        assert!(json[key].is_number(), "{key} missing: {json}");
+        assert!(synth[key].is_number(), "{key} missing: {synth}");
     }
     let file = GainFile::load(&gain_path).unwrap();
     assert_eq!(file.source, "synth");
     assert_eq!(
         file.k,
         [
-            json["k"][0].as_f64().unwrap(),
-            json["k"][1].as_f64().unwrap()
+            synth["k"][0].as_f64().unwrap(),
+            synth["k"][1].as_f64().unwrap()
         ]
     );
     let cert = file.certificate.as_ref().unwrap();
@@ -234,62 +228,46 @@ fn cli_writes_a_verified_gain_that_the_daemon_and_simulator_load() {
     assert_eq!(design.vehicle_fingerprint, Vehicle::paper().fingerprint());
     assert!(design.created_utc.starts_with("20"));
 
-    // The daemon's config accepts it (copy the shipped config next to it).
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    // The daemon's config accepts it (the shipped config, its paths made
+    // absolute, the gain swapped).
+    let root = Path::new(ROOT);
     let config = std::fs::read_to_string(root.join("config/damper-ecu.toml")).unwrap();
-    let config = rewrite_paths(&config, root, &gain_path);
     let config_path = dir.path().join("damper-ecu.toml");
-    std::fs::write(&config_path, config).unwrap();
-    let out = Command::new(ECU)
-        .arg("--check-config")
-        .arg("--config")
-        .arg(&config_path)
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{}{}",
-        stdout,
-        String::from_utf8_lossy(&out.stderr)
+    std::fs::write(&config_path, rewrite_paths(&config, root, &gain_path)).unwrap();
+    let out = run_ok(
+        ECU,
+        [
+            OsStr::new("--check-config"),
+            "--config".as_ref(),
+            config_path.as_os_str(),
+        ],
     );
+    let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(stdout.contains(&format!("{}", file.k[0])), "{stdout}");
 
-    // And the simulator runs with it.
-    let out = Command::new(LAB)
-        .args([
-            "sim",
-            "--scenario",
-            "bump",
-            "--speed-kmh",
-            "30",
-            "--json",
-            "--gain",
-        ])
-        .arg(&gain_path)
-        .current_dir(root)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    // The simulator runs with it, and analyze re-checks the certificate
+    // against the H∞ norm it recomputes.
+    run_ok(
+        LAB,
+        [
+            OsStr::new("sim"),
+            "--scenario".as_ref(),
+            "bump".as_ref(),
+            "--json".as_ref(),
+            "--gain".as_ref(),
+            gain,
+        ],
     );
-
-    // analyze re-checks the certificate against the recomputed H∞ norm.
-    let out = Command::new(LAB)
-        .args(["analyze", "--json", "--gain"])
-        .arg(&gain_path)
-        .current_dir(root)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    assert_eq!(json["certificate_holds"], true);
+    let analyzed = json(&run_ok(
+        LAB,
+        [
+            OsStr::new("analyze"),
+            "--json".as_ref(),
+            "--gain".as_ref(),
+            gain,
+        ],
+    ));
+    assert_eq!(analyzed["certificate_holds"], true);
 
     // A file whose γ was edited below the loop's H∞ norm is refused.
     let forged = std::fs::read_to_string(&gain_path).unwrap().replacen(
@@ -300,12 +278,14 @@ fn cli_writes_a_verified_gain_that_the_daemon_and_simulator_load() {
     assert!(forged.contains("gamma = 6.82"));
     let forged_path = dir.path().join("forged.toml");
     std::fs::write(&forged_path, forged).unwrap();
-    let out = Command::new(LAB)
-        .args(["analyze", "--gain"])
-        .arg(&forged_path)
-        .current_dir(root)
-        .output()
-        .unwrap();
+    let out = run(
+        LAB,
+        [
+            OsStr::new("analyze"),
+            "--gain".as_ref(),
+            forged_path.as_os_str(),
+        ],
+    );
     assert_eq!(out.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&out.stdout).contains("DOES NOT HOLD"));
 }
@@ -334,21 +314,23 @@ fn rewrite_paths(config: &str, root: &Path, gain: &Path) -> String {
 #[test]
 fn cli_refuses_bad_input_and_writes_nothing_when_no_gain_is_certified() {
     let dir = tempfile::tempdir().unwrap();
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let gain_path = dir.path().join("gain.toml");
     // Invalid vehicle: exit 2 with file, line and key, before any solving.
-    let text = std::fs::read_to_string(root.join("config/vehicle.toml"))
+    let text = std::fs::read_to_string(Path::new(ROOT).join("config/vehicle.toml"))
         .unwrap()
         .replace("sprung_mass_kg = 243.2", "sprung_mass_kg = 0.0");
     let bad = dir.path().join("vehicle.toml");
     std::fs::write(&bad, text).unwrap();
-    let gain_path = dir.path().join("gain.toml");
-    let out = Command::new(LAB)
-        .args(["synth", "--vehicle"])
-        .arg(&bad)
-        .arg("--out")
-        .arg(&gain_path)
-        .output()
-        .unwrap();
+    let out = run(
+        LAB,
+        [
+            OsStr::new("synth"),
+            "--vehicle".as_ref(),
+            bad.as_os_str(),
+            "--out".as_ref(),
+            gain_path.as_os_str(),
+        ],
+    );
     assert_eq!(out.status.code(), Some(2));
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(
@@ -358,23 +340,13 @@ fn cli_refuses_bad_input_and_writes_nothing_when_no_gain_is_certified() {
     assert!(!gain_path.exists());
 
     // A problem the solver cannot certify: exit 1, the reason, no file.
-    let out = Command::new(LAB)
-        .args([
-            "synth",
-            "--vehicle",
-            "config/vehicle.toml",
-            "--td",
-            "0.01",
-            "--eps1",
-            "1000",
-            "--eps2",
-            "1000",
-            "--out",
-        ])
-        .arg(&gain_path)
-        .current_dir(root)
-        .output()
-        .unwrap();
+    let args = [
+        "synth", "--td", "0.01", "--eps1", "1000", "--eps2", "1000", "--out",
+    ];
+    let out = run(
+        LAB,
+        args.iter().map(OsStr::new).chain([gain_path.as_os_str()]),
+    );
     assert_eq!(
         out.status.code(),
         Some(1),
@@ -388,11 +360,7 @@ fn cli_refuses_bad_input_and_writes_nothing_when_no_gain_is_certified() {
     );
     assert!(!gain_path.exists());
 
-    let out = Command::new(LAB)
-        .args(["synth", "--eps1", "-3"])
-        .current_dir(root)
-        .output()
-        .unwrap();
+    let out = run(LAB, ["synth", "--eps1", "-3"]);
     assert_eq!(
         out.status.code(),
         Some(2),

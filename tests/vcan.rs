@@ -139,6 +139,15 @@ impl Dump {
     }
 }
 
+/// The number after `name=` in the daemon's log (the first such field).
+fn log_counter(log: &str, name: &str) -> u64 {
+    log.split(&format!("{name}="))
+        .nth(1)
+        .and_then(|s| s.split(|c: char| !c.is_ascii_digit()).next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no {name}= in the log: {log}"))
+}
+
 fn cansend(frame: &str) {
     assert!(Command::new("cansend")
         .args(["vcan0", frame])
@@ -338,13 +347,11 @@ fn corrupt_crc_frames_are_dropped_and_counted() {
     assert!(status.success());
     let corrupted = run["bus"]["frames_corrupted"].as_u64().unwrap();
     assert!(corrupted > 10, "{run}");
-    let counted = log
+    let counters = log
         .lines()
         .find(|l| l.contains("corner counters") && l.contains("FL"))
-        .and_then(|l| l.split("crc=").nth(1))
-        .and_then(|s| s.split(|c: char| !c.is_ascii_digit()).next())
-        .and_then(|n| n.parse::<u64>().ok())
-        .expect("crc counter in the log");
+        .expect("FL's counters in the log");
+    let counted = log_counter(counters, "crc");
     assert_eq!(
         counted, corrupted,
         "every corrupted frame counted, none answered: {log}"
@@ -459,12 +466,7 @@ fn plant_silence_gives_fail_safe_within_the_timeout_then_recovery_and_the_log_de
     );
     // One timeout for the silence and one when the plant stops at the end
     // (an emulated CPU may add one for a late step).
-    let timeouts: u64 = log
-        .split("timeouts=")
-        .nth(1)
-        .and_then(|s| s.split(|c: char| !c.is_ascii_digit()).next())
-        .and_then(|n| n.parse().ok())
-        .expect("timeouts counter in the log");
+    let timeouts = log_counter(&log, "timeouts");
     assert!((2..=3).contains(&timeouts), "{timeouts} timeouts: {log}");
 
     // The same candump log, decoded through the DBC by damper-lab decode.
@@ -569,12 +571,7 @@ fn interface_down_and_up_is_survived_and_the_loop_answers_again() {
         (semi.0 - expected).abs() <= 0.0005 + 1e-9,
         "{semi:?} vs {expected}"
     );
-    let reopened: u64 = log
-        .split("reopened=")
-        .nth(1)
-        .and_then(|s| s.split(|c: char| !c.is_ascii_digit()).next())
-        .and_then(|n| n.parse().ok())
-        .expect("reopen count in the stop line");
+    let reopened = log_counter(&log, "reopened");
     // Reopened, and with back-off: not once per failed send.
     assert!(
         (1..=8).contains(&reopened),
