@@ -450,6 +450,11 @@ fn plant_silence_gives_fail_safe_within_the_timeout_then_recovery_and_the_log_de
         "{} fail-safe frames in a {gap} s silence at a 10 ms period",
         in_gap.len()
     );
+    eprintln!(
+        "silence {gap:.3} s: first fail-safe {:.1} ms after the last frame, {} fail-safe frames (period would give {expected:.0})",
+        (first.0 - last) * 1e3,
+        in_gap.len()
+    );
     // Recovery: semi-active again after the configured 10 valid frames.
     let back = cmd
         .iter()
