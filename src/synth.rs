@@ -18,10 +18,11 @@
 //!    D = diag(1/√|Mᵢᵢ|) taken from the first pass's solution, with the
 //!    variables rescaled to that solution's magnitudes.
 //!
-//! Each pass asks for the transformed matrix to be ⪯ −η·I (η small next to
-//! its unit diagonal), so the optimum sits strictly inside (14) rather than
-//! on its boundary, where rounding would put it on either side.
-//! Whatever the passes return is verified in the original form (14).
+//! The second pass asks for the equilibrated matrix to be ⪯ −η·I (η = 1e-7
+//! next to its unit diagonal), so the optimum sits strictly inside (14)
+//! rather than on its boundary, where rounding would put it on either side;
+//! the first pass only has to land near the optimum. Whatever the passes
+//! return is verified in the original form (14), second pass first.
 
 use crate::lmi::{lmi_matrix, verify, LmiVariables, Multipliers, Verification, LMI_SIZE};
 use crate::model::StateSpace;
