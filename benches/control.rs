@@ -30,13 +30,13 @@ fn benches(c: &mut Criterion) {
 
     let config = LoadedConfig::load(Path::new(concat!(
         env!("CARGO_MANIFEST_DIR"),
-        "/config/damper-ecu.toml"
+        "/config/damper-ecu-per-corner.toml"
     )))
     .unwrap();
     let mut settings = config.settings.clone();
     settings.lvdt_timeout = Duration::from_secs(3600);
     let layout = settings.corners[0].lvdt;
-    let frames: Vec<[u8; 8]> = (0..16u8)
+    let frames: Vec<damper_ecu::core::contract::Frame> = (0..16u8)
         .map(|k| layout.encode(-0.0123 + k as f64 * 1e-4, 0.31, k))
         .collect();
     let mut ecu = Ecu::new(settings, Duration::ZERO);

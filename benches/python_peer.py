@@ -10,7 +10,7 @@ the current to the configured limits and send the semi-active setpoint with
 its own counter and CRC. No timer, no fail-safe, no status frame: the frame
 path only, which is what the bench compares.
 
-usage: benches/python_peer.py [--config config/damper-ecu.toml] [--corners N]
+usage: benches/python_peer.py [--config config/damper-ecu-per-corner.toml] [--corners N]
        benches/python_peer.py --time-frame-path N [--config ...]
            (no bus: the mean cost of N frames through answer(), the frame
            path without I/O, printed as JSON; set against
@@ -77,7 +77,7 @@ def load(path):
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--config", default="config/damper-ecu.toml")
+    parser.add_argument("--config", default="config/damper-ecu-per-corner.toml")
     parser.add_argument("--corners", type=int, default=4)
     parser.add_argument("--time-frame-path", type=int, default=0, metavar="N")
     args = parser.parse_args()

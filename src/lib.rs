@@ -41,15 +41,15 @@
 //!
 //! let config = LoadedConfig::load(Path::new(concat!(
 //!     env!("CARGO_MANIFEST_DIR"),
-//!     "/config/damper-ecu.toml"
+//!     "/config/damper-ecu-per-corner.toml"
 //! )))?;
 //! let lvdt = config.settings.corners[0].lvdt;
 //! let mut ecu = Ecu::new(config.settings.clone(), Duration::ZERO);
 //!
 //! // A valid LVDT frame (deflection −12.3 mm, rate 0.5 m/s, counter 0)
 //! // received at t = 1 ms is answered at once with a current setpoint.
-//! let data = lvdt.encode(-0.0123, 0.5, 0);
-//! let out = ecu.on_frame(Duration::from_millis(1), lvdt.id, &data[..lvdt.dlc as usize]);
+//! let frame = lvdt.encode(-0.0123, 0.5, 0);
+//! let out = ecu.on_frame(Duration::from_millis(1), frame.id, frame.payload());
 //! assert_eq!(out.len(), 1);
 //!
 //! // Time passes with nothing received: the shell sleeps until

@@ -40,13 +40,14 @@ static GLOBAL: Counting = Counting;
 
 #[test]
 fn per_frame_and_timer_paths_do_not_allocate() {
-    let config =
-        LoadedConfig::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("config/damper-ecu.toml"))
-            .unwrap();
+    let config = LoadedConfig::load(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("config/damper-ecu-per-corner.toml"),
+    )
+    .unwrap();
     let settings = config.settings.clone();
     let corners: Vec<_> = settings.corners.iter().map(|c| c.lvdt).collect();
     // Frames made before counting starts: valid ones, one with a bad CRC.
-    let frames: Vec<Vec<[u8; 8]>> = corners
+    let frames: Vec<Vec<damper_ecu::core::contract::Frame>> = corners
         .iter()
         .map(|l| {
             (0..16u8)

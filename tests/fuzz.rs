@@ -25,7 +25,7 @@ use std::time::Duration;
 fn shipped_settings() -> EcuSettings {
     LoadedConfig::load(Path::new(concat!(
         env!("CARGO_MANIFEST_DIR"),
-        "/config/damper-ecu.toml"
+        "/config/damper-ecu-per-corner.toml"
     )))
     .unwrap()
     .settings
@@ -126,7 +126,7 @@ proptest! {
                     let lvdt = settings.corners[k].lvdt;
                     corner_frames += 1;
                     let data = lvdt.encode(*deflection_m, *rate_mps, counters[k]);
-                    ecu.on_frame(now, lvdt.id, &data[..lvdt.dlc as usize])
+                    ecu.on_frame(now, lvdt.id, data.payload())
                 }
                 Event::Raw { id, payload } => {
                     if settings.corners.iter().any(|c| c.lvdt.id == *id) {
@@ -163,7 +163,7 @@ proptest! {
 
 // ---- files ----
 
-const FILES: [&str; 3] = ["damper-ecu.toml", "vehicle.toml", "gain.toml"];
+const FILES: [&str; 3] = ["damper-ecu-per-corner.toml", "vehicle.toml", "gain.toml"];
 const BAD_VALUES: [&str; 9] = [
     "nan",
     "inf",
@@ -195,7 +195,7 @@ fn scratch() -> (tempfile::TempDir, PathBuf) {
         dir.path().join("dbc/damper.dbc"),
     )
     .unwrap();
-    let config = dir.path().join("config/damper-ecu.toml");
+    let config = dir.path().join("config/damper-ecu-per-corner.toml");
     (dir, config)
 }
 
@@ -268,7 +268,7 @@ fn every_numeric_key_set_to_every_bad_value_is_refused_or_accepted_never_a_panic
 #[test]
 fn bad_values_through_the_binary_exit_2_never_101() {
     let (dir, config) = scratch();
-    let path = dir.path().join("config/damper-ecu.toml");
+    let path = dir.path().join("config/damper-ecu-per-corner.toml");
     let original = std::fs::read_to_string(&path).unwrap();
     let mut cases = 0;
     for line in numeric_lines(&original) {
@@ -340,7 +340,7 @@ fn byte_mutations_of_every_shipped_file_never_panic_the_loader() {
 #[test]
 fn an_endless_file_is_refused_with_its_size_not_read_into_memory() {
     let (dir, _) = scratch();
-    let config = dir.path().join("config/damper-ecu.toml");
+    let config = dir.path().join("config/damper-ecu-per-corner.toml");
     let text = std::fs::read_to_string(&config).unwrap();
     std::fs::write(
         &config,

@@ -37,7 +37,7 @@ struct OnceOpener(Mutex<Option<ChannelBus>>);
 
 impl BusOpener for OnceOpener {
     type Bus = ChannelBus;
-    fn open(&self, _: &str, _: &[u32]) -> io::Result<ChannelBus> {
+    fn open(&self, _: &str, _: &[u32], _: bool) -> io::Result<ChannelBus> {
         self.0
             .lock()
             .unwrap()
@@ -48,17 +48,14 @@ impl BusOpener for OnceOpener {
 
 fn frame(config: &LoadedConfig, deflection: f64, rate: f64, counter: u8) -> RxFrame {
     let lvdt = config.settings.corners[0].lvdt;
-    RxFrame::data(
-        lvdt.id,
-        &lvdt.encode(deflection, rate, counter)[..lvdt.dlc as usize],
-    )
+    RxFrame::data(lvdt.id, lvdt.encode(deflection, rate, counter).payload())
 }
 
 #[tokio::test(start_paused = true)]
 async fn silence_gives_fail_safe_exactly_at_the_timeout_then_shutdown_is_fail_safe() {
     let mut config = LoadedConfig::load(Path::new(concat!(
         env!("CARGO_MANIFEST_DIR"),
-        "/config/damper-ecu.toml"
+        "/config/damper-ecu-per-corner.toml"
     )))
     .unwrap();
     config.settings.corners.truncate(1);
@@ -143,7 +140,7 @@ async fn silence_gives_fail_safe_exactly_at_the_timeout_then_shutdown_is_fail_sa
 async fn a_bad_reload_is_refused_and_the_loop_keeps_running() {
     let dir = tempfile::tempdir().unwrap();
     let root = env!("CARGO_MANIFEST_DIR");
-    let text = std::fs::read_to_string(format!("{root}/config/damper-ecu.toml"))
+    let text = std::fs::read_to_string(format!("{root}/config/damper-ecu-per-corner.toml"))
         .unwrap()
         .replace(
             "dbc = \"../dbc/damper.dbc\"",

@@ -232,7 +232,7 @@ fn cli_writes_a_verified_gain_that_the_daemon_and_simulator_load() {
     // The daemon's config accepts it (the shipped config, its paths made
     // absolute, the gain swapped).
     let root = Path::new(ROOT);
-    let config = std::fs::read_to_string(root.join("config/damper-ecu.toml")).unwrap();
+    let config = std::fs::read_to_string(root.join("config/damper-ecu-per-corner.toml")).unwrap();
     let config_path = dir.path().join("damper-ecu.toml");
     std::fs::write(&config_path, rewrite_paths(&config, root, &gain_path)).unwrap();
     let out = run_ok(

@@ -31,7 +31,8 @@ fn require_vcan() {
 
 /// A config derived from the shipped one, with absolute paths and edits.
 fn config(dir: &Path, edits: &[(&str, &str)], corners: usize) -> PathBuf {
-    let mut text = std::fs::read_to_string(Path::new(ROOT).join("config/damper-ecu.toml")).unwrap();
+    let mut text =
+        std::fs::read_to_string(Path::new(ROOT).join("config/damper-ecu-per-corner.toml")).unwrap();
     text = text
         .replace(
             "dbc = \"../dbc/damper.dbc\"",

@@ -133,31 +133,39 @@ fn check_config(args: &Args) -> ExitCode {
     } else {
         match &config.bus {
             Some(bus) => {
+                let kind = match bus.data_bitrate {
+                    Some(d) => format!(
+                        "CAN FD, data phase {d} bit/s (frames over 8 bytes with bit-rate switch)"
+                    ),
+                    None => "Classical CAN".to_string(),
+                };
                 let _ = writeln!(
                     out,
-                    "bus budget: {} bit/s Classical CAN, worst-case stuffing, max_load {:.0} %",
+                    "bus budget: {} bit/s {kind}, worst-case stuffing, max_load {:.0} %",
                     bus.bitrate,
                     100.0 * bus.max_load
                 );
                 let _ = writeln!(
                     out,
-                    "  {:<16} {:>10} {:>6} {:>9}",
-                    "message", "frames/s", "bits", "load"
+                    "  {:<16} {:>10} {:>6} {:>9} {:>9}",
+                    "message", "frames/s", "bits", "time", "load"
                 );
                 for m in &bus.messages {
                     let _ = writeln!(
                         out,
-                        "  {:<16} {:>10.1} {:>6} {:>8.2} %",
+                        "  {:<16} {:>10.1} {:>6} {:>6.1} µs {:>8.2} %",
                         m.name,
                         m.frames_per_s,
                         m.bits,
+                        m.tx_time_us,
                         100.0 * m.load
                     );
                 }
                 let _ = writeln!(
                     out,
-                    "  {:<16} {:>10} {:>6} {:>8.2} %",
+                    "  {:<16} {:>10} {:>6} {:>9} {:>8.2} %",
                     "total",
+                    "",
                     "",
                     "",
                     100.0 * bus.load
@@ -168,8 +176,14 @@ fn check_config(args: &Args) -> ExitCode {
                         "  shortest period that fits at this bit rate: {p:.3} ms"
                     );
                 }
-                if let Some(b) = bus.bitrate_needed {
-                    let _ = writeln!(out, "  bit rate this period needs: {b:.0} bit/s");
+                match (bus.bitrate_needed, bus.data_bitrate_needed) {
+                    (Some(b), Some(d)) => {
+                        let _ = writeln!(out, "  bit rates this period needs (same data/nominal ratio): {b:.0} / {d:.0} bit/s");
+                    }
+                    (Some(b), None) => {
+                        let _ = writeln!(out, "  bit rate this period needs: {b:.0} bit/s");
+                    }
+                    _ => {}
                 }
             }
             None => say(format_args!(

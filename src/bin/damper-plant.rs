@@ -14,10 +14,13 @@ use damper_ecu::sim::emulator::{DriverFallback, FaultPlan, PlantEmulator};
 mod bounds;
 #[path = "common/scenario.rs"]
 mod scenario;
+use damper_ecu::core::bus::BusBitrates;
 use damper_ecu::core::ecu::CornerConfig;
 use damper_ecu::model::full_car::FullCarParams;
 use damper_ecu::shell::can::SocketCanBus;
 use damper_ecu::shell::plant::{run_plant, Pacing};
+use damper_ecu::sim::bus_link::{BusLoad, ModelledBus, PlantOnBus};
+use damper_ecu::sim::emulator::BusFigures;
 use damper_ecu::sim::emulator::EmulatorError;
 use damper_ecu::sim::full_car::{FullCar, FullCarSummary, RoadTracks};
 use scenario::{FullCarArgs, ScenarioArgs};
@@ -89,6 +92,16 @@ struct Args {
     /// The drivers' own safe current, A (default: the config's fail-safe current).
     #[arg(long)]
     driver_fallback_current_a: Option<f64>,
+    /// Model the bus at this nominal bit rate, bit/s: every frame, the
+    /// plant's and the daemon's, is delivered when a real bus would deliver
+    /// it (lowest id wins, worst-case length), in lockstep and in real time.
+    /// Without it the bus is ideal (vcan's: no bit time).
+    #[arg(long)]
+    bitrate: Option<f64>,
+    /// CAN FD data-phase bit rate, bit/s, with --bitrate (frames over 8
+    /// bytes are sent with bit-rate switch).
+    #[arg(long, requires = "bitrate")]
+    data_bitrate: Option<f64>,
     /// Print the summary as JSON.
     #[arg(long)]
     json: bool,
@@ -200,6 +213,17 @@ fn check_options(
     count("--substeps", args.substeps as u64, 1, 64)?;
     window("--silence", args.silence, duration)?;
     window("--freeze-counter", args.freeze_counter, duration)?;
+    if let Some(b) = args.bitrate {
+        within("--bitrate", b, 10_000.0, 1_000_000.0)?;
+    }
+    if let Some(d) = args.data_bitrate {
+        within(
+            "--data-bitrate",
+            d,
+            args.bitrate.unwrap_or(0.0),
+            8_000_000.0,
+        )?;
+    }
     if let Some(t) = args.command_timeout_ms {
         above("--command-timeout-ms", t, 0.0, 60_000.0)?;
     }
@@ -273,6 +297,14 @@ fn run(
             .unwrap_or(config.settings.fail_safe_current_a),
     });
     let steps = (duration / td.as_secs_f64()).round() as usize;
+    let rates = args.bitrate.map(|b| match args.data_bitrate {
+        Some(d) => BusBitrates::fd(b, d),
+        None => BusBitrates::classic(b),
+    });
+    let fd = config.uses_fd()
+        || args.data_bitrate.is_some()
+        || layouts.iter().any(|(l, c)| l.dlc > 8 || c.dlc > 8);
+    let mut link = PlantOnBus::new(plant, ModelledBus::new(rates), td.as_nanos() as u64);
     let pacing = if args.realtime {
         Pacing::Realtime
     } else {
@@ -286,13 +318,20 @@ fn run(
     let started = std::time::Instant::now();
     runtime.block_on(async {
         let cmd_ids: Vec<u32> = layouts.iter().map(|(_, c)| c.id).collect();
-        let bus = SocketCanBus::open(&config.file.interface, Some(&cmd_ids))
+        let bus = SocketCanBus::open_kind(&config.file.interface, Some(&cmd_ids), fd)
             .with_context(|| format!("opening {}", config.file.interface))?;
-        run_plant(&bus, &mut plant, steps, pacing, td)
+        run_plant(&bus, &mut link, steps, pacing, td)
             .await
             .context("CAN bus")
     })?;
     let wall_s = started.elapsed().as_secs_f64();
+    let bus_load = link.bus.figures(link.step_start_ns(), |id| {
+        config
+            .database
+            .message_by_id(id)
+            .map_or(format!("{id:#X}"), |m| m.name.clone())
+    });
+    let plant = link.plant;
     let pacing_name = if args.realtime {
         "realtime"
     } else {
@@ -304,6 +343,25 @@ fn run(
         "  bus: {} LVDT sent ({} dropped, {} bad CRC, {} frozen counter), {} setpoints ({} fail-safe, {} bad), {} late, {} missing, {} overruns",
         b.frames_sent, b.frames_dropped, b.frames_corrupted, b.frames_counter_frozen, b.setpoints_received, b.fail_safe_setpoints, b.bad_setpoints, b.late, b.missing, b.overruns
     );
+    let bus_line = match &bus_load {
+        None => bus_line,
+        Some(load) => {
+            let mut line = format!(
+                "{bus_line}\n  modelled bus at {} bit/s{}: load {:.1} %",
+                load.bitrate,
+                load.data_bitrate
+                    .map_or(String::new(), |d| format!(" / {d} bit/s")),
+                100.0 * load.load
+            );
+            for m in &load.messages {
+                line.push_str(&format!(
+                    "\n    {:<16} {:>7} frames, queueing worst {:>9.1} µs mean {:>8.1} µs, {} overwritten",
+                    m.name, m.frames, m.worst_queueing_us, m.mean_queueing_us, m.overwritten
+                ));
+            }
+            line
+        }
+    };
     let drivers_line = (b.driver_fallback_events > 0).then(|| format!(
         "  drivers: fell back to their own safe current {} time(s), {} step(s) in fallback, longest setpoint gap {:.3} s",
         b.driver_fallback_events, b.driver_fallback_steps, b.worst_setpoint_gap_s
@@ -327,7 +385,7 @@ fn run(
             "wall_s": wall_s,
             "metrics": metrics,
             "per_corner": per_corner,
-            "bus": plant.figures,
+            "bus": bus_json(&plant.figures, bus_load.as_ref()),
         })
     };
     let summary = if let Some(car) = plant.full_car() {
@@ -401,4 +459,18 @@ fn run(
         }
     }
     Ok(())
+}
+
+/// The JSON `bus` object: the emulator's counters and, with a bus model, the
+/// measured `load` and per-message queueing (`worst_queueing_us`) under
+/// `messages`.
+fn bus_json(figures: &BusFigures, load: Option<&BusLoad>) -> serde_json::Value {
+    let mut bus = serde_json::to_value(figures).expect("figures serialise");
+    if let Some(load) = load {
+        bus["bitrate"] = json!(load.bitrate);
+        bus["data_bitrate"] = json!(load.data_bitrate);
+        bus["load"] = json!(load.load);
+        bus["messages"] = json!(load.messages);
+    }
+    bus
 }

@@ -21,7 +21,7 @@ use std::time::Duration;
 )]
 struct Cli {
     /// The daemon's configuration (interface, DBC, corner messages).
-    #[arg(long, default_value = "config/damper-ecu.toml")]
+    #[arg(long, default_value = "config/damper-ecu-per-corner.toml")]
     config: PathBuf,
     #[command(subcommand)]
     command: Cmd,

@@ -214,6 +214,12 @@ pub const fn can_fd_len2dlc(len: u8) -> u8 {
     }
 }
 
+/// Whether `len` bytes is the payload of some CAN frame: 0 to 8 (Classical
+/// CAN or CAN FD) or one of CAN FD's 12, 16, 20, 24, 32, 48, 64.
+pub const fn is_valid_payload_len(len: u64) -> bool {
+    len <= 64 && canfd_sanitize_len(len as u8) as u64 == len
+}
+
 /// Round a payload length up to the next valid CAN FD length (the padding
 /// the controller actually sends): the kernel's `canfd_sanitize_len()`.
 pub const fn canfd_sanitize_len(len: u8) -> u8 {
@@ -407,6 +413,17 @@ impl FrameSpec {
             fd: true,
             brs,
             payload_len,
+        }
+    }
+
+    /// How the project puts a standard-id payload of `payload_len` bytes on
+    /// the bus: up to 8 bytes as a Classical CAN frame, longer as a CAN FD
+    /// frame with bit-rate switch (what the shell's FD socket sends).
+    pub const fn for_payload(id: u32, payload_len: u8) -> Self {
+        if payload_len > 8 {
+            Self::fd(id, payload_len, true)
+        } else {
+            Self::classic(id, payload_len)
         }
     }
 
@@ -1110,6 +1127,43 @@ impl<T> BusArbiter<T> {
         });
     }
 
+    /// As [`Self::enqueue`], but a frame of the same `id` still waiting (not
+    /// on the bus) is replaced by this one, as a CAN controller's transmit
+    /// mailbox for a periodic message is: the stale value is worth nothing
+    /// once a newer one exists. Returns whether a frame was replaced.
+    pub fn enqueue_replacing(
+        &mut self,
+        id: ArbitrationId,
+        tx_time_ns: u64,
+        ready_ns: u64,
+        tag: T,
+    ) -> bool {
+        let replaced = match self.pending.iter().position(|q| q.id == id) {
+            Some(i) => {
+                self.pending.swap_remove(i);
+                true
+            }
+            None => false,
+        };
+        self.enqueue(id, tx_time_ns, ready_ns, tag);
+        replaced
+    }
+
+    /// The earliest time something happens on the bus: the end of the frame
+    /// on it, or the start of the next arbitration; `None` when idle with
+    /// nothing queued. A caller paced by a clock sleeps until then and asks
+    /// for deliveries up to it.
+    pub fn next_event_ns(&self) -> Option<u64> {
+        if let Some(f) = &self.in_flight {
+            return Some(f.end_ns());
+        }
+        let earliest = self.pending.iter().map(|q| q.eligible_ns).min()?;
+        let start = earliest.max(self.bus_free_at_ns);
+        // The frame that starts then ends one transmission later at the
+        // earliest; waking at its start is early, never late.
+        Some(start)
+    }
+
     /// The next frame delivered at or before `t_ns`, if any, in delivery
     /// order. Call repeatedly until `None` to collect everything up to
     /// `t_ns`.
@@ -1193,6 +1247,11 @@ impl<T> BusArbiter<T> {
         s.delivered += 1;
         s.worst_queueing_delay_ns = s.worst_queueing_delay_ns.max(delay_ns);
         s.total_queueing_delay_ns = s.total_queueing_delay_ns.saturating_add(delay_ns);
+    }
+
+    /// End of the frame on the bus, if one is.
+    pub fn in_flight_end_ns(&self) -> Option<u64> {
+        self.in_flight.as_ref().map(InFlight::end_ns)
     }
 
     /// Frames not yet delivered: waiting, plus the one on the bus.

@@ -104,16 +104,37 @@ impl Frame {
     }
 }
 
-/// LVDT message layout from the DBC.
+/// A frame reads as its payload, so that tests and tools can slice it and
+/// flip its bits like the bytes on the wire.
+impl std::ops::Deref for Frame {
+    type Target = [u8];
+    fn deref(&self) -> &[u8] {
+        self.payload()
+    }
+}
+
+impl std::ops::DerefMut for Frame {
+    fn deref_mut(&mut self) -> &mut [u8] {
+        &mut self.data[..self.len as usize]
+    }
+}
+
+/// One corner's view of its LVDT message, from the DBC: the message's id,
+/// length, counter and CRC, and this corner's signals. Corners that share a
+/// message (the packed and FD layouts) have views with the same id, counter
+/// and CRC and their own signals; the ECU core groups them by id, so a frame
+/// is checked once (one counter, one CRC) and a bad frame invalidates every
+/// corner it carries.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LvdtLayout {
     /// CAN identifier (11-bit).
     pub id: u32,
     /// Payload length in bytes; a frame of any other length is dropped.
     pub dlc: u8,
-    /// `Deflection`, m: zs − zu, positive in extension.
+    /// This corner's deflection signal (`Deflection` or `Deflection_FL` …),
+    /// m: zs − zu, positive in extension.
     pub deflection: SignalCodec,
-    /// `DeflectionRate`, m/s. `None`: the rate is derived from the deflection
+    /// This corner's rate signal (`DeflectionRate`, `DeflectionRate_FL` …), m/s. `None`: the rate is derived from the deflection
     /// (see [`crate::core::ecu::RateEstimator`]).
     pub deflection_rate: Option<SignalCodec>,
     /// `Counter`: rolling counter, +1 per frame; only its low four bits are used.
@@ -122,18 +143,20 @@ pub struct LvdtLayout {
     pub crc: SignalCodec,
 }
 
-/// Damper command message layout from the DBC.
+/// One corner's view of its damper command message, from the DBC (see
+/// [`LvdtLayout`] for corners sharing a message): one frame carries every
+/// corner of the message, with one counter and one CRC.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CommandLayout {
     /// CAN identifier (11-bit).
     pub id: u32,
     /// Payload length in bytes.
     pub dlc: u8,
-    /// `CurrentSetpoint`, A.
+    /// This corner's setpoint signal (`CurrentSetpoint`, `CurrentSetpoint_FL` …), A.
     pub current_setpoint: SignalCodec,
-    /// `Mode`: the raw [`Mode`] value.
+    /// This corner's mode signal (`Mode`, `Mode_FL` …): the raw [`Mode`] value.
     pub mode: SignalCodec,
-    /// `Counter`: rolling counter, +1 per command frame of the corner, 0..15.
+    /// `Counter`: rolling counter, +1 per frame of the message, 0..15.
     pub counter: SignalCodec,
     /// `CRC`: one whole byte, see [`crate::core::codec::frame_crc`].
     pub crc: SignalCodec,
@@ -170,36 +193,64 @@ pub struct StatusLayout {
 }
 
 impl LvdtLayout {
-    /// Encodes one LVDT frame (used by the plant emulator and tests).
-    pub fn encode(&self, deflection_m: f64, deflection_rate_mps: f64, counter: u8) -> [u8; 8] {
-        let mut data = [0u8; 8];
-        self.deflection.encode(deflection_m, &mut data);
+    /// Writes this corner's signals (deflection, m; rate, m/s) into `data`,
+    /// leaving every other bit alone: the corners that share one message
+    /// each write their own, then [`Self::seal`] adds the counter and CRC.
+    pub fn write_signals(&self, deflection_m: f64, deflection_rate_mps: f64, data: &mut [u8]) {
+        self.deflection.encode(deflection_m, data);
         if let Some(rate) = &self.deflection_rate {
-            rate.encode(deflection_rate_mps, &mut data);
+            rate.encode(deflection_rate_mps, data);
         }
-        self.counter.write_raw(counter as u64 & 0xF, &mut data);
+    }
+
+    /// Writes the message's counter (its low four bits) and then its CRC
+    /// over the first `dlc` bytes: the last step of building a frame.
+    pub fn seal(&self, counter: u8, data: &mut [u8]) {
+        self.counter.write_raw(counter as u64 & 0xF, data);
         let crc = frame_crc(self.id, &data[..self.dlc as usize], self.crc.first_byte());
-        self.crc.write_raw(crc as u64, &mut data);
-        data
+        self.crc.write_raw(crc as u64, data);
+    }
+
+    /// Encodes one LVDT frame carrying this corner alone (other corners of a
+    /// shared message read as zero): for tests and single-corner tools.
+    pub fn encode(&self, deflection_m: f64, deflection_rate_mps: f64, counter: u8) -> Frame {
+        let mut data = [0u8; MAX_PAYLOAD];
+        self.write_signals(deflection_m, deflection_rate_mps, &mut data);
+        self.seal(counter, &mut data);
+        Frame::new(self.id, &data[..self.dlc as usize])
     }
 }
 
 impl CommandLayout {
-    /// Encodes one command frame: `current_a` (A, rounded to the signal's
-    /// resolution and saturated to its range), `mode`, the low four bits of
-    /// `counter`, and the CRC. Returns the buffer (send its first `dlc`
-    /// bytes) and whether the current fitted without saturating.
-    pub fn encode(&self, current_a: f64, mode: Mode, counter: u8) -> ([u8; 8], bool) {
-        let mut data = [0u8; 8];
-        let fits = self.current_setpoint.encode(current_a, &mut data);
-        self.mode.write_raw(mode as u64, &mut data);
-        self.counter.write_raw(counter as u64 & 0xF, &mut data);
-        let crc = frame_crc(self.id, &data[..self.dlc as usize], self.crc.first_byte());
-        self.crc.write_raw(crc as u64, &mut data);
-        (data, fits)
+    /// Writes this corner's setpoint (`current_a`, A, rounded to the
+    /// signal's resolution and saturated to its range) and mode into `data`,
+    /// leaving every other bit alone; returns whether the current fitted
+    /// without saturating. [`Self::seal`] then adds the counter and CRC.
+    pub fn write_signals(&self, current_a: f64, mode: Mode, data: &mut [u8]) -> bool {
+        let fits = self.current_setpoint.encode(current_a, data);
+        self.mode.write_raw(mode as u64, data);
+        fits
     }
 
-    /// Decodes (current, mode raw, counter) if the CRC is right.
+    /// Writes the message's counter (its low four bits) and then its CRC.
+    pub fn seal(&self, counter: u8, data: &mut [u8]) {
+        self.counter.write_raw(counter as u64 & 0xF, data);
+        let crc = frame_crc(self.id, &data[..self.dlc as usize], self.crc.first_byte());
+        self.crc.write_raw(crc as u64, data);
+    }
+
+    /// Encodes one command frame carrying this corner alone: `current_a`,
+    /// `mode`, the low four bits of `counter`, and the CRC. Returns the
+    /// frame and whether the current fitted without saturating.
+    pub fn encode(&self, current_a: f64, mode: Mode, counter: u8) -> (Frame, bool) {
+        let mut data = [0u8; MAX_PAYLOAD];
+        let fits = self.write_signals(current_a, mode, &mut data);
+        self.seal(counter, &mut data);
+        (Frame::new(self.id, &data[..self.dlc as usize]), fits)
+    }
+
+    /// Decodes this corner's (current, mode raw, counter) if the frame has
+    /// the message's length or more and its CRC is right.
     pub fn decode(&self, data: &[u8]) -> Option<(f64, u8, u8)> {
         if data.len() < self.dlc as usize {
             return None;

@@ -10,6 +10,7 @@
 use crate::core::codec::frame_crc;
 use crate::core::contract::{
     fault, CommandLayout, CornerState, Frame, LvdtLayout, Mode, StatusLayout, MAX_CORNERS,
+    MAX_PAYLOAD,
 };
 use crate::core::control::{Controller, Measurement};
 use std::time::Duration;
@@ -215,6 +216,11 @@ pub struct EcuSettings {
     pub recovery_frames: u32,
     /// Period of the status frame.
     pub status_period: Duration,
+    /// Longest wait, after the first fresh setpoint for a command message
+    /// that carries several corners, for the fresh data of the others (their
+    /// LVDT frames come in other messages): then the message goes with the
+    /// last setpoint of the corners still missing. One-corner messages never wait.
+    pub command_holdoff: Duration,
     /// Largest plausible |deflection|, m (half a signal step of tolerance).
     pub max_abs_deflection_m: f64,
     /// Largest plausible change of deflection between consecutive valid
@@ -227,23 +233,71 @@ pub struct EcuSettings {
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct CornerRuntime {
     state: CornerState,
-    last_counter: Option<u8>,
     /// When the last valid frame was received (kernel timestamp on the core's clock).
     last_valid_at: Option<Duration>,
     last_deflection_m: Option<f64>,
     valid_in_row: u32,
     next_fail_safe_at: Duration,
-    tx_counter: u8,
+    /// A setpoint computed from fresh data and not yet sent.
+    fresh: Option<(f64, Mode)>,
+    /// The last setpoint sent for this corner, repeated when its command
+    /// message goes out for another corner before this one has fresh data.
+    held: (f64, Mode),
     rate: RateEstimator,
     stats: CornerStats,
 }
 
-/// One corner: its resolved layout and its running state, side by side so
-/// that a corner can never be configured without state or the reverse.
+/// One corner: its resolved layout, its running state and the messages it
+/// is carried in, side by side so that a corner can never be configured
+/// without state or the reverse.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Corner {
     config: CornerConfig,
     runtime: CornerRuntime,
+    /// Index of its LVDT message in [`Ecu::lvdt_messages`].
+    lvdt_message: usize,
+    /// Index of its command message in [`Ecu::command_messages`].
+    command_message: usize,
+}
+
+/// The corners one message carries (indices into the corners), a fixed
+/// array so that handling a frame never allocates.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+struct Carried {
+    corners: [usize; MAX_CORNERS],
+    len: usize,
+}
+
+impl Carried {
+    fn push(&mut self, corner: usize) {
+        if self.len < MAX_CORNERS {
+            self.corners[self.len] = corner;
+            self.len += 1;
+        }
+    }
+
+    fn iter(&self) -> impl Iterator<Item = usize> + '_ {
+        self.corners[..self.len].iter().copied()
+    }
+}
+
+/// An LVDT message: one counter and one CRC for every corner it carries.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct LvdtMessage {
+    id: u32,
+    carried: Carried,
+    last_counter: Option<u8>,
+}
+
+/// A command message: one frame, one counter and one CRC for every corner
+/// it carries.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct CommandMessage {
+    id: u32,
+    carried: Carried,
+    tx_counter: u8,
+    /// When the first fresh setpoint of the frame being gathered came.
+    gathering_since: Option<Duration>,
 }
 
 /// Up to five frames produced by one event (one per corner and a status
@@ -343,6 +397,8 @@ pub enum BusAction {
 pub struct Ecu {
     settings: EcuSettings,
     corners: Vec<Corner>,
+    lvdt_messages: Vec<LvdtMessage>,
+    command_messages: Vec<CommandMessage>,
     next_status_at: Duration,
     status_counter: u8,
     window: StatusWindow,
@@ -361,30 +417,64 @@ impl Ecu {
     /// A new core at time `now`. Every corner starts in
     /// [`CornerState::Startup`] (fail-safe setpoints, reported as fail-safe):
     /// nothing is known about the suspension until valid LVDT frames arrive.
+    /// Corners whose layouts name the same message id share that message.
     pub fn new(settings: EcuSettings, now: Duration) -> Self {
         let period_s = settings.period.as_secs_f64();
-        let corners = settings
-            .corners
-            .iter()
-            .map(|&config| Corner {
+        let mut lvdt_messages: Vec<LvdtMessage> = Vec::with_capacity(MAX_CORNERS);
+        let mut command_messages: Vec<CommandMessage> = Vec::with_capacity(MAX_CORNERS);
+        let mut corners = Vec::with_capacity(settings.corners.len());
+        for (index, &config) in settings.corners.iter().enumerate() {
+            let lvdt_message = match lvdt_messages.iter().position(|m| m.id == config.lvdt.id) {
+                Some(i) => i,
+                None => {
+                    lvdt_messages.push(LvdtMessage {
+                        id: config.lvdt.id,
+                        carried: Carried::default(),
+                        last_counter: None,
+                    });
+                    lvdt_messages.len() - 1
+                }
+            };
+            lvdt_messages[lvdt_message].carried.push(index);
+            let command_message = match command_messages
+                .iter()
+                .position(|m| m.id == config.command.id)
+            {
+                Some(i) => i,
+                None => {
+                    command_messages.push(CommandMessage {
+                        id: config.command.id,
+                        carried: Carried::default(),
+                        tx_counter: 0,
+                        gathering_since: None,
+                    });
+                    command_messages.len() - 1
+                }
+            };
+            command_messages[command_message].carried.push(index);
+            corners.push(Corner {
                 config,
                 runtime: CornerRuntime {
                     state: CornerState::Startup,
-                    last_counter: None,
                     last_valid_at: None,
                     last_deflection_m: None,
                     valid_in_row: 0,
                     next_fail_safe_at: now,
-                    tx_counter: 0,
+                    fresh: None,
+                    held: (settings.fail_safe_current_a, Mode::FailSafe),
                     rate: RateEstimator::new(settings.rate_filter_cutoff_hz, period_s),
                     stats: CornerStats::default(),
                 },
-            })
-            .collect();
+                lvdt_message,
+                command_message,
+            });
+        }
         Ecu {
             next_status_at: now.saturating_add(settings.status_period),
             settings,
             corners,
+            lvdt_messages,
+            command_messages,
             status_counter: 0,
             window: StatusWindow::default(),
             bus_state: BusState::ErrorActive,
@@ -405,8 +495,9 @@ impl Ecu {
         self.bus_state
     }
 
-    /// Replaces the settings (SIGHUP reload) keeping counters and the state of
-    /// corners that still exist: an already-validated config cannot fail here.
+    /// Replaces the settings (SIGHUP reload) keeping counters, the state of
+    /// corners that still exist and the counters of messages that still
+    /// exist: an already-validated config cannot fail here.
     pub fn reconfigure(&mut self, settings: EcuSettings, now: Duration) {
         let mut fresh = Ecu::new(settings, now);
         for new in fresh.corners.iter_mut() {
@@ -418,8 +509,17 @@ impl Ecu {
                 let (new, old) = (&mut new.runtime, &old.runtime);
                 new.stats = old.stats;
                 new.state = old.state;
-                new.last_counter = old.last_counter;
                 new.last_valid_at = old.last_valid_at;
+                new.held = old.held;
+            }
+        }
+        for new in fresh.lvdt_messages.iter_mut() {
+            if let Some(old) = self.lvdt_messages.iter().find(|m| m.id == new.id) {
+                new.last_counter = old.last_counter;
+            }
+        }
+        for new in fresh.command_messages.iter_mut() {
+            if let Some(old) = self.command_messages.iter().find(|m| m.id == new.id) {
                 new.tx_counter = old.tx_counter;
             }
         }
@@ -431,9 +531,9 @@ impl Ecu {
         *self = fresh;
     }
 
-    /// The ids the kernel filter should let through.
+    /// The ids the kernel filter should let through: each LVDT message once.
     pub fn rx_ids(&self) -> impl Iterator<Item = u32> + '_ {
-        self.corners.iter().map(|c| c.config.lvdt.id)
+        self.lvdt_messages.iter().map(|m| m.id)
     }
 
     /// Name, state and counters of each configured corner.
@@ -533,33 +633,77 @@ impl Ecu {
             };
             deadline = deadline.min(due);
         }
+        for m in &self.command_messages {
+            if let Some(since) = m.gathering_since {
+                deadline = deadline.min(since.saturating_add(self.settings.command_holdoff));
+            }
+        }
         deadline
     }
 
-    fn command(
-        corner: &mut Corner,
-        settings: &EcuSettings,
-        current_a: f64,
-        mode: Mode,
-        out: &mut Outgoing,
-    ) {
-        // The last line of defence: whatever the controller or the config
-        // produced, the bus only ever sees a current inside the limits.
-        let safe = if current_a.is_finite() {
-            current_a.clamp(settings.min_current_a, settings.max_current_a)
-        } else {
-            settings.fail_safe_current_a
-        };
-        let rt = &mut corner.runtime;
-        let layout = corner.config.command;
-        let (data, _) = layout.encode(safe, mode, rt.tx_counter);
-        rt.tx_counter = (rt.tx_counter + 1) & 0xF;
-        if mode == Mode::FailSafe {
-            rt.stats.fail_safe_sent += 1;
-        } else {
-            rt.stats.setpoints_sent += 1;
+    /// Sends command message `index` once, for every corner it carries: a
+    /// corner in `Ok` with its fresh setpoint (or, if it has none yet, the
+    /// one it was last sent), any other corner the fail-safe current. After
+    /// a send that the fail-safe timer did not ask for, the corners it
+    /// carried at fail-safe restart their fail-safe cadence from `now`.
+    fn send_command(&mut self, index: usize, now: Duration, from_timer: bool, out: &mut Outgoing) {
+        let settings = &self.settings;
+        let message = &mut self.command_messages[index];
+        let mut data = [0u8; MAX_PAYLOAD];
+        let mut layout = None;
+        for corner_index in message.carried.iter() {
+            let corner = &mut self.corners[corner_index];
+            let rt = &mut corner.runtime;
+            let (current_a, mode) = if rt.state == CornerState::Ok {
+                match rt.fresh.take() {
+                    Some(fresh) => {
+                        rt.stats.setpoints_sent += 1;
+                        fresh
+                    }
+                    None => rt.held,
+                }
+            } else {
+                rt.fresh = None;
+                rt.stats.fail_safe_sent += 1;
+                if !from_timer {
+                    rt.next_fail_safe_at = now.saturating_add(settings.period);
+                }
+                (settings.fail_safe_current_a, Mode::FailSafe)
+            };
+            // The last line of defence: whatever the controller or the config
+            // produced, the bus only ever sees a current inside the limits.
+            let safe = if current_a.is_finite() {
+                current_a.clamp(settings.min_current_a, settings.max_current_a)
+            } else {
+                settings.fail_safe_current_a
+            };
+            corner.config.command.write_signals(safe, mode, &mut data);
+            rt.held = (safe, mode);
+            layout = Some(corner.config.command);
         }
+        let Some(layout) = layout else {
+            return;
+        };
+        layout.seal(message.tx_counter, &mut data);
+        message.tx_counter = (message.tx_counter + 1) & 0xF;
+        message.gathering_since = None;
         out.push(Frame::new(layout.id, &data[..layout.dlc as usize]));
+    }
+
+    /// Whether every corner of command message `index` that is `Ok`, or
+    /// still waiting for its first frame, has a fresh setpoint, and one at
+    /// least does: the frame is complete. (A corner in fail-safe or
+    /// recovering holds nobody up: it gets the fail-safe current.)
+    fn command_complete(&self, index: usize) -> bool {
+        let mut any_fresh = false;
+        for c in self.command_messages[index].carried.iter() {
+            let rt = &self.corners[c].runtime;
+            any_fresh |= rt.fresh.is_some();
+            if matches!(rt.state, CornerState::Ok | CornerState::Startup) && rt.fresh.is_none() {
+                return false;
+            }
+        }
+        any_fresh
     }
 
     /// Handles one frame received and handled at `now`; see
@@ -572,6 +716,15 @@ impl Ecu {
     /// is handled at `now` (both on the core's clock); returns what to send
     /// at once. A frame older than the LVDT timeout is stale: counted, and
     /// never turned into a setpoint, since the suspension has moved on.
+    ///
+    /// The frame's length, CRC, counter and age are checked once for the
+    /// message, and a frame that fails them is dropped for every corner it
+    /// carries; plausibility is checked per corner (a CRC-correct frame with
+    /// one implausible deflection is a sensor fault of that corner). A
+    /// command message is sent as soon as every `Ok` corner it carries has
+    /// fresh data, so one setpoint frame answers each period even when its
+    /// corners' data comes in several LVDT messages; if some never comes,
+    /// [`EcuSettings::command_holdoff`] after the first the timer sends it.
     pub fn on_frame_received(
         &mut self,
         now: Duration,
@@ -580,47 +733,91 @@ impl Ecu {
         data: &[u8],
     ) -> Outgoing {
         let mut out = Outgoing::default();
-        let Some(index) = self.corners.iter().position(|c| c.config.lvdt.id == id) else {
+        let Some(message_index) = self.lvdt_messages.iter().position(|m| m.id == id) else {
             self.unknown_frames += 1;
             return out;
         };
         let received_at = received_at.min(now);
         let stale = now.saturating_sub(received_at) >= self.settings.lvdt_timeout;
-        let check = Self::check_frame(&mut self.corners[index], &self.settings, data, stale);
-        let corner = &mut self.corners[index];
-        corner.runtime.stats.record(check);
-        match check {
-            FrameCheck::Ok | FrameCheck::LostSome(_) => {}
+        let check = self.check_message(message_index, data, stale);
+        let carried = self.lvdt_messages[message_index].carried;
+        let frame_fault = match check {
+            FrameCheck::Ok | FrameCheck::LostSome(_) => None,
             FrameCheck::Repeated | FrameCheck::WrongSequence => {
                 self.window.dropped_sequence += 1;
-                self.window.faults |= fault::SEQUENCE;
-                return out;
+                Some(fault::SEQUENCE)
             }
             FrameCheck::WrongCrc => {
                 self.window.dropped_crc += 1;
-                self.window.faults |= fault::CRC;
-                return out;
+                Some(fault::CRC)
             }
-            FrameCheck::BadLength => {
-                self.window.faults |= fault::LENGTH;
-                return out;
-            }
+            FrameCheck::BadLength => Some(fault::LENGTH),
             FrameCheck::Implausible => {
                 self.window.dropped_implausible += 1;
-                self.window.faults |= fault::IMPLAUSIBLE;
-                return out;
+                Some(fault::IMPLAUSIBLE)
             }
-            FrameCheck::Stale => {
-                self.window.faults |= fault::TIMEOUT;
-                return out;
+            FrameCheck::Stale => Some(fault::TIMEOUT),
+        };
+        if let Some(bit) = frame_fault {
+            self.window.faults |= bit;
+            for c in carried.iter() {
+                self.corners[c].runtime.stats.record(check);
+            }
+            return out;
+        }
+        let mut touched = [false; MAX_CORNERS];
+        for corner_index in carried.iter() {
+            if self.on_corner_data(corner_index, received_at, data, check) {
+                touched[self.corners[corner_index].command_message] = true;
             }
         }
+        for (index, _) in touched.iter().enumerate().filter(|(_, t)| **t) {
+            if self.command_complete(index) {
+                self.send_command(index, now, false, &mut out);
+            } else {
+                let message = &mut self.command_messages[index];
+                message.gathering_since.get_or_insert(now);
+            }
+        }
+        out
+    }
+
+    /// One corner's data in a frame that passed the message checks:
+    /// plausibility, the corner's state machine and, if the corner is `Ok`,
+    /// the control law. Returns whether a fresh setpoint was computed.
+    fn on_corner_data(
+        &mut self,
+        corner_index: usize,
+        received_at: Duration,
+        data: &[u8],
+        check: FrameCheck,
+    ) -> bool {
+        let settings = &self.settings;
+        let corner = &mut self.corners[corner_index];
         let layout = corner.config.lvdt;
         let rt = &mut corner.runtime;
         let deflection = layout.deflection.decode(data);
-        let period_s = self.settings.period.as_secs_f64();
+        let sent_rate = layout.deflection_rate.map_or(0.0, |c| c.decode(data));
+        let step_ok = rt
+            .last_deflection_m
+            .is_none_or(|last| (deflection - last).abs() <= settings.max_deflection_step_m)
+            || rt.state != CornerState::Ok;
+        if !deflection.is_finite()
+            || !sent_rate.is_finite()
+            // Half a step of tolerance: a limit written in metres must accept
+            // the frame value that encodes it (15000 × 1e-5 ≠ 0.15 exactly).
+            || deflection.abs() > settings.max_abs_deflection_m + 0.5 * layout.deflection.resolution()
+            || !step_ok
+        {
+            rt.stats.record(FrameCheck::Implausible);
+            self.window.dropped_implausible += 1;
+            self.window.faults |= fault::IMPLAUSIBLE;
+            return false;
+        }
+        rt.stats.record(check);
+        let period_s = settings.period.as_secs_f64();
         let rate = match &layout.deflection_rate {
-            Some(codec) => codec.decode(data),
+            Some(_) => sent_rate,
             None => {
                 let dt = rt
                     .last_valid_at
@@ -635,7 +832,7 @@ impl Ecu {
             CornerState::Startup => rt.state = CornerState::Ok,
             CornerState::FailSafe | CornerState::Recovering => {
                 rt.valid_in_row += 1;
-                if rt.valid_in_row >= self.settings.recovery_frames {
+                if rt.valid_in_row >= settings.recovery_frames {
                     rt.state = CornerState::Ok;
                     rt.stats.recoveries += 1;
                 } else {
@@ -646,34 +843,30 @@ impl Ecu {
         if rt.state != CornerState::Ok {
             // Recovering: data is valid again but not yet trusted; the
             // fail-safe setpoint keeps coming at the nominal period.
-            return out;
+            return false;
         }
         let y = Measurement {
             deflection_m: deflection,
             deflection_rate_mps: rate,
             body_velocity_mps: None,
         };
-        let control = self.settings.controller.step(&y);
-        let mode = match self.settings.controller {
+        let control = settings.controller.step(&y);
+        let mode = match settings.controller {
             Controller::Passive { .. } => Mode::Passive,
             _ => Mode::SemiActive,
         };
         let current = control.current_a();
-        if current < self.settings.min_current_a || current > self.settings.max_current_a {
+        if current < settings.min_current_a || current > settings.max_current_a {
             rt.stats.saturated += 1;
         }
-        Self::command(corner, &self.settings, current, mode, &mut out);
-        out
+        rt.fresh = Some((current, mode));
+        true
     }
 
-    fn check_frame(
-        corner: &mut Corner,
-        settings: &EcuSettings,
-        data: &[u8],
-        stale: bool,
-    ) -> FrameCheck {
-        let layout = corner.config.lvdt;
-        let rt = &mut corner.runtime;
+    /// The checks of a whole LVDT frame: length, CRC, counter, age.
+    fn check_message(&mut self, message_index: usize, data: &[u8], stale: bool) -> FrameCheck {
+        let message = &mut self.lvdt_messages[message_index];
+        let layout = self.corners[message.carried.corners[0]].config.lvdt;
         if data.len() != layout.dlc as usize {
             return FrameCheck::BadLength;
         }
@@ -681,7 +874,7 @@ impl Ecu {
             return FrameCheck::WrongCrc;
         }
         let counter = layout.counter.raw(data) as u8 & 0xF;
-        let verdict = match rt.last_counter {
+        let verdict = match message.last_counter {
             None => FrameCheck::Ok,
             Some(last) => match counter.wrapping_sub(last) & 0xF {
                 0 => FrameCheck::Repeated,
@@ -691,7 +884,7 @@ impl Ecu {
             },
         };
         if verdict != FrameCheck::Repeated {
-            rt.last_counter = Some(counter);
+            message.last_counter = Some(counter);
         }
         if !matches!(verdict, FrameCheck::Ok | FrameCheck::LostSome(_)) {
             return verdict;
@@ -700,29 +893,16 @@ impl Ecu {
             // The counter is followed (the sequence stays in step), nothing else.
             return FrameCheck::Stale;
         }
-        let deflection = layout.deflection.decode(data);
-        let rate = layout.deflection_rate.map_or(0.0, |c| c.decode(data));
-        let step_ok = rt
-            .last_deflection_m
-            .is_none_or(|last| (deflection - last).abs() <= settings.max_deflection_step_m)
-            || rt.state != CornerState::Ok;
-        if !deflection.is_finite()
-            || !rate.is_finite()
-            // Half a step of tolerance: a limit written in metres must accept
-            // the frame value that encodes it (15000 × 1e-5 ≠ 0.15 exactly).
-            || deflection.abs() > settings.max_abs_deflection_m + 0.5 * layout.deflection.resolution()
-            || !step_ok
-        {
-            return FrameCheck::Implausible;
-        }
         verdict
     }
 
-    /// Timeouts, fail-safe repeats and the status frame, at time `now`.
+    /// Timeouts, fail-safe repeats, command messages whose hold-off has run
+    /// out and the status frame, at time `now`.
     pub fn on_timer(&mut self, now: Duration) -> Outgoing {
         let mut out = Outgoing::default();
         let timeout = self.settings.lvdt_timeout;
         let period = self.settings.period;
+        let mut due = [false; MAX_CORNERS];
         for corner in self.corners.iter_mut() {
             let rt = &mut corner.runtime;
             if rt.state == CornerState::Ok
@@ -753,13 +933,21 @@ impl Ecu {
                     rt.state = CornerState::FailSafe;
                     rt.valid_in_row = 0;
                 }
-                Self::command(
-                    corner,
-                    &self.settings,
-                    self.settings.fail_safe_current_a,
-                    Mode::FailSafe,
-                    &mut out,
-                );
+                due[corner.command_message] = true;
+            }
+        }
+        let holdoff = self.settings.command_holdoff;
+        for (index, message) in self.command_messages.iter().enumerate() {
+            if message
+                .gathering_since
+                .is_some_and(|since| now >= since.saturating_add(holdoff))
+            {
+                due[index] = true;
+            }
+        }
+        for index in 0..self.command_messages.len() {
+            if due[index] {
+                self.send_command(index, now, true, &mut out);
             }
         }
         if now >= self.next_status_at {
@@ -778,7 +966,7 @@ impl Ecu {
 
     fn status_frame(&mut self) -> Option<Frame> {
         let layout = self.settings.status?;
-        let mut data = [0u8; 8];
+        let mut data = [0u8; MAX_PAYLOAD];
         for c in &self.corners {
             if let Some(codec) = layout.states[c.config.position] {
                 // Startup is reported as fail-safe: that is what the bus sees.
@@ -814,18 +1002,15 @@ impl Ecu {
         Some(Frame::new(layout.id, &data[..layout.dlc as usize]))
     }
 
-    /// Fail-safe on every corner at once (shutdown, or a fault of the process).
+    /// Fail-safe on every corner at once (shutdown, or a fault of the
+    /// process): each command message once, every corner at fail-safe.
     pub fn fail_safe_all(&mut self) -> Outgoing {
         let mut out = Outgoing::default();
         for corner in self.corners.iter_mut() {
             corner.runtime.state = CornerState::FailSafe;
-            Self::command(
-                corner,
-                &self.settings,
-                self.settings.fail_safe_current_a,
-                Mode::FailSafe,
-                &mut out,
-            );
+        }
+        for index in 0..self.command_messages.len() {
+            self.send_command(index, Duration::ZERO, true, &mut out);
         }
         out
     }
@@ -852,7 +1037,7 @@ mod tests {
     fn settings() -> EcuSettings {
         LoadedConfig::load(Path::new(concat!(
             env!("CARGO_MANIFEST_DIR"),
-            "/config/damper-ecu.toml"
+            "/config/damper-ecu-per-corner.toml"
         )))
         .unwrap()
         .settings
@@ -864,8 +1049,9 @@ mod tests {
         s
     }
 
-    fn lvdt(s: &EcuSettings, deflection: f64, rate: f64, counter: u8) -> [u8; 8] {
-        s.corners[0].lvdt.encode(deflection, rate, counter)
+    fn lvdt(s: &EcuSettings, deflection: f64, rate: f64, counter: u8) -> Vec<u8> {
+        let layout = s.corners[0].lvdt;
+        layout.encode(deflection, rate, counter).payload().to_vec()
     }
 
     fn commands(s: &EcuSettings, out: &Outgoing) -> Vec<(f64, u8)> {
@@ -903,7 +1089,7 @@ mod tests {
         let s = one_corner();
         let mut ecu = Ecu::new(s.clone(), Duration::ZERO);
         let mut t = Duration::ZERO;
-        let mut step = |ecu: &mut Ecu, counter: u8, data: Option<[u8; 8]>| {
+        let mut step = |ecu: &mut Ecu, counter: u8, data: Option<Vec<u8>>| {
             t += MS;
             let frame = data.unwrap_or_else(|| lvdt(&s, 0.01, 0.1, counter));
             ecu.on_frame(t, 0x110, &frame).len()
@@ -919,7 +1105,7 @@ mod tests {
         assert_eq!(step(&mut ecu, 12, Some(bad)), 0, "wrong CRC dropped");
         assert_eq!(step(&mut ecu, 12, None), 1);
         assert_eq!(
-            step(&mut ecu, 13, Some([0u8; 8])),
+            step(&mut ecu, 13, Some(vec![0u8; 8])),
             0,
             "all-zero frame fails its CRC"
         );
@@ -1079,7 +1265,7 @@ mod robustness {
     fn settings() -> EcuSettings {
         LoadedConfig::load(Path::new(concat!(
             env!("CARGO_MANIFEST_DIR"),
-            "/config/damper-ecu.toml"
+            "/config/damper-ecu-per-corner.toml"
         )))
         .unwrap()
         .settings
@@ -1107,7 +1293,7 @@ mod robustness {
             Duration::from_secs(1) + MS,
             MS,
             lvdt.id,
-            &lvdt.encode(0.01, 0.1, 0),
+            lvdt.encode(0.01, 0.1, 0).payload(),
         );
         assert!(out.is_empty(), "a stale frame must not produce a setpoint");
         let (_, _, stats) = ecu.corner_stats().next().unwrap();
@@ -1117,20 +1303,24 @@ mod robustness {
         );
         // A fresh frame right after is answered (the counter stayed in step).
         let t = Duration::from_secs(1) + 2 * MS;
-        let out = ecu.on_frame_received(t, t, lvdt.id, &lvdt.encode(0.01, 0.1, 1));
+        let out = ecu.on_frame_received(t, t, lvdt.id, lvdt.encode(0.01, 0.1, 1).payload());
         assert_eq!(modes(&s, &out), [Mode::SemiActive as u8]);
         // As old as the timeout is stale (the timer would have timed the
         // corner out at that instant); just younger is fresh.
         let t2 = t + MS;
-        let out =
-            ecu.on_frame_received(t2 + s.lvdt_timeout, t2, lvdt.id, &lvdt.encode(0.01, 0.1, 2));
+        let out = ecu.on_frame_received(
+            t2 + s.lvdt_timeout,
+            t2,
+            lvdt.id,
+            lvdt.encode(0.01, 0.1, 2).payload(),
+        );
         assert!(out.is_empty());
         let t3 = t2 + MS;
         let out = ecu.on_frame_received(
             t3 + s.lvdt_timeout - Duration::from_micros(1),
             t3,
             lvdt.id,
-            &lvdt.encode(0.01, 0.1, 3),
+            lvdt.encode(0.01, 0.1, 3).payload(),
         );
         assert_eq!(out.len(), 1);
     }
@@ -1140,7 +1330,11 @@ mod robustness {
         let s = settings();
         let mut ecu = Ecu::new(s.clone(), Duration::ZERO);
         for (k, c) in s.corners.iter().enumerate() {
-            ecu.on_frame(MS * (k as u32 + 1), c.lvdt.id, &c.lvdt.encode(0.0, 0.0, 0));
+            ecu.on_frame(
+                MS * (k as u32 + 1),
+                c.lvdt.id,
+                c.lvdt.encode(0.0, 0.0, 0).payload(),
+            );
         }
         assert!(ecu.corner_stats().all(|(_, st, _)| st == CornerState::Ok));
         assert_eq!(
@@ -1162,7 +1356,7 @@ mod robustness {
         assert_eq!(ecu.bus_errors.restarted, 1);
         // Data must be trusted again the slow way: recovery_frames in a row.
         let c = s.corners[0];
-        let out = ecu.on_frame(21 * MS, c.lvdt.id, &c.lvdt.encode(0.0, 0.0, 1));
+        let out = ecu.on_frame(21 * MS, c.lvdt.id, c.lvdt.encode(0.0, 0.0, 1).payload());
         assert!(out.is_empty());
     }
 
@@ -1189,13 +1383,188 @@ mod robustness {
         let s = settings();
         let lvdt = s.corners[0].lvdt;
         let mut ecu = Ecu::new(s.clone(), Duration::ZERO);
-        let out = ecu.on_frame(MS, lvdt.id, &lvdt.encode(s.max_abs_deflection_m, 0.0, 0));
+        let out = ecu.on_frame(
+            MS,
+            lvdt.id,
+            lvdt.encode(s.max_abs_deflection_m, 0.0, 0).payload(),
+        );
         assert_eq!(out.len(), 1, "0.15 m on a 0.15 m limit must pass");
         let out = ecu.on_frame(
             2 * MS,
             lvdt.id,
-            &lvdt.encode(s.max_abs_deflection_m + 0.0001, 0.0, 1),
+            lvdt.encode(s.max_abs_deflection_m + 0.0001, 0.0, 1)
+                .payload(),
         );
         assert!(out.is_empty());
+    }
+}
+
+#[cfg(test)]
+mod shared_messages {
+    //! The packed layout: two corners per LVDT message, four per command.
+    use super::*;
+    use crate::files::config::LoadedConfig;
+    use std::path::Path;
+
+    const MS: Duration = Duration::from_millis(1);
+
+    fn packed() -> EcuSettings {
+        LoadedConfig::load(Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/config/damper-ecu.toml"
+        )))
+        .unwrap()
+        .settings
+    }
+
+    /// One axle's frame: corners `a` and `b` of the settings (0/1 front, 2/3 rear).
+    fn axle(s: &EcuSettings, a: usize, b: usize, deflection: [f64; 2], counter: u8) -> Frame {
+        let mut data = [0u8; MAX_PAYLOAD];
+        s.corners[a]
+            .lvdt
+            .write_signals(deflection[0], 0.1, &mut data);
+        s.corners[b]
+            .lvdt
+            .write_signals(deflection[1], -0.1, &mut data);
+        let layout = s.corners[a].lvdt;
+        layout.seal(counter, &mut data);
+        Frame::new(layout.id, &data[..layout.dlc as usize])
+    }
+
+    fn decoded(s: &EcuSettings, frame: &Frame) -> Vec<(f64, u8)> {
+        s.corners
+            .iter()
+            .map(|c| {
+                let (i, mode, _) = c.command.decode(frame.payload()).expect("valid CRC");
+                (i, mode)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn one_command_frame_answers_both_axle_frames_with_four_setpoints() {
+        let s = packed();
+        let mut ecu = Ecu::new(s.clone(), Duration::ZERO);
+        let front = axle(&s, 0, 1, [0.01, -0.01], 0);
+        let rear = axle(&s, 2, 3, [0.02, -0.02], 0);
+        assert!(
+            ecu.on_frame(MS, front.id, front.payload()).is_empty(),
+            "waits for the rear axle"
+        );
+        let out = ecu.on_frame(MS, rear.id, rear.payload());
+        assert_eq!(out.len(), 1);
+        let cmd = out.frames()[0];
+        assert_eq!(cmd.id, s.corners[0].command.id);
+        let setpoints = decoded(&s, &cmd);
+        assert!(
+            setpoints.iter().all(|&(_, m)| m == Mode::SemiActive as u8),
+            "{setpoints:?}"
+        );
+        // Each corner's own setpoint: the same law on its own data.
+        for (c, d, r) in [
+            (0, 0.01, 0.1),
+            (1, -0.01, -0.1),
+            (2, 0.02, 0.1),
+            (3, -0.02, -0.1),
+        ] {
+            let want = s
+                .controller
+                .step(&Measurement {
+                    deflection_m: d,
+                    deflection_rate_mps: r,
+                    body_velocity_mps: None,
+                })
+                .current_a()
+                .clamp(s.min_current_a, s.max_current_a);
+            assert!(
+                (setpoints[c].0 - want).abs() <= 0.0005 + 1e-9,
+                "corner {c}: {} vs {want}",
+                setpoints[c].0
+            );
+        }
+        let stats: Vec<CornerStats> = ecu.corner_stats().map(|(_, _, st)| st).collect();
+        assert!(stats
+            .iter()
+            .all(|st| st.setpoints_sent == 1 && st.frames_ok == 1));
+    }
+
+    #[test]
+    fn a_bad_crc_invalidates_both_corners_of_the_frame() {
+        let s = packed();
+        let mut ecu = Ecu::new(s.clone(), Duration::ZERO);
+        let mut front = axle(&s, 0, 1, [0.01, -0.01], 0);
+        front[7] ^= 0x5A;
+        assert!(ecu.on_frame(MS, front.id, front.payload()).is_empty());
+        let stats: Vec<(&str, CornerStats)> =
+            ecu.corner_stats().map(|(n, _, st)| (n, st)).collect();
+        assert_eq!(stats[0].1.wrong_crc, 1);
+        assert_eq!(stats[1].1.wrong_crc, 1);
+        assert_eq!(stats[2].1.wrong_crc, 0);
+    }
+
+    #[test]
+    fn a_lost_axle_frame_delays_the_command_by_the_holdoff_only() {
+        let s = packed();
+        let mut ecu = Ecu::new(s.clone(), Duration::ZERO);
+        for k in 0..3u8 {
+            let t = MS * (k as u32 + 1);
+            let front = axle(&s, 0, 1, [0.01, -0.01], k);
+            let rear = axle(&s, 2, 3, [0.02, -0.02], k);
+            ecu.on_frame(t, front.id, front.payload());
+            assert_eq!(ecu.on_frame(t, rear.id, rear.payload()).len(), 1);
+        }
+        // The rear frame of the fourth period is lost.
+        let t = MS * 4;
+        let front = axle(&s, 0, 1, [0.011, -0.011], 3);
+        assert!(ecu.on_frame(t, front.id, front.payload()).is_empty());
+        let due = t + s.command_holdoff;
+        assert_eq!(ecu.next_deadline(), due);
+        assert!(ecu.on_timer(due - Duration::from_micros(1)).is_empty());
+        let out = ecu.on_timer(due);
+        assert_eq!(out.len(), 1);
+        let setpoints = decoded(&s, &out.frames()[0]);
+        // Fresh front setpoints, the rear's held: all still semi-active.
+        assert!(setpoints.iter().all(|&(_, m)| m == Mode::SemiActive as u8));
+        let stats: Vec<CornerStats> = ecu.corner_stats().map(|(_, _, st)| st).collect();
+        assert_eq!(stats[0].setpoints_sent, 4);
+        assert_eq!(stats[2].setpoints_sent, 3);
+    }
+
+    #[test]
+    fn a_silent_axle_gets_fail_safe_in_the_shared_frame_and_holds_nobody_up() {
+        let s = packed();
+        let mut ecu = Ecu::new(s.clone(), Duration::ZERO);
+        for k in 0..3u8 {
+            let t = MS * (k as u32 + 1);
+            let front = axle(&s, 0, 1, [0.01, -0.01], k);
+            let rear = axle(&s, 2, 3, [0.02, -0.02], k);
+            ecu.on_frame(t, front.id, front.payload());
+            ecu.on_frame(t, rear.id, rear.payload());
+        }
+        // The rear axle goes silent: after the timeout its corners are in
+        // fail-safe, and the front's frames are answered at once again.
+        for k in 3..12u8 {
+            let t = MS * (k as u32 + 1);
+            ecu.on_timer(t);
+            let front = axle(&s, 0, 1, [0.01, -0.01], k);
+            let out = ecu.on_frame(t, front.id, front.payload());
+            if k >= 8 {
+                assert_eq!(out.len(), 1, "period {k}");
+                let setpoints = decoded(&s, &out.frames()[0]);
+                assert_eq!(setpoints[0].1, Mode::SemiActive as u8);
+                assert_eq!(setpoints[2], (s.fail_safe_current_a, Mode::FailSafe as u8));
+                assert_eq!(setpoints[3], (s.fail_safe_current_a, Mode::FailSafe as u8));
+            }
+        }
+        let states: Vec<CornerState> = ecu.corner_stats().map(|(_, st, _)| st).collect();
+        assert_eq!(
+            states,
+            [
+                CornerState::Ok,
+                CornerState::Ok,
+                CornerState::FailSafe,
+                CornerState::FailSafe
+            ]
+        );
     }
 }

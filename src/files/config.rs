@@ -5,7 +5,7 @@
 use crate::core::contract::{CommandLayout, LvdtLayout, StatusLayout, MAX_CORNERS};
 use crate::core::control::Controller;
 use crate::core::ecu::{CornerConfig, EcuSettings};
-use crate::files::dbc::Database;
+use crate::files::dbc::{corner_signal_name, Database};
 use crate::files::error::FileError;
 use crate::files::gain::GainFile;
 use crate::model::damper::MrDamper;
@@ -92,6 +92,16 @@ pub struct Timing {
     /// How often the counters are logged, s (default 10).
     #[serde(default = "default_stats_period")]
     pub stats_log_period_s: f64,
+    /// A command message that carries several corners goes out once every
+    /// corner in `Ok` has fresh data, or this many periods after the first
+    /// did (default 0.5): a lost LVDT frame of one axle delays the other
+    /// axle's setpoints by at most this much.
+    #[serde(default = "default_command_holdoff")]
+    pub command_holdoff_periods: f64,
+}
+
+fn default_command_holdoff() -> f64 {
+    0.5
 }
 
 fn default_stats_period() -> f64 {
@@ -130,6 +140,22 @@ pub struct CornerEntry {
     pub lvdt_message: String,
     /// DBC name of the corner's damper command message.
     pub command_message: String,
+    /// The corner's deflection signal in its LVDT message. Default:
+    /// `Deflection` if the message has it (one corner per message), else
+    /// `Deflection_<name>` (`Deflection_FL`: several corners per message).
+    #[serde(default)]
+    pub deflection_signal: Option<String>,
+    /// The corner's rate signal; default `DeflectionRate` or
+    /// `DeflectionRate_<name>`, as for `deflection_signal`.
+    #[serde(default)]
+    pub deflection_rate_signal: Option<String>,
+    /// The corner's setpoint signal in its command message; default
+    /// `CurrentSetpoint` or `CurrentSetpoint_<name>`.
+    #[serde(default)]
+    pub setpoint_signal: Option<String>,
+    /// The corner's mode signal; default `Mode` or `Mode_<name>`.
+    #[serde(default)]
+    pub mode_signal: Option<String>,
 }
 
 /// `[bus]`: the CAN bus the daemon's schedule must fit.
@@ -160,8 +186,10 @@ pub struct MessageBudget {
     /// Frames per second the schedule puts on the bus.
     pub frames_per_s: f64,
     /// Worst-case bits per frame (stuffing and intermission included, after
-    /// the kernel's `linux/can/length.h`).
+    /// the kernel's `linux/can/length.h`; for CAN FD, both phases).
     pub bits: u32,
+    /// Worst-case time on the bus per frame, µs (each phase at its rate).
+    pub tx_time_us: f64,
     /// Fraction of the bus this message uses.
     pub load: f64,
 }
@@ -182,8 +210,11 @@ pub struct BusReport {
     pub messages: Vec<MessageBudget>,
     /// The shortest control period that fits `max_load` at this bit rate, ms.
     pub shortest_period_ms: Option<f64>,
-    /// The bit rate this control period needs within `max_load`, bit/s.
+    /// The (nominal) bit rate this control period needs within `max_load`, bit/s.
     pub bitrate_needed: Option<f64>,
+    /// With CAN FD, the data bit rate needed with it (same data/nominal
+    /// ratio as configured), bit/s.
+    pub data_bitrate_needed: Option<f64>,
 }
 
 impl BusReport {
@@ -227,6 +258,8 @@ pub struct LoadedConfig {
     pub stats_log_period: Duration,
     /// The bus budget, when the config has a `[bus]` table.
     pub bus: Option<BusReport>,
+    /// The DBC the layouts were resolved from (for names in reports).
+    pub database: Database,
     /// Things the user should know that do not stop start-up (a gain made
     /// for another vehicle or period); logged at start and by --check-config.
     pub warnings: Vec<String>,
@@ -286,6 +319,15 @@ pub fn validate_log_level(text: &str) -> Result<(), String> {
 }
 
 impl LoadedConfig {
+    /// Whether the daemon opens a CAN FD socket: the `[bus]` table has a
+    /// `data_bitrate` (and only then may messages be longer than 8 bytes).
+    pub fn uses_fd(&self) -> bool {
+        self.file
+            .bus
+            .as_ref()
+            .is_some_and(|b| b.data_bitrate.is_some())
+    }
+
     /// Reads and validates the config at `path` and the vehicle, gain and
     /// DBC files it names, resolves each corner's messages, and refuses a
     /// schedule that does not fit its `[bus]`: what start-up and SIGHUP use.
@@ -597,10 +639,39 @@ impl LoadedConfig {
                     format!("corner {} configured twice", entry.name),
                 ));
             }
-            let lvdt = LvdtLayout::from_dbc(&db, &entry.lvdt_message, p.derive_rate)
-                .map_err(|e| corner_err("lvdt_message", format!("{e}")))?;
-            let command = CommandLayout::from_dbc(&db, &entry.command_message)
-                .map_err(|e| corner_err("command_message", format!("{e}")))?;
+            let name = CORNER_NAMES[position];
+            let signal = |given: &Option<String>, message: &str, plain: &str| {
+                given
+                    .clone()
+                    .unwrap_or_else(|| corner_signal_name(&db, message, plain, name))
+            };
+            let deflection_signal =
+                signal(&entry.deflection_signal, &entry.lvdt_message, "Deflection");
+            let rate_signal = signal(
+                &entry.deflection_rate_signal,
+                &entry.lvdt_message,
+                "DeflectionRate",
+            );
+            let setpoint_signal = signal(
+                &entry.setpoint_signal,
+                &entry.command_message,
+                "CurrentSetpoint",
+            );
+            let mode_signal = signal(&entry.mode_signal, &entry.command_message, "Mode");
+            let lvdt = LvdtLayout::from_dbc(
+                &db,
+                &entry.lvdt_message,
+                &deflection_signal,
+                (!p.derive_rate).then_some(rate_signal.as_str()),
+            )
+            .map_err(|e| corner_err("lvdt_message", format!("{e}")))?;
+            let command = CommandLayout::from_dbc(
+                &db,
+                &entry.command_message,
+                &setpoint_signal,
+                &mode_signal,
+            )
+            .map_err(|e| corner_err("command_message", format!("{e}")))?;
             for (key, name) in [
                 ("lvdt_message", &entry.lvdt_message),
                 ("command_message", &entry.command_message),
@@ -611,20 +682,40 @@ impl LoadedConfig {
                         format!("{name} has an extended id: the bus contract uses 11-bit ids (its CRC covers an 11-bit id)"),
                     ));
                 }
+                if db.message(name).is_some_and(|m| m.dlc > 8)
+                    && file.bus.as_ref().is_none_or(|b| b.data_bitrate.is_none())
+                {
+                    return Err(corner_err(
+                        key,
+                        format!("{name} is {} bytes, a CAN FD frame: set [bus] data_bitrate (which opens CAN FD sockets)", db.message(name).map_or(0, |m| m.dlc)),
+                    ));
+                }
             }
-            if let Some(other) = corners
-                .iter()
-                .find(|c: &&CornerConfig| c.lvdt.id == lvdt.id || c.command.id == command.id)
-            {
-                let key = if other.lvdt.id == lvdt.id {
-                    "lvdt_message"
-                } else {
-                    "command_message"
-                };
-                return Err(corner_err(
-                    key,
-                    format!("corner {} uses the same message as corner {}: each corner needs its own LVDT and command messages", entry.name, other.name),
-                ));
+            // Corners may share a message (one counter and CRC for all), but
+            // never a signal: each reads and writes its own.
+            for other in &corners {
+                let other: &CornerConfig = other;
+                if other.lvdt.id == lvdt.id && other.lvdt.deflection == lvdt.deflection {
+                    return Err(corner_err(
+                        "lvdt_message",
+                        format!("corner {name} reads {}.{deflection_signal}, as corner {} does: give each corner of a shared message its own signals (deflection_signal)", entry.lvdt_message, other.name),
+                    ));
+                }
+                if other.command.id == command.id
+                    && (other.command.current_setpoint == command.current_setpoint
+                        || other.command.mode == command.mode)
+                {
+                    return Err(corner_err(
+                        "command_message",
+                        format!("corner {name} writes {}.{setpoint_signal} or .{mode_signal}, as corner {} does: give each corner of a shared message its own signals (setpoint_signal, mode_signal)", entry.command_message, other.name),
+                    ));
+                }
+                if other.lvdt.id == command.id || other.command.id == lvdt.id {
+                    return Err(corner_err(
+                        "command_message",
+                        "one message cannot be both an LVDT message and a command message".into(),
+                    ));
+                }
             }
             // The rolling counters are 4-bit on both sides (0..15, +1 per frame).
             for (key, name, counter) in [
@@ -654,9 +745,7 @@ impl LoadedConfig {
             ] {
                 let (data, fits) =
                     command.encode(current, crate::core::contract::Mode::FailSafe, 0);
-                let back = command
-                    .decode(&data[..command.dlc as usize])
-                    .map(|(i, _, _)| i);
+                let back = command.decode(data.payload()).map(|(i, _, _)| i);
                 let tolerance = command.current_setpoint.resolution() / 2.0 + 1e-9;
                 if !fits || back.is_none_or(|b| (b - current).abs() > tolerance) {
                     return Err(corner_err(
@@ -666,7 +755,7 @@ impl LoadedConfig {
                 }
             }
             corners.push(CornerConfig {
-                name: CORNER_NAMES[position],
+                name,
                 position,
                 lvdt,
                 command,
@@ -703,6 +792,19 @@ impl LoadedConfig {
         let period = duration("timing", "period_ms", t.period_ms / 1000.0)?;
         let status_period = duration("timing", "status_period_ms", t.status_period_ms / 1000.0)?;
         let stats_log_period = duration("timing", "stats_log_period_s", t.stats_log_period_s)?;
+        range(
+            "timing",
+            "command_holdoff_periods",
+            t.command_holdoff_periods,
+            0.0,
+            t.lvdt_timeout_periods as f64,
+            "periods (at most lvdt_timeout_periods)",
+        )?;
+        let command_holdoff = duration(
+            "timing",
+            "command_holdoff_periods",
+            t.period_ms * t.command_holdoff_periods / 1000.0,
+        )?;
         let lvdt_timeout = period
             .checked_mul(t.lvdt_timeout_periods)
             .ok_or_else(|| at("timing", "lvdt_timeout_periods", "timeout too long".into()))?;
@@ -717,6 +819,7 @@ impl LoadedConfig {
             lvdt_timeout,
             recovery_frames: t.recovery_frames,
             status_period,
+            command_holdoff,
             max_abs_deflection_m: p.max_abs_deflection_m,
             max_deflection_step_m: p.max_deflection_step_m,
             rate_filter_cutoff_hz: p.rate_filter_cutoff_hz,
@@ -730,7 +833,7 @@ impl LoadedConfig {
                     table.bitrate,
                     10_000.0,
                     1_000_000.0,
-                    "bit/s (Classical CAN: 10 k to 1 M)",
+                    "bit/s (the nominal rate: 10 k to 1 M)",
                 )?;
                 range(
                     "bus",
@@ -747,18 +850,14 @@ impl LoadedConfig {
                         d,
                         table.bitrate,
                         8_000_000.0,
-                        "bit/s",
+                        "bit/s (CAN FD data phase: from bitrate to 8 M)",
                     )?;
-                    return Err(at(
-                        "bus",
-                        "data_bitrate",
-                        "CAN FD sockets are not supported by this build yet: the daemon sends Classical CAN frames".into(),
-                    ));
                 }
                 Some(bus_report(table, &settings, &db))
             }
         };
         Ok(LoadedConfig {
+            database: db,
             path: path.to_path_buf(),
             stats_log_period,
             bus,
@@ -815,11 +914,14 @@ fn bus_report(table: &BusTable, settings: &EcuSettings, db: &Database) -> BusRep
         .iter()
         .map(|(name, id, dlc, rate)| ScheduledMessage {
             name,
-            frame: FrameSpec::classic(*id, *dlc),
+            frame: FrameSpec::for_payload(*id, *dlc),
             rate: *rate,
         })
         .collect();
-    let rates = BusBitrates::classic(table.bitrate);
+    let rates = match table.data_bitrate {
+        Some(data) => BusBitrates::fd(table.bitrate, data),
+        None => BusBitrates::classic(table.bitrate),
+    };
     let period_s = settings.period.as_secs_f64();
     let periodic = schedule_at_period(&schedule, period_s);
     let (messages, load) = match bus_budget(&periodic, rates) {
@@ -830,6 +932,11 @@ fn bus_report(table: &BusTable, settings: &EcuSettings, db: &Database) -> BusRep
                     name: m.name.to_string(),
                     frames_per_s: m.frames_per_s,
                     bits: m.worst_case_bits,
+                    tx_time_us: if m.frames_per_s > 0.0 {
+                        m.load_fraction / m.frames_per_s * 1e6
+                    } else {
+                        0.0
+                    },
                     load: m.load_fraction,
                 })
                 .collect(),
@@ -837,6 +944,8 @@ fn bus_report(table: &BusTable, settings: &EcuSettings, db: &Database) -> BusRep
         ),
         Err(_) => (Vec::new(), f64::INFINITY),
     };
+    let ratio = table.data_bitrate.map_or(1.0, |d| d / table.bitrate);
+    let needed = required_bitrates(&schedule, period_s, table.max_load, ratio).ok();
     BusReport {
         bitrate: table.bitrate,
         data_bitrate: table.data_bitrate,
@@ -846,9 +955,10 @@ fn bus_report(table: &BusTable, settings: &EcuSettings, db: &Database) -> BusRep
         shortest_period_ms: shortest_control_period_s(&schedule, rates, table.max_load)
             .ok()
             .map(|s| s * 1000.0),
-        bitrate_needed: required_bitrates(&schedule, period_s, table.max_load, 1.0)
-            .ok()
-            .map(|r| r.nominal_bitrate_bps),
+        bitrate_needed: needed.map(|r| r.nominal_bitrate_bps),
+        data_bitrate_needed: needed
+            .filter(|_| table.data_bitrate.is_some())
+            .map(|r| r.data_bitrate_bps),
     }
 }
 
@@ -864,7 +974,7 @@ mod bus_budget {
         period_ms: f64,
     ) -> (tempfile::TempDir, PathBuf) {
         let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-        let text = std::fs::read_to_string(root.join("config/damper-ecu.toml")).unwrap();
+        let text = std::fs::read_to_string(root.join("config/damper-ecu-per-corner.toml")).unwrap();
         let text = text
             .replace(
                 "[limits]",
@@ -937,15 +1047,120 @@ mod bus_budget {
         assert!(report.fits());
     }
 
-    #[test]
-    fn a_data_bitrate_is_refused_until_fd_sockets_exist() {
-        let (dir, path) = with_bus(500_000, 0.5, 2, 5.0);
-        let text = std::fs::read_to_string(&path)
-            .unwrap()
-            .replace("max_load = 0.5", "max_load = 0.5\ndata_bitrate = 2000000");
+    /// A shipped config (paths relative to config/), with `edit` applied,
+    /// in a temporary directory next to copies of what it names.
+    fn shipped(name: &str, edit: impl Fn(String) -> String) -> (tempfile::TempDir, PathBuf) {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let text = std::fs::read_to_string(root.join("config").join(name)).unwrap();
+        let text = edit(text)
+            .replace(
+                "dbc = \"../dbc/",
+                &format!("dbc = \"{}/dbc/", root.display()),
+            )
+            .replace(
+                "vehicle = \"vehicle.toml\"",
+                &format!("vehicle = \"{}/config/vehicle.toml\"", root.display()),
+            )
+            .replace(
+                "gain = \"gain.toml\"",
+                &format!("gain = \"{}/config/gain.toml\"", root.display()),
+            );
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join(name);
         std::fs::write(&path, text).unwrap();
+        (dir, path)
+    }
+
+    #[test]
+    fn the_packed_layout_fits_1_mbit_at_1_ms_and_not_500_kbit() {
+        // Three classic 8-byte frames of 135 bits (kernel length.h) per ms,
+        // ECU_STATUS at 10 Hz: 406 350 bit/s.
+        let loaded = LoadedConfig::load(Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/config/damper-ecu.toml"
+        )))
+        .unwrap();
+        let report = loaded.bus.as_ref().unwrap();
+        assert!((report.load - 0.40635).abs() < 1e-12, "{}", report.load);
+        let names: Vec<&str> = report.messages.iter().map(|m| m.name.as_str()).collect();
+        assert_eq!(
+            names,
+            ["LVDT_FRONT", "LVDT_REAR", "DAMPER_CMD", "ECU_STATUS"]
+        );
+        assert!(report.messages.iter().all(|m| m.bits == 135));
+        assert_eq!(loaded.settings.corners.len(), 4);
+        assert!(!loaded.uses_fd());
+        let (_dir, path) = shipped("damper-ecu.toml", |t| {
+            t.replace("bitrate = 1_000_000", "bitrate = 500_000")
+        });
         let err = LoadedConfig::load(&path).unwrap_err();
-        assert_eq!(err.key.as_deref(), Some("bus.data_bitrate"));
-        drop(dir);
+        assert_eq!(err.key.as_deref(), Some("bus.max_load"));
+        assert!(err.reason.contains("81.3 %"), "{err}");
+    }
+
+    #[test]
+    fn the_fd_layout_fits_500_kbit_2_mbit_at_1_ms_and_opens_fd_sockets() {
+        let loaded = LoadedConfig::load(Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/config/damper-ecu-fd.toml"
+        )))
+        .unwrap();
+        assert!(loaded.uses_fd());
+        let report = loaded.bus.as_ref().unwrap();
+        assert_eq!(report.data_bitrate, Some(2_000_000.0));
+        // Each frame's time from the bus model, classic ECU_STATUS at 135
+        // bits: the total is their sum at the schedule's rates.
+        use crate::core::bus::{BusBitrates, FrameSpec};
+        let rates = BusBitrates::fd(500_000.0, 2_000_000.0);
+        let expected = 1000.0 * FrameSpec::fd(0x100, 20, true).worst_case_tx_time_s(rates)
+            + 1000.0 * FrameSpec::fd(0x108, 12, true).worst_case_tx_time_s(rates)
+            + 10.0 * 135.0 / 500_000.0;
+        assert!(
+            (report.load - expected).abs() < 1e-12,
+            "{} vs {expected}",
+            report.load
+        );
+        assert!(report.fits() && report.load < 0.35, "{}", report.load);
+        // The same layout without CAN FD cannot be: its frames are over 8 bytes.
+        let (_dir, path) = shipped("damper-ecu-fd.toml", |t| {
+            t.replace("data_bitrate = 2_000_000\n", "")
+        });
+        let err = LoadedConfig::load(&path).unwrap_err();
+        assert!(err.reason.contains("CAN FD"), "{err}");
+    }
+
+    #[test]
+    fn the_per_corner_layout_is_refused_at_1_ms_with_four_corners_at_500_kbit_and_1_mbit() {
+        for bitrate in ["500_000", "1_000_000"] {
+            let (_dir, path) = shipped("damper-ecu-per-corner.toml", |t| {
+                t.replace(
+                    "[limits]",
+                    &format!("[bus]\nbitrate = {bitrate}\n\n[limits]"),
+                )
+            });
+            let err = LoadedConfig::load(&path).unwrap_err();
+            assert_eq!(err.key.as_deref(), Some("bus.max_load"), "{err}");
+        }
+    }
+
+    #[test]
+    fn corners_may_share_a_message_but_never_a_signal() {
+        let (_dir, path) = shipped("damper-ecu.toml", |t| {
+            t.replace(
+                "name = \"FR\"\nlvdt_message = \"LVDT_FRONT\"",
+                "name = \"FR\"\nlvdt_message = \"LVDT_FRONT\"\ndeflection_signal = \"Deflection_FL\"",
+            )
+        });
+        let err = LoadedConfig::load(&path).unwrap_err();
+        assert_eq!(err.key.as_deref(), Some("corner.lvdt_message"), "{err}");
+        assert!(err.reason.contains("Deflection_FL"), "{err}");
+        let (_dir, path) = shipped("damper-ecu.toml", |t| {
+            t.replace(
+                "name = \"RR\"\nlvdt_message = \"LVDT_REAR\"\ncommand_message = \"DAMPER_CMD\"",
+                "name = \"RR\"\nlvdt_message = \"LVDT_REAR\"\ncommand_message = \"DAMPER_CMD\"\nmode_signal = \"Mode_RL\"",
+            )
+        });
+        let err = LoadedConfig::load(&path).unwrap_err();
+        assert_eq!(err.key.as_deref(), Some("corner.command_message"), "{err}");
     }
 }

@@ -142,12 +142,15 @@ impl Database {
                 ));
             }
             let dlc = *m.message_size() as u8;
-            if *m.message_size() > 8 {
+            if !crate::core::bus::is_valid_payload_len(*m.message_size()) {
                 return Err(FileError::new(
                     path,
                     id_line,
                     Some(m.message_name()),
-                    "classic CAN frames carry at most 8 bytes",
+                    format!(
+                        "{} bytes is not a CAN frame length: 0 to 8 (Classical CAN or CAN FD), or 12, 16, 20, 24, 32, 48 or 64 (CAN FD)",
+                        m.message_size()
+                    ),
                 ));
             }
             let mut signals: Vec<SignalDef> = Vec::new();
@@ -333,16 +336,31 @@ fn crc_byte(crc: &SignalCodec, message: &str, db: &Database) -> Result<usize, Fi
     Ok(crc.first_byte())
 }
 
+/// The name of `corner`'s `signal` in `message`: the plain name (`Deflection`)
+/// when the message has it, one corner per message; else the name with the
+/// corner's suffix (`Deflection_FL`), the convention of the shared layouts.
+pub fn corner_signal_name(db: &Database, message: &str, signal: &str, corner: &str) -> String {
+    match db.message(message) {
+        Some(m) if m.signal(signal).is_none() => format!("{signal}_{corner}"),
+        _ => signal.to_string(),
+    }
+}
+
 impl LvdtLayout {
-    /// The layout of LVDT message `message`: signals `Deflection`,
-    /// `DeflectionRate` (not read with `derive_rate`), `Counter` and `CRC`
-    /// (one whole byte).
-    pub fn from_dbc(db: &Database, message: &str, derive_rate: bool) -> Result<Self, FileError> {
-        let (m, deflection) = db.require(message, "Deflection")?;
-        let deflection_rate = if derive_rate {
-            None
-        } else {
-            Some(db.require(message, "DeflectionRate")?.1.codec)
+    /// One corner's view of LVDT message `message`: its deflection signal
+    /// `deflection`, its rate signal `deflection_rate` (`None`: the rate is
+    /// derived, none is read), and the message's `Counter` and `CRC` (one
+    /// whole byte).
+    pub fn from_dbc(
+        db: &Database,
+        message: &str,
+        deflection: &str,
+        deflection_rate: Option<&str>,
+    ) -> Result<Self, FileError> {
+        let (m, deflection) = db.require(message, deflection)?;
+        let deflection_rate = match deflection_rate {
+            None => None,
+            Some(name) => Some(db.require(message, name)?.1.codec),
         };
         let crc = db.require(message, "CRC")?.1.codec;
         crc_byte(&crc, message, db)?;
@@ -358,17 +376,23 @@ impl LvdtLayout {
 }
 
 impl CommandLayout {
-    /// The layout of command message `message`: signals `CurrentSetpoint`,
-    /// `Mode`, `Counter` and `CRC` (one whole byte).
-    pub fn from_dbc(db: &Database, message: &str) -> Result<Self, FileError> {
-        let (m, current) = db.require(message, "CurrentSetpoint")?;
+    /// One corner's view of command message `message`: its setpoint signal
+    /// `current_setpoint`, its mode signal `mode`, and the message's
+    /// `Counter` and `CRC` (one whole byte).
+    pub fn from_dbc(
+        db: &Database,
+        message: &str,
+        current_setpoint: &str,
+        mode: &str,
+    ) -> Result<Self, FileError> {
+        let (m, current) = db.require(message, current_setpoint)?;
         let crc = db.require(message, "CRC")?.1.codec;
         crc_byte(&crc, message, db)?;
         Ok(CommandLayout {
             id: m.id,
             dlc: m.dlc,
             current_setpoint: current.codec,
-            mode: db.require(message, "Mode")?.1.codec,
+            mode: db.require(message, mode)?.1.codec,
             counter: db.require(message, "Counter")?.1.codec,
             crc,
         })

@@ -232,8 +232,9 @@ mod tests {
     #[test]
     fn rows_columns_corners_and_bad_frames() {
         let db = db();
-        let lvdt = LvdtLayout::from_dbc(&db, "LVDT_FL", false).unwrap();
-        let cmd = CommandLayout::from_dbc(&db, "DAMPER_CMD_FL").unwrap();
+        let lvdt =
+            LvdtLayout::from_dbc(&db, "LVDT_FL", "Deflection", Some("DeflectionRate")).unwrap();
+        let cmd = CommandLayout::from_dbc(&db, "DAMPER_CMD_FL", "CurrentSetpoint", "Mode").unwrap();
         let good = lvdt.encode(0.012, -0.3, 1);
         let mut bad = lvdt.encode(0.012, -0.3, 2);
         bad[7] ^= 0xFF;

@@ -2,7 +2,8 @@
 //! crate, behind a small trait so the run loops can be tested over channels.
 
 use embedded_can::{Frame as _, Id};
-use socketcan::{CanFilter, CanFrame, SocketOptions};
+use socketcan::id::FdFlags;
+use socketcan::{CanAnyFrame, CanFdFrame, CanFilter, CanFrame, SocketOptions};
 use std::future::Future;
 use std::io;
 use std::time::SystemTime;
@@ -52,30 +53,58 @@ pub trait CanIo {
     fn send(&self, id: u32, data: &[u8]) -> impl Future<Output = io::Result<()>>;
 }
 
-/// A classic-CAN raw socket on an interface, through the `socketcan` crate.
-pub struct SocketCanBus {
-    socket: socketcan::tokio::CanSocket,
+/// A raw socket on an interface, through the `socketcan` crate: Classical
+/// CAN, or CAN FD (which also carries classic frames) when the bus contract
+/// has messages longer than 8 bytes or the config a `data_bitrate`.
+pub enum SocketCanBus {
+    /// A `CAN_RAW` socket: classic frames only.
+    Classic(socketcan::tokio::CanSocket),
+    /// A `CAN_RAW` socket with `CAN_RAW_FD_FRAMES`: classic and FD frames.
+    Fd(socketcan::tokio::CanFdSocket),
+}
+
+fn set_up(socket: &impl SocketOptions, rx_ids: Option<&[u32]>) -> io::Result<()> {
+    if let Some(ids) = rx_ids {
+        let filters: Vec<CanFilter> = ids
+            .iter()
+            .map(|&id| CanFilter::new(id, 0x7FF | libc::CAN_EFF_FLAG | libc::CAN_RTR_FLAG))
+            .collect();
+        if filters.is_empty() {
+            socket.set_filter_drop_all()?;
+        } else {
+            socket.set_filters(&filters)?;
+        }
+    }
+    socket.set_error_filter_accept_all()?;
+    socket.set_recv_timestamp(true)?;
+    Ok(())
 }
 
 impl SocketCanBus {
-    /// Opens `iface`. With `rx_ids`, the kernel filter passes only those
-    /// standard ids (and error frames), so unrelated traffic never wakes us.
+    /// Opens a Classical CAN socket on `iface`. With `rx_ids`, the kernel
+    /// filter passes only those standard ids (and error frames), so
+    /// unrelated traffic never wakes us.
     pub fn open(iface: &str, rx_ids: Option<&[u32]>) -> io::Result<Self> {
         let socket = socketcan::tokio::CanSocket::open(iface)?;
-        if let Some(ids) = rx_ids {
-            let filters: Vec<CanFilter> = ids
-                .iter()
-                .map(|&id| CanFilter::new(id, 0x7FF | libc::CAN_EFF_FLAG | libc::CAN_RTR_FLAG))
-                .collect();
-            if filters.is_empty() {
-                socket.set_filter_drop_all()?;
-            } else {
-                socket.set_filters(&filters)?;
-            }
+        set_up(&socket, rx_ids)?;
+        Ok(SocketCanBus::Classic(socket))
+    }
+
+    /// Opens a CAN FD socket on `iface` (the interface's MTU must be 72,
+    /// `ip link set IFACE mtu 72` on vcan), filtered as [`Self::open`].
+    pub fn open_fd(iface: &str, rx_ids: Option<&[u32]>) -> io::Result<Self> {
+        let socket = socketcan::tokio::CanFdSocket::open(iface)?;
+        set_up(&socket, rx_ids)?;
+        Ok(SocketCanBus::Fd(socket))
+    }
+
+    /// [`Self::open_fd`] if `fd`, else [`Self::open`].
+    pub fn open_kind(iface: &str, rx_ids: Option<&[u32]>, fd: bool) -> io::Result<Self> {
+        if fd {
+            Self::open_fd(iface, rx_ids)
+        } else {
+            Self::open(iface, rx_ids)
         }
-        socket.set_error_filter_accept_all()?;
-        socket.set_recv_timestamp(true)?;
-        Ok(SocketCanBus { socket })
     }
 }
 
@@ -85,10 +114,7 @@ fn copy_frame(frame: &CanFrame, rx_time: Option<SystemTime>) -> RxFrame {
         // The raw can_id of an error frame carries the error classes.
         socketcan::Frame::id_word(frame) & !libc::CAN_ERR_FLAG & libc::CAN_EFF_MASK
     } else {
-        match frame.id() {
-            Id::Standard(s) => s.as_raw() as u32,
-            Id::Extended(e) => e.as_raw() | libc::CAN_EFF_FLAG,
-        }
+        raw_id(frame.id())
     };
     RxFrame {
         frame: Frame::new(id, frame.data()),
@@ -97,18 +123,67 @@ fn copy_frame(frame: &CanFrame, rx_time: Option<SystemTime>) -> RxFrame {
     }
 }
 
+fn raw_id(id: Id) -> u32 {
+    match id {
+        Id::Standard(s) => s.as_raw() as u32,
+        Id::Extended(e) => e.as_raw() | libc::CAN_EFF_FLAG,
+    }
+}
+
+fn copy_any_frame(frame: CanAnyFrame, rx_time: Option<SystemTime>) -> RxFrame {
+    match frame {
+        CanAnyFrame::Normal(f) => copy_frame(&CanFrame::Data(f), rx_time),
+        CanAnyFrame::Remote(f) => copy_frame(&CanFrame::Remote(f), rx_time),
+        CanAnyFrame::Error(f) => copy_frame(&CanFrame::Error(f), rx_time),
+        CanAnyFrame::Fd(f) => RxFrame {
+            frame: Frame::new(raw_id(f.id()), f.data()),
+            error: false,
+            rx_time,
+        },
+    }
+}
+
+fn invalid(what: &str) -> io::Error {
+    io::Error::new(io::ErrorKind::InvalidInput, what.to_string())
+}
+
 impl CanIo for SocketCanBus {
     async fn recv(&self) -> io::Result<RxFrame> {
-        let (frame, ts) = self.socket.read_frame_with_timestamp().await?;
-        Ok(copy_frame(&frame, Some(ts)))
+        match self {
+            SocketCanBus::Classic(socket) => {
+                let (frame, ts) = socket.read_frame_with_timestamp().await?;
+                Ok(copy_frame(&frame, Some(ts)))
+            }
+            SocketCanBus::Fd(socket) => {
+                let (frame, ts) = socket.read_frame_with_timestamp().await?;
+                Ok(copy_any_frame(frame, Some(ts)))
+            }
+        }
     }
 
+    /// Up to 8 bytes go as a classic frame, longer as a CAN FD frame with
+    /// bit-rate switch (on an FD socket only), the bus model's rule
+    /// ([`crate::core::bus::FrameSpec::for_payload`]).
     async fn send(&self, id: u32, data: &[u8]) -> io::Result<()> {
-        let sid = embedded_can::StandardId::new(id as u16)
-            .ok_or_else(|| io::Error::new(io::ErrorKind::InvalidInput, "id is not 11-bit"))?;
-        let frame = CanFrame::new(sid, data)
-            .ok_or_else(|| io::Error::new(io::ErrorKind::InvalidInput, "payload over 8 bytes"))?;
-        self.socket.write_frame(frame).await
+        let sid =
+            embedded_can::StandardId::new(id as u16).ok_or_else(|| invalid("id is not 11-bit"))?;
+        match self {
+            SocketCanBus::Classic(socket) => {
+                let frame = CanFrame::new(sid, data)
+                    .ok_or_else(|| invalid("payload over 8 bytes on a Classical CAN socket"))?;
+                socket.write_frame(frame).await
+            }
+            SocketCanBus::Fd(socket) => {
+                if data.len() <= 8 {
+                    let frame = CanFrame::new(sid, data).ok_or_else(|| invalid("bad payload"))?;
+                    socket.write_frame(&frame).await
+                } else {
+                    let frame = CanFdFrame::with_flags(sid, data, FdFlags::BRS)
+                        .ok_or_else(|| invalid("payload is not a CAN FD length"))?;
+                    socket.write_frame(&frame).await
+                }
+            }
+        }
     }
 }
 
@@ -116,8 +191,9 @@ impl CanIo for SocketCanBus {
 pub trait BusOpener {
     /// The bus it opens.
     type Bus: CanIo;
-    /// Opens `iface`, receiving only data frames on `rx_ids` (and error frames).
-    fn open(&self, iface: &str, rx_ids: &[u32]) -> io::Result<Self::Bus>;
+    /// Opens `iface`, receiving only data frames on `rx_ids` (and error
+    /// frames); a CAN FD socket if `fd`.
+    fn open(&self, iface: &str, rx_ids: &[u32], fd: bool) -> io::Result<Self::Bus>;
 }
 
 /// The production [`BusOpener`]: opens a [`SocketCanBus`].
@@ -125,8 +201,8 @@ pub struct SocketCanOpener;
 
 impl BusOpener for SocketCanOpener {
     type Bus = SocketCanBus;
-    fn open(&self, iface: &str, rx_ids: &[u32]) -> io::Result<SocketCanBus> {
-        SocketCanBus::open(iface, Some(rx_ids))
+    fn open(&self, iface: &str, rx_ids: &[u32], fd: bool) -> io::Result<SocketCanBus> {
+        SocketCanBus::open_kind(iface, Some(rx_ids), fd)
     }
 }
 
@@ -135,19 +211,39 @@ impl BusOpener for SocketCanOpener {
 /// where the async runtime may be gone. Returns the frames sent.
 pub fn send_blocking(interface: &str, frames: &[Frame], rounds: usize) -> usize {
     use socketcan::Socket;
-    let Ok(socket) = socketcan::CanSocket::open(interface) else {
-        return 0;
+    let fd = frames.iter().any(|f| f.len > 8);
+    let classic = if fd {
+        None
+    } else {
+        socketcan::CanSocket::open(interface).ok()
     };
+    let flexible = if fd {
+        socketcan::CanFdSocket::open(interface).ok()
+    } else {
+        None
+    };
+    if classic.is_none() && flexible.is_none() {
+        return 0;
+    }
     let mut sent = 0;
     for _ in 0..rounds {
         for f in frames {
             let Some(id) = embedded_can::StandardId::new(f.id as u16) else {
                 continue;
             };
-            if let Some(frame) = CanFrame::new(id, f.payload()) {
-                if socket.write_frame(&frame).is_ok() {
-                    sent += 1;
+            let ok = match (&classic, &flexible) {
+                (Some(socket), _) => CanFrame::new(id, f.payload())
+                    .is_some_and(|frame| socket.write_frame(&frame).is_ok()),
+                (None, Some(socket)) if f.len > 8 => {
+                    CanFdFrame::with_flags(id, f.payload(), FdFlags::BRS)
+                        .is_some_and(|frame| socket.write_frame(&frame).is_ok())
                 }
+                (None, Some(socket)) => CanFrame::new(id, f.payload())
+                    .is_some_and(|frame| socket.write_frame(&frame).is_ok()),
+                (None, None) => false,
+            };
+            if ok {
+                sent += 1;
             }
         }
     }

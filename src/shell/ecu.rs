@@ -187,7 +187,11 @@ impl<O: BusOpener> Daemon<O> {
     ) -> Result<RunSummary, ShellError> {
         loop {
             let rx_ids: Vec<u32> = self.ecu.rx_ids().collect();
-            let bus = match self.opener.open(&self.config.file.interface, &rx_ids) {
+            let bus = match self.opener.open(
+                &self.config.file.interface,
+                &rx_ids,
+                self.config.uses_fd(),
+            ) {
                 Ok(bus) => bus,
                 Err(e) => {
                     warn!(interface = %self.config.file.interface, error = %e, retry_ms = self.backoff.as_millis() as u64, "cannot open CAN interface");
@@ -369,18 +373,15 @@ impl<O: BusOpener> Daemon<O> {
     fn reload(&mut self) -> bool {
         match LoadedConfig::load(&self.config.path) {
             Ok(new) => {
-                let reopen = new.file.interface != self.config.file.interface
-                    || new
-                        .settings
-                        .corners
-                        .iter()
-                        .map(|c| c.lvdt.id)
-                        .ne(self.ecu.rx_ids());
+                let old_rx_ids: Vec<u32> = self.ecu.rx_ids().collect();
                 for w in &new.warnings {
                     warn!("{w}");
                 }
                 let now = self.now();
+                let reopen = new.file.interface != self.config.file.interface
+                    || new.uses_fd() != self.config.uses_fd();
                 self.ecu.reconfigure(new.settings.clone(), now);
+                let reopen = reopen || self.ecu.rx_ids().ne(old_rx_ids);
                 self.next_stats_log = Instant::now() + new.stats_log_period;
                 self.config = new;
                 arm_fail_safe(&self.config.file.interface, &self.ecu);

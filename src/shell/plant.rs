@@ -1,8 +1,12 @@
-//! The plant emulator's shell: paces [`PlantEmulator`] on emulated time
+//! The plant emulator's shell: paces [`PlantOnBus`] on emulated time
 //! (lockstep) or the wall clock, and moves its frames over a [`CanIo`] bus.
+//! The bus model, ideal or with bit timing, is the core's: this shell only
+//! sends the LVDT frames when the model delivers them and hands it the
+//! daemon's frames as they arrive.
 
+use crate::core::contract::Frame;
 use crate::shell::can::CanIo;
-use crate::sim::emulator::PlantEmulator;
+use crate::sim::bus_link::PlantOnBus;
 use std::io;
 use std::time::Duration;
 use tokio::time::Instant;
@@ -10,20 +14,68 @@ use tokio::time::Instant;
 /// How the emulator paces itself.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Pacing {
-    /// One step when the setpoints for the last frames have arrived (or
-    /// `reply_timeout` passed): deterministic, as fast as the bus allows.
+    /// Emulated time: a step ends when the bus model has delivered its
+    /// frames and the daemon has answered each (or `reply_timeout` passed):
+    /// deterministic, as fast as the daemon answers.
     Lockstep {
-        /// Longest wait for the setpoints before stepping anyway.
+        /// Longest wait for the daemon's answer before going on without it.
         reply_timeout: Duration,
     },
     /// Wall clock at Td; counts overruns and late setpoints.
     Realtime,
 }
 
+/// Waits, up to `timeout`, until the daemon has answered every frame of the
+/// step; every frame it sends meanwhile enters the bus at `at_ns` (emulated
+/// time: it answers the frame delivered then).
+async fn wait_for_ecu(
+    bus: &impl CanIo,
+    link: &mut PlantOnBus,
+    at_ns: u64,
+    timeout: Duration,
+) -> io::Result<()> {
+    let deadline = Instant::now() + timeout;
+    while link.awaiting_ecu() {
+        tokio::select! {
+            r = bus.recv() => {
+                let frame = r?;
+                if !frame.error {
+                    link.from_ecu(frame.frame, at_ns);
+                }
+            }
+            _ = tokio::time::sleep_until(deadline) => {
+                link.stop_waiting();
+                break;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Takes what the daemon has sent and is already queued, without waiting.
+async fn drain_ecu(bus: &impl CanIo, link: &mut PlantOnBus, at_ns: u64) -> io::Result<()> {
+    loop {
+        tokio::select! {
+            biased;
+            r = bus.recv() => {
+                let frame = r?;
+                if !frame.error {
+                    link.from_ecu(frame.frame, at_ns);
+                }
+            }
+            _ = std::future::ready(()) => return Ok(()),
+        }
+    }
+}
+
+async fn send(bus: &impl CanIo, frame: &Frame) -> io::Result<()> {
+    bus.send(frame.id, frame.payload()).await
+}
+
 /// Runs the emulated vehicle for `steps` control periods on `bus`.
 pub async fn run_plant(
     bus: &impl CanIo,
-    plant: &mut PlantEmulator,
+    link: &mut PlantOnBus,
     steps: usize,
     pacing: Pacing,
     td: Duration,
@@ -31,44 +83,78 @@ pub async fn run_plant(
     match pacing {
         Pacing::Lockstep { reply_timeout } => {
             for _ in 0..steps {
-                for f in plant.publish() {
-                    bus.send(f.id, f.payload()).await?;
-                }
-                let deadline = Instant::now() + reply_timeout;
-                while !plant.all_replied() {
-                    tokio::select! {
-                        r = bus.recv() => { let frame = r?; if !frame.error { plant.on_frame(frame.id(), frame.payload()); } }
-                        _ = tokio::time::sleep_until(deadline) => break,
+                let t0 = link.step_start_ns();
+                let t1 = link.step_end_ns();
+                drain_ecu(bus, link, t0).await?;
+                link.begin_step(t0);
+                let mut last_at = t0;
+                loop {
+                    while let Some((frame, at_ns)) = link.poll(t1) {
+                        send(bus, &frame).await?;
+                        last_at = at_ns;
+                        // With bit timing the answer competes for the bus
+                        // from the delivery it answers: wait for it before
+                        // the model decides the next arbitration. On the
+                        // ideal bus nothing takes time, so the answers to
+                        // every frame of the step are awaited together.
+                        if !link.bus.is_ideal() {
+                            wait_for_ecu(bus, link, at_ns, reply_timeout).await?;
+                        }
                     }
+                    if link.awaiting_ecu() {
+                        wait_for_ecu(bus, link, last_at, reply_timeout).await?;
+                        continue;
+                    }
+                    break;
                 }
-                plant.advance();
+                link.end_step();
             }
         }
         Pacing::Realtime => {
+            let start = Instant::now();
+            let now_ns = || start.elapsed().as_nanos() as u64;
+            let td_ns = td.as_nanos() as u64;
             let mut ticker = tokio::time::interval(td);
             ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
-            let start = Instant::now();
             ticker.tick().await;
             for k in 0..steps {
-                for f in plant.publish() {
-                    bus.send(f.id, f.payload()).await?;
-                }
+                link.begin_step(now_ns());
                 loop {
+                    while let Some((frame, _)) = link.poll(now_ns()) {
+                        send(bus, &frame).await?;
+                    }
+                    let wake = link
+                        .bus
+                        .next_event_ns()
+                        .map(|ns| start + Duration::from_nanos(ns.max(now_ns())));
                     tokio::select! {
                         biased;
                         _ = ticker.tick() => break,
-                        r = bus.recv() => { let frame = r?; if !frame.error { plant.on_frame(frame.id(), frame.payload()); } }
+                        r = bus.recv() => {
+                            let frame = r?;
+                            if !frame.error {
+                                link.from_ecu(frame.frame, now_ns());
+                            }
+                        }
+                        _ = async {
+                            match wake {
+                                Some(at) => tokio::time::sleep_until(at).await,
+                                None => std::future::pending().await,
+                            }
+                        } => {}
                     }
                 }
-                let late: u64 = plant.corners.iter().filter(|c| c.awaiting_reply).count() as u64;
-                plant.figures.late += late;
-                for c in plant.corners.iter_mut() {
+                // Deliver what finished by the end of the period, then step.
+                while let Some((frame, _)) = link.poll(now_ns()) {
+                    send(bus, &frame).await?;
+                }
+                for c in link.plant.corners.iter_mut() {
                     c.awaiting_reply = false;
                 }
-                if Instant::now() > start + td * (k as u32 + 2) {
-                    plant.figures.overruns += 1;
+                if now_ns() > td_ns.saturating_mul(k as u64 + 2) {
+                    link.plant.figures.overruns += 1;
                 }
-                plant.advance();
+                link.end_step();
             }
         }
     }

@@ -7,7 +7,7 @@
 //! This is a measuring tool, not part of the product: it lives in the shell
 //! layer (sockets, clocks) and uses the core only to encode valid frames.
 
-use crate::core::contract::{CommandLayout, LvdtLayout};
+use crate::core::contract::{CommandLayout, Frame, LvdtLayout};
 use crate::shell::can::{CanIo, SocketCanBus};
 use std::io;
 use std::time::{Duration, Instant};
@@ -174,7 +174,7 @@ pub async fn latency(
     for k in 0..frames {
         let (deflection, rate) = signal(k);
         let data = lvdt.encode(deflection, rate, (k % 16) as u8);
-        let data = &data[..lvdt.dlc as usize];
+        let data = data.payload();
         drain(&bus).await;
         let sent = Instant::now();
         bus.send(lvdt.id, data).await?;
@@ -236,7 +236,7 @@ pub async fn rate(
         let mut sent = Vec::with_capacity(corners.len());
         for (lvdt, _) in corners {
             let data = lvdt.encode(deflection, rate, (k % 16) as u8);
-            bus.send(lvdt.id, &data[..lvdt.dlc as usize]).await?;
+            bus.send(lvdt.id, data.payload()).await?;
             sent.push(data);
         }
         let mut pending = corners.len();
@@ -364,7 +364,7 @@ pub async fn paced(
     let periods = (duration.as_secs_f64() / period.as_secs_f64()).round() as u64;
     // Per corner: frames sent and not yet answered (send instant, bytes,
     // the current a setpoint answer carries).
-    let mut outstanding: Vec<VecDeque<(Instant, [u8; 8], f64)>> =
+    let mut outstanding: Vec<VecDeque<(Instant, Frame, f64)>> =
         vec![VecDeque::with_capacity(64); layouts.len()];
     let mut samples = Vec::with_capacity((periods as usize) * layouts.len());
     let (mut sent, mut lost, mut late, mut overruns) = (0u64, 0u64, 0u64, 0u64);
@@ -389,7 +389,7 @@ pub async fn paced(
                 for (i, (lvdt, _)) in layouts.iter().enumerate() {
                     let data = lvdt.encode(deflection, rate, (k % 16) as u8);
                     let at = Instant::now();
-                    bus.send(lvdt.id, &data[..lvdt.dlc as usize]).await?;
+                    bus.send(lvdt.id, data.payload()).await?;
                     outstanding[i].push_back((at, data, current));
                     sent += 1;
                 }
@@ -465,7 +465,7 @@ pub fn frame_path_ns(settings: &crate::core::ecu::EcuSettings, frames: usize) ->
     let mut settings = settings.clone();
     settings.lvdt_timeout = Duration::from_secs(3600 * 24);
     let layout = settings.corners[0].lvdt;
-    let inputs: Vec<[u8; 8]> = (0..16usize)
+    let inputs: Vec<Frame> = (0..16usize)
         .map(|k| {
             let (deflection, rate) = signal(k * 97);
             layout.encode(deflection, rate, k as u8)
@@ -495,7 +495,7 @@ mod tests {
 
     fn corner() -> (LvdtLayout, CommandLayout) {
         let config = LoadedConfig::load(
-            &Path::new(env!("CARGO_MANIFEST_DIR")).join("config/damper-ecu.toml"),
+            &Path::new(env!("CARGO_MANIFEST_DIR")).join("config/damper-ecu-per-corner.toml"),
         )
         .unwrap();
         let c = &config.settings.corners[0];
@@ -521,7 +521,7 @@ mod tests {
     #[test]
     fn the_paced_signal_gives_32_distinct_setpoints_with_the_shipped_gain() {
         let config = LoadedConfig::load(
-            &Path::new(env!("CARGO_MANIFEST_DIR")).join("config/damper-ecu.toml"),
+            &Path::new(env!("CARGO_MANIFEST_DIR")).join("config/damper-ecu-per-corner.toml"),
         )
         .unwrap();
         let s = &config.settings;

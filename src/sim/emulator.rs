@@ -4,7 +4,7 @@
 //! with fault injection. Sans-I/O: the shell moves its frames and decides
 //! when to step.
 
-use crate::core::contract::{CommandLayout, Frame, LvdtLayout, Mode};
+use crate::core::contract::{CommandLayout, Frame, LvdtLayout, Mode, MAX_PAYLOAD};
 use crate::core::control::{DamperInput, Measurement};
 use crate::model::vehicle::Vehicle;
 use crate::sim::full_car::{FullCar, FullCarStepper, RoadTracks};
@@ -89,13 +89,23 @@ pub struct EmulatedCorner {
     pub lvdt: LvdtLayout,
     /// Layout of the current-setpoint frame it obeys.
     pub command: CommandLayout,
-    counter: u8,
     /// Latest setpoint received (acts from the next step).
     latest_setpoint_a: f64,
     /// The setpoint acting during the current step.
     acting_setpoint_a: f64,
-    /// Whether the frame of this step went out intact (a reply is due).
+    /// Whether the ECU owes this corner a setpoint: its LVDT frame of this
+    /// step went out intact, it and every other intact frame its command
+    /// message answers have been delivered, and no answer has come yet
+    /// (what lockstep waits for).
     pub awaiting_reply: bool,
+    /// This step's LVDT frame went out intact.
+    sent_intact: bool,
+    /// This step's LVDT frame has been delivered to the ECU.
+    delivered: bool,
+    /// Whether this step's LVDT frame went out intact and no semi-active
+    /// setpoint has reached the driver since: one still due at the end of
+    /// the step is late.
+    pub answer_due: bool,
     /// Emulated time of the last valid setpoint (start counts as one).
     last_setpoint_at_s: f64,
     /// The driver is in its own fallback.
@@ -107,14 +117,24 @@ impl EmulatedCorner {
         EmulatedCorner {
             lvdt,
             command,
-            counter: 0,
             latest_setpoint_a: 0.0,
             acting_setpoint_a: 0.0,
             awaiting_reply: false,
+            sent_intact: false,
+            delivered: false,
+            answer_due: false,
             last_setpoint_at_s: 0.0,
             in_driver_fallback: false,
         }
     }
+}
+
+/// One LVDT message the emulator sends: the corners whose signals it
+/// carries and its one rolling counter.
+#[derive(Debug, Clone)]
+struct EmulatedMessage {
+    corners: Vec<usize>,
+    counter: u8,
 }
 
 /// The vehicle behind the emulator's corners. An enum, not a trait object:
@@ -199,6 +219,9 @@ pub enum EmulatorError {
 pub struct PlantEmulator {
     /// The corners, in the order of the layouts given to the constructor.
     pub corners: Vec<EmulatedCorner>,
+    /// The LVDT messages, each with the corners it carries (several in the
+    /// packed and FD layouts) and its rolling counter.
+    lvdt_messages: Vec<EmulatedMessage>,
     /// The car the corners belong to: quarter cars or the full car.
     pub plant: EmulatedPlant,
     /// Faults injected into the LVDT frames.
@@ -274,11 +297,25 @@ impl PlantEmulator {
         layouts: &[(LvdtLayout, CommandLayout)],
         faults: FaultPlan,
     ) -> Self {
+        let mut lvdt_messages: Vec<(u32, EmulatedMessage)> = Vec::new();
+        for (index, (lvdt, _)) in layouts.iter().enumerate() {
+            match lvdt_messages.iter_mut().find(|(id, _)| *id == lvdt.id) {
+                Some((_, m)) => m.corners.push(index),
+                None => lvdt_messages.push((
+                    lvdt.id,
+                    EmulatedMessage {
+                        corners: vec![index],
+                        counter: 0,
+                    },
+                )),
+            }
+        }
         PlantEmulator {
             corners: layouts
                 .iter()
                 .map(|(lvdt, command)| EmulatedCorner::new(*lvdt, *command))
                 .collect(),
+            lvdt_messages: lvdt_messages.into_iter().map(|(_, m)| m).collect(),
             plant,
             faults,
             figures: BusFigures::default(),
@@ -314,25 +351,42 @@ impl PlantEmulator {
         window.is_some_and(|(a, b)| t >= a && t < b)
     }
 
-    /// The LVDT frames of this step (after faults): one per corner that sends.
+    /// The LVDT frames of this step (after faults): one per LVDT message
+    /// that sends, each carrying every corner of its message. A drop or a
+    /// corrupted CRC hits the whole frame, so every corner in it.
     pub fn publish(&mut self) -> Vec<Frame> {
         let t = self.time_s();
         let measured = self.plant.measure();
-        let mut out = Vec::with_capacity(self.corners.len());
-        for (c, y) in self.corners.iter_mut().zip(measured) {
+        let mut out = Vec::with_capacity(self.lvdt_messages.len());
+        for c in self.corners.iter_mut() {
             c.awaiting_reply = false;
-            let mut deflection = y.deflection_m;
-            if self.faults.deflection_noise_m > 0.0 {
-                // Box–Muller from the seeded stream.
-                let (u1, u2): (f64, f64) = (self.rng.gen::<f64>().max(1e-300), self.rng.gen());
-                deflection += self.faults.deflection_noise_m
-                    * (-2.0 * u1.ln()).sqrt()
-                    * (std::f64::consts::TAU * u2).cos();
+            c.answer_due = false;
+            c.sent_intact = false;
+            c.delivered = false;
+        }
+        for message in self.lvdt_messages.iter_mut() {
+            let mut data = [0u8; MAX_PAYLOAD];
+            for &index in &message.corners {
+                let y = &measured[index];
+                let mut deflection = y.deflection_m;
+                if self.faults.deflection_noise_m > 0.0 {
+                    // Box–Muller from the seeded stream.
+                    let (u1, u2): (f64, f64) = (self.rng.gen::<f64>().max(1e-300), self.rng.gen());
+                    deflection += self.faults.deflection_noise_m
+                        * (-2.0 * u1.ln()).sqrt()
+                        * (std::f64::consts::TAU * u2).cos();
+                }
+                deflection =
+                    crate::sim::quantise(deflection, self.faults.deflection_quantisation_m);
+                self.corners[index].lvdt.write_signals(
+                    deflection,
+                    y.deflection_rate_mps,
+                    &mut data,
+                );
             }
-            deflection = crate::sim::quantise(deflection, self.faults.deflection_quantisation_m);
             let frozen = Self::in_window(self.faults.freeze_counter_s, t);
             if !frozen {
-                c.counter = (c.counter + 1) & 0xF;
+                message.counter = (message.counter + 1) & 0xF;
             } else {
                 self.figures.frames_counter_frozen += 1;
             }
@@ -342,45 +396,110 @@ impl PlantEmulator {
                 self.figures.frames_dropped += 1;
                 continue;
             }
-            let mut data = c.lvdt.encode(deflection, y.deflection_rate_mps, c.counter);
+            let layout = self.corners[message.corners[0]].lvdt;
+            layout.seal(message.counter, &mut data);
             let corrupt = self.faults.corrupt_crc_rate > 0.0
                 && self.rng.gen::<f64>() < self.faults.corrupt_crc_rate;
             if corrupt {
-                let byte = c.lvdt.crc.first_byte();
-                data[byte] ^= 0xA5;
+                data[layout.crc.first_byte()] ^= 0xA5;
                 self.figures.frames_corrupted += 1;
             }
-            c.awaiting_reply = !corrupt && !frozen;
+            for &index in &message.corners {
+                let intact = !corrupt && !frozen;
+                self.corners[index].sent_intact = intact;
+                self.corners[index].answer_due = intact;
+            }
             self.figures.frames_sent += 1;
-            out.push(Frame::new(c.lvdt.id, &data[..c.lvdt.dlc as usize]));
+            out.push(Frame::new(layout.id, &data[..layout.dlc as usize]));
         }
         out
     }
 
-    /// A frame from the bus: returns the corner index if it was a valid
-    /// setpoint that answers this step's LVDT frame.
-    pub fn on_frame(&mut self, id: u32, data: &[u8]) -> Option<usize> {
+    /// LVDT frame `id` has been delivered to the ECU: a command message
+    /// is owed once every intact frame it answers has been. (The ECU sends a
+    /// command message that carries several corners once it has fresh data
+    /// for all of them: the contract's send rule.)
+    pub fn on_delivered_to_ecu(&mut self, id: u32) {
+        let mut commands = [u32::MAX; crate::core::contract::MAX_CORNERS];
+        for (i, c) in self
+            .corners
+            .iter_mut()
+            .filter(|c| c.lvdt.id == id)
+            .enumerate()
+        {
+            c.delivered = true;
+            if i < commands.len() {
+                commands[i] = c.command.id;
+            }
+        }
+        for command in commands.into_iter().filter(|&c| c != u32::MAX) {
+            let complete = self
+                .corners
+                .iter()
+                .filter(|c| c.command.id == command && c.sent_intact)
+                .all(|c| c.delivered);
+            if complete {
+                for c in self
+                    .corners
+                    .iter_mut()
+                    .filter(|c| c.command.id == command && c.sent_intact && c.answer_due)
+                {
+                    c.awaiting_reply = true;
+                }
+            }
+        }
+    }
+
+    /// Whether `id` is a command message some corner obeys.
+    pub fn is_command_id(&self, id: u32) -> bool {
+        self.corners.iter().any(|c| c.command.id == id)
+    }
+
+    /// The ECU sent frame `id` with `data` (before the bus has delivered
+    /// it): each corner it carries with a setpoint that is not fail-safe is
+    /// answered, as far as lockstep's waiting goes (fail-safe repeats come
+    /// from the ECU's timer and answer no frame).
+    pub fn on_sent_by_ecu(&mut self, id: u32, data: &[u8]) {
+        for c in self.corners.iter_mut().filter(|c| c.command.id == id) {
+            if c.command
+                .decode(data)
+                .is_some_and(|(_, mode, _)| mode != Mode::FailSafe as u8)
+            {
+                c.awaiting_reply = false;
+            }
+        }
+    }
+
+    /// A frame delivered to the damper drivers: every corner the command
+    /// message carries takes its setpoint (acting from the next step).
+    /// Returns how many corners got a semi-active (or passive) setpoint.
+    pub fn on_frame(&mut self, id: u32, data: &[u8]) -> usize {
         let now = self.time_s();
-        let index = self.corners.iter().position(|c| c.command.id == id)?;
-        let c = &mut self.corners[index];
-        let Some((current_a, mode, _)) = c.command.decode(data) else {
-            self.figures.bad_setpoints += 1;
-            return None;
-        };
-        self.figures.setpoints_received += 1;
-        c.latest_setpoint_a = current_a;
-        c.last_setpoint_at_s = now;
-        c.in_driver_fallback = false;
-        if mode == Mode::FailSafe as u8 {
-            self.figures.fail_safe_setpoints += 1;
-            return None;
-        }
-        if c.awaiting_reply {
+        let mut answered = 0;
+        let mut decoded_any = false;
+        for c in self.corners.iter_mut().filter(|c| c.command.id == id) {
+            let Some((current_a, mode, _)) = c.command.decode(data) else {
+                continue;
+            };
+            decoded_any = true;
+            self.figures.setpoints_received += 1;
+            c.latest_setpoint_a = current_a;
+            c.last_setpoint_at_s = now;
+            c.in_driver_fallback = false;
+            if mode == Mode::FailSafe as u8 {
+                self.figures.fail_safe_setpoints += 1;
+                continue;
+            }
             c.awaiting_reply = false;
-            Some(index)
-        } else {
-            None
+            if c.answer_due {
+                c.answer_due = false;
+                answered += 1;
+            }
         }
+        if !decoded_any && self.is_command_id(id) {
+            self.figures.bad_setpoints += 1;
+        }
+        answered
     }
 
     /// Whether every corner that sent an intact frame this step has its reply.
@@ -397,6 +516,10 @@ impl PlantEmulator {
             if c.awaiting_reply {
                 self.figures.missing += 1;
                 c.awaiting_reply = false;
+            }
+            if c.answer_due {
+                self.figures.late += 1;
+                c.answer_due = false;
             }
             *current_a = c.acting_setpoint_a;
             if let Some(driver) = self.driver {
@@ -430,6 +553,7 @@ mod tests {
     use crate::core::ecu::Ecu;
     use crate::files::config::LoadedConfig;
     use crate::model::full_car::FullCarParams;
+    use crate::sim::bus_link::{run_lockstep, ModelledBus, PlantOnBus};
     use crate::sim::full_car::{simulate_full_car, FullCarSimOptions, Side};
     use crate::sim::road::{Bump, Iso8608, Iso8608Class};
     use crate::sim::Quantisation;
@@ -439,7 +563,7 @@ mod tests {
     fn shipped_config() -> LoadedConfig {
         LoadedConfig::load(Path::new(concat!(
             env!("CARGO_MANIFEST_DIR"),
-            "/config/damper-ecu.toml"
+            "/config/damper-ecu-per-corner.toml"
         )))
         .unwrap()
     }
@@ -476,18 +600,22 @@ mod tests {
             FaultPlan::default(),
         )
         .unwrap();
-        let steps = (duration_s / td.as_secs_f64()).round() as u32;
-        for k in 0..steps {
-            let now = td * k;
-            for frame in plant.publish() {
-                for (id, data) in ecu.on_frame(now, frame.id, frame.payload()).iter() {
-                    plant.on_frame(id, data);
-                }
-            }
-            assert!(plant.all_replied(), "step {k}: a corner was not answered");
-            plant.advance();
-        }
-        plant
+        let steps = (duration_s / td.as_secs_f64()).round() as u64;
+        let mut link = PlantOnBus::new(plant, ModelledBus::new(None), td.as_nanos() as u64);
+        run_lockstep(
+            &mut link,
+            steps,
+            |frame, at_ns| {
+                let out = ecu.on_frame(Duration::from_nanos(at_ns), frame.id, frame.payload());
+                out.frames().to_vec()
+            },
+            |_| Vec::new(),
+        );
+        assert_eq!(
+            link.plant.figures.late, 0,
+            "a corner was not answered in its step"
+        );
+        link.plant
     }
 
     /// The DBC's resolution (dbc/damper.dbc: 10 µm, 0.1 mm/s, 1 mA).
@@ -599,7 +727,7 @@ mod tests {
         }
         let f = plant.figures;
         assert_eq!(f.driver_fallback_events, 4);
-        assert_eq!(f.missing, 4 * 20);
+        assert_eq!(f.late, 4 * 20);
         let trace = &plant.full_car().unwrap().trace;
         for c in 0..4 {
             assert_eq!(trace.current_a[c][5], 0.0);

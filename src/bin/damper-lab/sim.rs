@@ -47,6 +47,25 @@ pub(crate) struct SimArgs {
     /// --full-car, --side, --pothole: the 7-DOF full car on two tracks.
     #[command(flatten)]
     full_car: FullCarArgs,
+    /// Run the daemon's configuration FILE (its DBC layout, corners, gain,
+    /// limits and timing) in-process behind quarter cars, as `damper-plant`
+    /// runs it over vcan: the same emulator, the same ECU core, and with
+    /// --bitrate the same bus model, so the two can be compared. Reports
+    /// the configured controller; the other options of the comparison
+    /// (--gain, --skyhook, --delay-steps, --can-quantisation) do not apply.
+    #[arg(long, value_name = "FILE")]
+    layout: Option<PathBuf>,
+    /// With --layout: corners to emulate (the first N of the config; default all).
+    #[arg(long, requires = "layout", value_parser = clap::value_parser!(u8).range(1..=4))]
+    corners: Option<u8>,
+    /// With --layout: model the bus at this nominal bit rate, bit/s (every
+    /// frame delivered when a real bus would: lowest id first, worst-case
+    /// length). Without it the bus is ideal.
+    #[arg(long, requires = "layout")]
+    bitrate: Option<f64>,
+    /// With --bitrate: the CAN FD data-phase bit rate, bit/s.
+    #[arg(long, requires = "bitrate")]
+    data_bitrate: Option<f64>,
 }
 
 /// The resolution of dbc/damper.dbc (10 µm, 0.1 mm/s, 1 mA) with
@@ -69,6 +88,9 @@ pub(crate) fn sim(args: SimArgs) -> anyhow::Result<()> {
     }
     if let Some(c) = args.skyhook {
         within("--skyhook", c, 0.0, 1e6)?;
+    }
+    if let Some(layout) = &args.layout {
+        return sim_layout(&args, layout);
     }
     if args.full_car.full_car {
         return sim_full_car(&args);
@@ -314,5 +336,170 @@ fn sim_full_car(args: &SimArgs) -> anyhow::Result<()> {
         );
     }
     println!("(m/s², rad/s², m; powers are means over the run: coil i²·R of the four dampers, actuator |F·v| and its supplied part)");
+    Ok(())
+}
+
+/// `damper-lab sim --layout`: the daemon's configuration in-process behind
+/// quarter cars on the scenario's road, over the ideal or the modelled bus.
+fn sim_layout(args: &SimArgs, layout: &Path) -> anyhow::Result<()> {
+    use crate::bounds::*;
+    use damper_ecu::core::bus::BusBitrates;
+    use damper_ecu::files::config::LoadedConfig;
+    use damper_ecu::sim::bus_link::{run_with_ecu_core, ModelledBus, PlantOnBus};
+    use damper_ecu::sim::emulator::{DriverFallback, FaultPlan, PlantEmulator};
+    if args.full_car.full_car
+        || args.gain.is_some()
+        || args.skyhook.is_some()
+        || args.delay_steps != 0
+        || args.can_quantisation
+    {
+        anyhow::bail!("--layout runs the configuration's own controller on quarter cars: --full-car, --gain, --skyhook, --delay-steps and --can-quantisation do not apply");
+    }
+    if let Some(b) = args.bitrate {
+        within("--bitrate", b, 10_000.0, 1_000_000.0)?;
+    }
+    if let Some(d) = args.data_bitrate {
+        within(
+            "--data-bitrate",
+            d,
+            args.bitrate.unwrap_or(0.0),
+            8_000_000.0,
+        )?;
+    }
+    // An overloaded schedule is what one may want to study here: the bus
+    // budget is reported, not enforced.
+    let config = LoadedConfig::load_without_bus_check(layout)?;
+    let td = config.settings.period;
+    let corners = args
+        .corners
+        .map_or(config.settings.corners.len(), usize::from);
+    if corners > config.settings.corners.len() {
+        anyhow::bail!(
+            "--corners {corners} but {} has {}",
+            layout.display(),
+            config.settings.corners.len()
+        );
+    }
+    let scenario = args.scenario.scenario();
+    let (road, duration) = scenario.build()?;
+    let layouts: Vec<_> = config
+        .settings
+        .corners
+        .iter()
+        .take(corners)
+        .map(|c| (c.lvdt, c.command))
+        .collect();
+    let mut plant = PlantEmulator::new(
+        &config.vehicle,
+        road,
+        &layouts,
+        td.as_secs_f64(),
+        args.substeps,
+        args.current_lag_ms
+            .filter(|ms| *ms > 0.0)
+            .map(|ms| ms / 1000.0),
+        FaultPlan::default(),
+    );
+    // The drivers' fallback as damper-plant's default: 5 periods.
+    plant.driver = Some(DriverFallback {
+        command_timeout_s: 5.0 * td.as_secs_f64(),
+        fallback_current_a: config.settings.fail_safe_current_a,
+    });
+    let rates = args.bitrate.map(|b| match args.data_bitrate {
+        Some(d) => BusBitrates::fd(b, d),
+        None => BusBitrates::classic(b),
+    });
+    let mut link = PlantOnBus::new(plant, ModelledBus::new(rates), td.as_nanos() as u64);
+    let steps = (duration / td.as_secs_f64()).round() as u64;
+    run_with_ecu_core(&mut link, config.settings.clone(), steps);
+    let bus_load = link.bus.figures(link.step_start_ns(), |id| {
+        config
+            .database
+            .message_by_id(id)
+            .map_or(format!("{id:#X}"), |m| m.name.clone())
+    });
+    let fs = 1.0 / td.as_secs_f64();
+    let traces = link.plant.quarter_car_traces().expect("quarter cars");
+    let first = traces[0].metrics(fs);
+    let per_corner: serde_json::Map<String, serde_json::Value> = traces
+        .iter()
+        .zip(&config.settings.corners)
+        .map(|(t, c)| {
+            (
+                c.name.to_string(),
+                serde_json::to_value(t.metrics(fs)).expect("metrics"),
+            )
+        })
+        .collect();
+    if let Some(out) = &args.csv {
+        let mut f = std::io::BufWriter::new(
+            std::fs::File::create(out).with_context(|| format!("creating {}", out.display()))?,
+        );
+        traces[0].write_csv(&mut f)?;
+    }
+    let figures = link.plant.figures;
+    if args.json {
+        let mut bus = serde_json::to_value(figures).expect("figures");
+        if let Some(load) = &bus_load {
+            bus["bitrate"] = json!(load.bitrate);
+            bus["data_bitrate"] = json!(load.data_bitrate);
+            bus["load"] = json!(load.load);
+            bus["messages"] = json!(load.messages);
+        }
+        println!(
+            "{}",
+            json!({
+                "scenario": scenario.scenario,
+                "speed_kmh": scenario.speed_kmh(),
+                "duration_s": duration,
+                "td_s": td.as_secs_f64(),
+                "layout": layout,
+                "controller": config.settings.controller.name(),
+                "corners": corners,
+                "metrics": first,
+                "per_corner": per_corner,
+                "bus": bus,
+            })
+        );
+    } else {
+        println!(
+            "{:?} at {} km/h, {duration} s, {} ({} corner(s), {}), Td = {} s, in-process ECU core",
+            scenario.scenario,
+            scenario.speed_kmh(),
+            layout.display(),
+            corners,
+            config.settings.controller.name(),
+            td.as_secs_f64()
+        );
+        println!(
+            "  FL: rms accel {:.4} m/s², rms deflection {:.5} m, max deflection {:.5} m, max |NDTL| {:.4}",
+            first.rms_accel, first.rms_deflection, first.max_deflection, first.max_ndtl
+        );
+        println!(
+            "  setpoints {} ({} fail-safe), {} late, driver fallbacks {}",
+            figures.setpoints_received,
+            figures.fail_safe_setpoints,
+            figures.late,
+            figures.driver_fallback_events
+        );
+        match &bus_load {
+            None => println!("  bus: ideal (no --bitrate)"),
+            Some(load) => {
+                println!(
+                    "  bus at {} bit/s{}: measured load {:.1} %",
+                    load.bitrate,
+                    load.data_bitrate
+                        .map_or(String::new(), |d| format!(" / {d} bit/s")),
+                    100.0 * load.load
+                );
+                for m in &load.messages {
+                    println!(
+                        "    {:<16} {:>7} frames, queueing worst {:>9.1} µs mean {:>8.1} µs, {} overwritten",
+                        m.name, m.frames, m.worst_queueing_us, m.mean_queueing_us, m.overwritten
+                    );
+                }
+            }
+        }
+    }
     Ok(())
 }

@@ -1,0 +1,476 @@
+//! The emulated vehicle behind a modelled CAN bus: [`PlantEmulator`] and
+//! [`BusArbiter`] together, sans-I/O. Every frame, the plant's LVDT frames
+//! and the ECU's setpoints alike, is delivered when a real bus would deliver
+//! it: one at a time, the lowest id winning arbitration among those
+//! waiting, each holding the bus for its worst-case length (stuffing
+//! included, after the kernel's `linux/can/length.h`).
+//!
+//! One implementation for the three users: `damper-plant` in lockstep
+//! (emulated time; the daemon answers over vcan) and in real time (the wall
+//! clock), and `damper-lab sim --layout`, which runs the daemon's own core
+//! in-process on the same bus. The caller owns time: it says when a step
+//! starts, when the ECU sent a frame, and up to when to deliver.
+//!
+//! Model, as for [`BusArbiter`]: no error frames or retransmissions. Each
+//! sender keeps one transmit mailbox per message: a frame whose predecessor
+//! of the same id is still waiting replaces it (counted as `overwritten`),
+//! so an overloaded bus shows as LVDT periods missed and setpoints that come
+//! late or never, not as an unbounded queue. The ECU's frames are ready
+//! when it sent them; in lockstep that is the delivery time of the frame it
+//! answers (its computing time is taken as zero on emulated time).
+//!
+//! Without a bit rate the bus is ideal (vcan): every frame takes no time.
+
+use crate::core::bus::{ArbitrationId, BusArbiter, BusBitrates, FrameSpec};
+use crate::core::contract::Frame;
+use crate::sim::emulator::PlantEmulator;
+use serde::Serialize;
+
+/// Who put a frame on the bus.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Sender {
+    /// The emulated vehicle (its LVDT frames).
+    Plant,
+    /// The ECU (setpoints, status).
+    Ecu,
+}
+
+/// Figures of one message on the modelled bus.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct MessageFigures {
+    /// DBC name (or the id in hex when the DBC does not name it).
+    pub name: String,
+    /// 11-bit identifier.
+    pub id: u32,
+    /// Frames delivered.
+    pub frames: u64,
+    /// Worst time a frame waited for the bus (ready to start of frame), µs.
+    pub worst_queueing_us: f64,
+    /// Mean of that wait, µs.
+    pub mean_queueing_us: f64,
+    /// Frames replaced in their sender's mailbox by a newer one before they
+    /// got the bus: periods this message missed.
+    pub overwritten: u64,
+}
+
+/// Figures of the modelled bus over a run.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct BusLoad {
+    /// Nominal bit rate, bit/s.
+    pub bitrate: f64,
+    /// CAN FD data bit rate, bit/s, if any.
+    pub data_bitrate: Option<f64>,
+    /// Measured fraction of bus time used over the run.
+    pub load: f64,
+    /// Per message, in id order.
+    pub messages: Vec<MessageFigures>,
+}
+
+/// A bus with bit timing: the arbiter, the rates and the per-id counters.
+#[derive(Debug, Clone)]
+pub struct ModelledBus {
+    arbiter: BusArbiter<(Sender, Frame)>,
+    rates: Option<BusBitrates>,
+    overwritten: Vec<(u32, u64)>,
+}
+
+impl ModelledBus {
+    /// A bus at `rates`; `None` is the ideal bus (no bit time, vcan).
+    pub fn new(rates: Option<BusBitrates>) -> Self {
+        ModelledBus {
+            arbiter: BusArbiter::with_capacity(64, 16),
+            rates,
+            overwritten: Vec::new(),
+        }
+    }
+
+    /// Whether frames take no time (no bit rate given).
+    pub fn is_ideal(&self) -> bool {
+        self.rates.is_none()
+    }
+
+    /// Worst-case bus time of `frame`, ns (0 on the ideal bus).
+    pub fn tx_time_ns(&self, frame: &Frame) -> u64 {
+        match self.rates {
+            None => 0,
+            Some(rates) => FrameSpec::for_payload(frame.id, frame.len).worst_case_tx_time_ns(rates),
+        }
+    }
+
+    /// `sender` wants `frame` on the bus from `ready_ns`. A frame with an id
+    /// that is not an 11-bit id is ignored (the shells never send one).
+    pub fn offer(&mut self, sender: Sender, frame: Frame, ready_ns: u64) {
+        let Some(id) = ArbitrationId::standard(frame.id) else {
+            return;
+        };
+        let tx = self.tx_time_ns(&frame);
+        if self
+            .arbiter
+            .enqueue_replacing(id, tx, ready_ns, (sender, frame))
+        {
+            match self.overwritten.iter_mut().find(|(i, _)| *i == frame.id) {
+                Some((_, n)) => *n += 1,
+                None => self.overwritten.push((frame.id, 1)),
+            }
+        }
+    }
+
+    /// The next frame the bus delivers at or before `until_ns`, with the
+    /// time its last bit is on the bus. The model is advanced one event at
+    /// a time, never further than that delivery: a frame the caller offers
+    /// in answer, ready at the delivery time, still competes in the next
+    /// arbitration (the arbiter decides nothing before the time it is asked
+    /// about).
+    pub fn next_delivery(&mut self, until_ns: u64) -> Option<(Sender, Frame, u64)> {
+        loop {
+            let event = self.arbiter.next_event_ns()?;
+            if event > until_ns {
+                return None;
+            }
+            // A frame on the bus is delivered at its end; an arbitration
+            // due at `event` is decided by asking just past it.
+            let t = match self.arbiter.in_flight_end_ns() {
+                Some(end) => end,
+                None => event.saturating_add(1).min(until_ns),
+            };
+            if let Some(d) = self.arbiter.next_delivery_until(t) {
+                return Some((d.tag.0, d.tag.1, d.delivered_at_ns));
+            }
+            if t >= until_ns
+                && self
+                    .arbiter
+                    .in_flight_end_ns()
+                    .is_none_or(|end| end > until_ns)
+            {
+                return None;
+            }
+        }
+    }
+
+    /// When something next happens on the bus (see [`BusArbiter::next_event_ns`]).
+    pub fn next_event_ns(&self) -> Option<u64> {
+        self.arbiter.next_event_ns()
+    }
+
+    /// The figures over `[0, t_ns]`, naming messages with `name_of`; `None`
+    /// on the ideal bus.
+    pub fn figures(&self, t_ns: u64, name_of: impl Fn(u32) -> String) -> Option<BusLoad> {
+        let rates = self.rates?;
+        let mut messages: Vec<MessageFigures> = self
+            .arbiter
+            .stats()
+            .iter()
+            .map(|s| MessageFigures {
+                name: name_of(s.id.id()),
+                id: s.id.id(),
+                frames: s.delivered,
+                worst_queueing_us: s.worst_queueing_delay_ns as f64 / 1000.0,
+                mean_queueing_us: if s.delivered == 0 {
+                    0.0
+                } else {
+                    s.total_queueing_delay_ns as f64 / s.delivered as f64 / 1000.0
+                },
+                overwritten: 0,
+            })
+            .collect();
+        for &(id, n) in &self.overwritten {
+            match messages.iter_mut().find(|m| m.id == id) {
+                Some(m) => m.overwritten = n,
+                None => messages.push(MessageFigures {
+                    name: name_of(id),
+                    id,
+                    frames: 0,
+                    worst_queueing_us: 0.0,
+                    mean_queueing_us: 0.0,
+                    overwritten: n,
+                }),
+            }
+        }
+        messages.sort_by_key(|m| m.id);
+        Some(BusLoad {
+            bitrate: rates.nominal_bitrate_bps,
+            data_bitrate: (rates.data_bitrate_bps != rates.nominal_bitrate_bps)
+                .then_some(rates.data_bitrate_bps),
+            load: self.arbiter.measured_load_fraction(t_ns),
+            messages,
+        })
+    }
+}
+
+/// The emulated vehicle on a modelled bus. Per step: [`Self::begin_step`]
+/// (the LVDT frames become ready), then [`Self::poll`] until it returns
+/// `None`, handing each frame it returns to the ECU and each frame the ECU
+/// sends to [`Self::from_ecu`]; then [`Self::end_step`].
+pub struct PlantOnBus {
+    /// The emulated vehicle.
+    pub plant: PlantEmulator,
+    /// The bus between it and the ECU.
+    pub bus: ModelledBus,
+    td_ns: u64,
+    step: u64,
+}
+
+impl PlantOnBus {
+    /// `plant` stepped every `td_ns` (ns) behind `bus`.
+    pub fn new(plant: PlantEmulator, bus: ModelledBus, td_ns: u64) -> Self {
+        PlantOnBus {
+            plant,
+            bus,
+            td_ns,
+            step: 0,
+        }
+    }
+
+    /// Start of the current step on emulated time, ns.
+    pub fn step_start_ns(&self) -> u64 {
+        self.step.saturating_mul(self.td_ns)
+    }
+
+    /// End of the current step on emulated time, ns.
+    pub fn step_end_ns(&self) -> u64 {
+        self.step_start_ns().saturating_add(self.td_ns)
+    }
+
+    /// The plant samples its LVDTs: this step's frames are ready at `now_ns`
+    /// (the step start in lockstep, the wall clock in real time).
+    pub fn begin_step(&mut self, now_ns: u64) {
+        for frame in self.plant.publish() {
+            self.bus.offer(Sender::Plant, frame, now_ns);
+        }
+    }
+
+    /// The ECU sent `frame` at `now_ns`: it waits for the bus from then.
+    pub fn from_ecu(&mut self, frame: Frame, now_ns: u64) {
+        if self.plant.is_command_id(frame.id) {
+            self.plant.on_sent_by_ecu(frame.id, frame.payload());
+        }
+        self.bus.offer(Sender::Ecu, frame, now_ns);
+    }
+
+    /// Delivers what the bus has finished by `until_ns`: setpoints go to the
+    /// damper drivers (acting from the next step); the next plant frame is
+    /// returned, with its delivery time, for the ECU.
+    pub fn poll(&mut self, until_ns: u64) -> Option<(Frame, u64)> {
+        while let Some((sender, frame, at_ns)) = self.bus.next_delivery(until_ns) {
+            match sender {
+                Sender::Ecu => {
+                    self.plant.on_frame(frame.id, frame.payload());
+                }
+                Sender::Plant => {
+                    self.plant.on_delivered_to_ecu(frame.id);
+                    return Some((frame, at_ns));
+                }
+            }
+        }
+        None
+    }
+
+    /// Whether the ECU still owes a setpoint for a frame of this step (what
+    /// lockstep waits for).
+    pub fn awaiting_ecu(&self) -> bool {
+        !self.plant.all_replied()
+    }
+
+    /// Gives up waiting for the ECU this step (lockstep's reply timeout).
+    pub fn stop_waiting(&mut self) {
+        for c in self.plant.corners.iter_mut() {
+            if c.awaiting_reply {
+                self.plant.figures.missing += 1;
+                c.awaiting_reply = false;
+            }
+        }
+    }
+
+    /// Ends the step: the plant integrates one period with the setpoints
+    /// delivered so far (a setpoint still on its way is late).
+    pub fn end_step(&mut self) {
+        self.plant.advance();
+        self.step += 1;
+    }
+}
+
+/// Runs `steps` lockstep periods of `link` against an ECU that answers at
+/// once: `ecu(frame, at_ns)` is handed each plant frame as the bus delivers
+/// it and returns what the ECU sends (in-process, as `damper-lab sim
+/// --layout` does with the daemon's core); `timer(now_ns)` is asked, at
+/// each step start, for what the ECU's timers send.
+pub fn run_lockstep<E, T, I, J>(link: &mut PlantOnBus, steps: u64, mut ecu: E, mut timer: T)
+where
+    E: FnMut(&Frame, u64) -> I,
+    I: IntoIterator<Item = Frame>,
+    T: FnMut(u64) -> J,
+    J: IntoIterator<Item = Frame>,
+{
+    for _ in 0..steps {
+        let t0 = link.step_start_ns();
+        let t1 = link.step_end_ns();
+        for frame in timer(t0) {
+            link.from_ecu(frame, t0);
+        }
+        link.begin_step(t0);
+        while let Some((frame, at_ns)) = link.poll(t1) {
+            for answer in ecu(&frame, at_ns) {
+                link.from_ecu(answer, at_ns);
+            }
+        }
+        link.end_step();
+    }
+}
+
+/// Runs `steps` lockstep periods of `link` against the daemon's own core
+/// in-process, configured with `settings`: each delivered frame handled at
+/// its delivery time, the timers asked at each step start. What `damper-lab
+/// sim --layout` runs, and what `damper-plant` over vcan must agree with.
+pub fn run_with_ecu_core(
+    link: &mut PlantOnBus,
+    settings: crate::core::ecu::EcuSettings,
+    steps: u64,
+) {
+    use crate::core::ecu::Ecu;
+    use std::time::Duration;
+    let ecu = std::cell::RefCell::new(Ecu::new(settings, Duration::ZERO));
+    run_lockstep(
+        link,
+        steps,
+        |frame, at_ns| {
+            let now = Duration::from_nanos(at_ns);
+            ecu.borrow_mut()
+                .on_frame(now, frame.id, frame.payload())
+                .frames()
+                .to_vec()
+        },
+        |at_ns| {
+            ecu.borrow_mut()
+                .on_timer(Duration::from_nanos(at_ns))
+                .frames()
+                .to_vec()
+        },
+    );
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::files::config::LoadedConfig;
+    use crate::sim::emulator::{DriverFallback, FaultPlan};
+    use crate::sim::road::{Bump, Road};
+    use std::path::Path;
+
+    fn config(name: &str) -> LoadedConfig {
+        LoadedConfig::load_without_bus_check(
+            &Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("config")
+                .join(name),
+        )
+        .unwrap()
+    }
+
+    /// Four quarter cars over the 30 km/h bump behind `config`'s messages,
+    /// on a bus at `rates`, the daemon's core answering in-process, for
+    /// `duration_s`.
+    fn run(config: &LoadedConfig, rates: Option<BusBitrates>, duration_s: f64) -> PlantOnBus {
+        let td = config.settings.period;
+        let road = Road::Bump(Bump {
+            height_m: 0.06,
+            length_m: 5.0,
+            speed_mps: 30.0 / 3.6,
+            start_time_s: 0.0,
+        });
+        let layouts: Vec<_> = config
+            .settings
+            .corners
+            .iter()
+            .map(|c| (c.lvdt, c.command))
+            .collect();
+        let mut plant = PlantEmulator::new(
+            &config.vehicle,
+            road,
+            &layouts,
+            td.as_secs_f64(),
+            4,
+            None,
+            FaultPlan::default(),
+        );
+        plant.driver = Some(DriverFallback {
+            command_timeout_s: 5.0 * td.as_secs_f64(),
+            fallback_current_a: config.settings.fail_safe_current_a,
+        });
+        let mut link = PlantOnBus::new(plant, ModelledBus::new(rates), td.as_nanos() as u64);
+        let steps = (duration_s / td.as_secs_f64()).round() as u64;
+        run_with_ecu_core(&mut link, config.settings.clone(), steps);
+        link
+    }
+
+    fn message<'a>(load: &'a BusLoad, id: u32) -> &'a MessageFigures {
+        load.messages.iter().find(|m| m.id == id).unwrap()
+    }
+
+    #[test]
+    fn the_packed_layout_on_1_mbit_answers_every_step_in_time() {
+        let config = config("damper-ecu.toml");
+        let link = run(&config, Some(BusBitrates::classic(1e6)), 1.0);
+        let f = link.plant.figures;
+        assert_eq!(
+            (f.late, f.missing, f.driver_fallback_events),
+            (0, 0, 0),
+            "{f:?}"
+        );
+        assert_eq!(f.frames_sent, 2 * 1000);
+        let load = link
+            .bus
+            .figures(link.step_start_ns(), |id| format!("{id:#x}"))
+            .unwrap();
+        // Per period: LVDT_FRONT at 0, LVDT_REAR waits for it (135 µs), the
+        // command is ready when LVDT_REAR has been delivered (270 µs) and
+        // finds the bus free; ECU_STATUS every 100 ms. 3 x 135 bits per ms.
+        assert_eq!(message(&load, 0x100).worst_queueing_us, 0.0);
+        assert_eq!(message(&load, 0x101).worst_queueing_us, 135.0);
+        assert_eq!(message(&load, 0x108).frames, 1000);
+        assert!((load.load - 0.40635).abs() < 2e-3, "{}", load.load);
+        // Only the start-up fail-safe frame, still waiting behind the LVDT
+        // frames when the first setpoint replaces it.
+        let overwritten: u64 = load.messages.iter().map(|m| m.overwritten).sum();
+        assert!(overwritten <= 1, "{load:?}");
+    }
+
+    #[test]
+    fn on_the_ideal_bus_the_packed_and_per_corner_layouts_drive_the_same_cars() {
+        // Same vehicle, same controller, one sample of delay either way;
+        // the layouts differ only in the signals' resolution.
+        let packed = run(&config("damper-ecu.toml"), None, 2.0);
+        let per_corner = run(&config("damper-ecu-per-corner.toml"), None, 2.0);
+        let fs = 1000.0;
+        let a = packed.plant.quarter_car_traces().unwrap()[0].metrics(fs);
+        let b = per_corner.plant.quarter_car_traces().unwrap()[0].metrics(fs);
+        assert!(
+            (a.rms_accel / b.rms_accel - 1.0).abs() < 0.01,
+            "{} vs {}",
+            a.rms_accel,
+            b.rms_accel
+        );
+        assert_eq!(packed.plant.figures.late, 0);
+    }
+
+    #[test]
+    fn the_per_corner_layout_on_500_kbit_overloads_the_bus_and_it_shows() {
+        // 8 frames of 135 bits per 1 ms need 2.16 ms at 500 kbit/s: the
+        // LVDT frames (lower ids) take the bus, setpoints never get it.
+        let link = run(
+            &config("damper-ecu-per-corner.toml"),
+            Some(BusBitrates::classic(500e3)),
+            0.5,
+        );
+        let f = link.plant.figures;
+        let load = link
+            .bus
+            .figures(link.step_start_ns(), |id| format!("{id:#x}"))
+            .unwrap();
+        assert!(load.load > 0.99, "{}", load.load);
+        assert!(f.late > 1000, "{f:?}");
+        assert!(f.driver_fallback_events >= 4, "{f:?}");
+        let overwritten: u64 = load.messages.iter().map(|m| m.overwritten).sum();
+        assert!(overwritten > 100, "{load:?}");
+        // The rear-right LVDT frame, last in priority, misses periods.
+        assert!(message(&load, 0x113).frames < 500, "{load:?}");
+    }
+}
