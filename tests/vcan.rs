@@ -1149,3 +1149,267 @@ fn a_panic_leaves_fail_safe_on_every_corner_and_a_non_zero_exit() {
         assert_eq!(setpoint(&last.2), (0.5, 2), "corner {id:#X}: {frames:?}");
     }
 }
+
+// ---- the modelled bus: layouts that fit and one that does not ----
+
+/// A shipped config (`config/NAME`) with absolute paths, relaxed for
+/// lockstep (emulated time is not wall time: the LVDT timeout and the
+/// command hold-off are the daemon's wall-clock timers), and `edits`.
+fn shipped_lockstep_config(dir: &Path, name: &str, edits: &[(&str, &str)]) -> PathBuf {
+    let mut text = std::fs::read_to_string(Path::new(ROOT).join("config").join(name)).unwrap();
+    text = text
+        .replace("dbc = \"../dbc/", &format!("dbc = \"{ROOT}/dbc/"))
+        .replace(
+            "vehicle = \"vehicle.toml\"",
+            &format!("vehicle = \"{ROOT}/config/vehicle.toml\""),
+        )
+        .replace(
+            "gain = \"gain.toml\"",
+            &format!("gain = \"{ROOT}/config/gain.toml\""),
+        )
+        .replace("lvdt_timeout_periods = 3", "lvdt_timeout_periods = 5000");
+    for (from, to) in edits {
+        assert!(text.contains(from), "{from}");
+        text = text.replace(from, to);
+    }
+    let path = dir.join(name);
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// `damper-lab sim --layout CFG` on the 30 km/h bump with `extra`.
+fn lab_layout(cfg: &Path, extra: &[&str]) -> serde_json::Value {
+    let out = Command::new(LAB)
+        .args([
+            "sim",
+            "--layout",
+            cfg.to_str().unwrap(),
+            "--scenario",
+            "bump",
+            "--speed-kmh",
+            "30",
+            "--json",
+        ])
+        .args(extra)
+        .output()
+        .unwrap();
+    json_summary("damper-lab sim --layout", out)
+}
+
+fn assert_within_1_percent(what: &str, can: &serde_json::Value, offline: &serde_json::Value) {
+    for corner in ["FL", "FR", "RL", "RR"] {
+        for key in ["rms_accel", "rms_deflection", "max_ndtl"] {
+            let a = can["per_corner"][corner][key].as_f64().unwrap();
+            let b = offline["per_corner"][corner][key].as_f64().unwrap();
+            let rel = (a - b).abs() / b;
+            eprintln!(
+                "{what} {corner} {key}: over CAN {a:.6}, damper-lab sim {b:.6}, difference {:.4} %",
+                rel * 100.0
+            );
+            assert!(
+                rel < 0.01,
+                "{what} {corner} {key}: over CAN {a}, offline {b}"
+            );
+        }
+    }
+}
+
+fn message<'a>(bus: &'a serde_json::Value, name: &str) -> &'a serde_json::Value {
+    bus["messages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|m| m["name"] == name)
+        .unwrap_or_else(|| panic!("{name} not in {bus}"))
+}
+
+#[test]
+#[ignore = "needs vcan0: run through scripts/vcan-run (scripts/test does)"]
+fn packed_layout_on_a_modelled_1_mbit_bus_matches_damper_lab_sim_on_the_same_model() {
+    require_vcan();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = shipped_lockstep_config(
+        dir.path(),
+        "damper-ecu.toml",
+        &[(
+            "command_holdoff_periods = 0.5",
+            "command_holdoff_periods = 5000",
+        )],
+    );
+    let daemon = Daemon::start(&cfg, dir.path());
+    let dump = candump(dir.path(), "100:7FF,101:7FF,108:7FF");
+    let can = run_plant(
+        &cfg,
+        &["--corners", "4", "--bitrate", "1000000", "--duration", "2"],
+    );
+    let (status, log) = daemon.stop();
+    assert!(status.success(), "{log}");
+    let bus = &can["bus"];
+    assert_eq!(
+        (bus["late"].as_u64(), bus["missing"].as_u64()),
+        (Some(0), Some(0)),
+        "{bus}"
+    );
+    // Three frames of 135 bits per ms and the status: about 41 % of the bus.
+    let load = bus["load"].as_f64().unwrap();
+    assert!((0.40..0.42).contains(&load), "{bus}");
+    assert_eq!(
+        message(bus, "LVDT_FRONT")["worst_queueing_us"],
+        0.0,
+        "{bus}"
+    );
+    assert_eq!(
+        message(bus, "LVDT_REAR")["worst_queueing_us"],
+        135.0,
+        "{bus}"
+    );
+    // One command frame per period answers both axles.
+    // (Between the first and the last LVDT frame: the daemon's fail-safe
+    // repeats before the plant starts are not answers.)
+    let (frames, _) = parse_log(&std::fs::read(&dump.path).unwrap());
+    let lvdt_times: Vec<f64> = frames.iter().filter(|f| f.id == 0x100).filter_map(|f| f.timestamp_s).collect();
+    let (first, last) = (lvdt_times[0], lvdt_times[lvdt_times.len() - 1]);
+    let commands = frames
+        .iter()
+        .filter(|f| f.id == 0x108 && f.timestamp_s.is_some_and(|t| t >= first && t <= last + 0.01))
+        .count();
+    let lvdt = lvdt_times.len();
+    assert!(
+        lvdt == 2000 && (1999..2010).contains(&commands),
+        "{lvdt} LVDT_FRONT, {commands} DAMPER_CMD"
+    );
+    let offline = lab_layout(&cfg, &["--bitrate", "1000000", "--duration", "2"]);
+    assert_within_1_percent("packed @ 1 Mbit/s", &can, &offline);
+    assert_eq!(offline["bus"]["late"], 0);
+}
+
+#[test]
+#[ignore = "needs vcan0: run through scripts/vcan-run (scripts/test does)"]
+fn per_corner_layout_on_a_modelled_500_kbit_bus_shows_the_overload() {
+    require_vcan();
+    let dir = tempfile::tempdir().unwrap();
+    // max_load raised so that the daemon starts with 216 % of the bus.
+    let cfg = shipped_lockstep_config(
+        dir.path(),
+        "damper-ecu-per-corner.toml",
+        &[(
+            "[limits]",
+            "[bus]\nbitrate = 500_000\nmax_load = 3.0\n\n[limits]",
+        )],
+    );
+    let check = Command::new(ECU)
+        .args([
+            "--config",
+            cfg.to_str().unwrap(),
+            "--check-config",
+            "--json",
+        ])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&check.stdout);
+    let report: serde_json::Value = serde_json::from_str(stdout.lines().next().unwrap()).unwrap();
+    assert!(
+        (report["bus"]["load"].as_f64().unwrap() - 2.1627).abs() < 1e-3,
+        "{report}"
+    );
+    let daemon = Daemon::start(&cfg, dir.path());
+    let can = run_plant(
+        &cfg,
+        &["--corners", "4", "--bitrate", "500000", "--duration", "1"],
+    );
+    let (status, log) = daemon.stop();
+    assert!(status.success(), "{log}");
+    let bus = &can["bus"];
+    eprintln!("overloaded bus: {bus}");
+    // The bus is saturated; the LVDT frames (lower ids) take it, the
+    // setpoints never get through: late, and the drivers fall back.
+    assert!(bus["load"].as_f64().unwrap() > 0.99, "{bus}");
+    assert!(bus["late"].as_u64().unwrap() >= 3000, "{bus}");
+    assert!(
+        bus["driver_fallback_events"].as_u64().unwrap() >= 4,
+        "{bus}"
+    );
+    assert!(
+        message(bus, "DAMPER_CMD_FL")["overwritten"]
+            .as_u64()
+            .unwrap()
+            > 900,
+        "{bus}"
+    );
+    // The rear-right LVDT frame, last in priority, misses periods, and the
+    // daemon sees the gaps in its counter.
+    assert!(
+        message(bus, "LVDT_RR")["overwritten"].as_u64().unwrap() > 100,
+        "{bus}"
+    );
+    assert!(last_log_counter(&log, "lost") > 0, "{log}");
+}
+
+#[test]
+#[ignore = "needs vcan0: run through scripts/vcan-run (scripts/test does)"]
+fn fd_layout_runs_end_to_end_through_fd_sockets() {
+    require_vcan();
+    // CAN FD frames need an MTU of 72 (scripts/vcan-run sets it; an earlier
+    // test may have re-created the interface).
+    ip_link(&["set", "vcan0", "down"]);
+    ip_link(&["set", "vcan0", "mtu", "72"]);
+    ip_link(&["set", "vcan0", "up"]);
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = shipped_lockstep_config(dir.path(), "damper-ecu-fd.toml", &[]);
+    let daemon = Daemon::start(&cfg, dir.path());
+    let dump = candump(dir.path(), "100:7FF,108:7FF");
+    let can = run_plant(
+        &cfg,
+        &[
+            "--corners",
+            "4",
+            "--bitrate",
+            "500000",
+            "--data-bitrate",
+            "2000000",
+            "--duration",
+            "1",
+        ],
+    );
+    let (status, log) = daemon.stop();
+    assert!(status.success(), "{log}");
+    let bus = &can["bus"];
+    assert_eq!(
+        (bus["late"].as_u64(), bus["missing"].as_u64()),
+        (Some(0), Some(0)),
+        "{bus}"
+    );
+    assert!(
+        bus["setpoints_received"].as_u64().unwrap() >= 4 * 1000,
+        "{bus}"
+    );
+    let load = bus["load"].as_f64().unwrap();
+    assert!((0.32..0.35).contains(&load), "{bus}");
+    // On the wire: CAN FD frames (candump's `##`), 20 and 12 bytes.
+    let text = std::fs::read_to_string(&dump.path).unwrap();
+    let lvdt = text.lines().filter(|l| l.contains(" 100##")).count();
+    let commands = text.lines().filter(|l| l.contains(" 108##")).count();
+    assert!(
+        lvdt == 1000 && commands >= 1000,
+        "{lvdt} LVDT_ALL and {commands} DAMPER_CMD FD frames in\n{}",
+        &text[..text.len().min(2000)]
+    );
+    let sample = text.lines().find(|l| l.contains(" 100##")).unwrap();
+    // `100##<flags><40 hex digits>`: flag bit 0 = bit-rate switch.
+    let payload = sample.split("##").nth(1).unwrap();
+    assert_eq!(payload.len(), 1 + 2 * 20, "{sample}");
+    let flags = u8::from_str_radix(&payload[..1], 16).unwrap();
+    assert_eq!(flags & 1, 1, "BRS flag: {sample}");
+    let offline = lab_layout(
+        &cfg,
+        &[
+            "--bitrate",
+            "500000",
+            "--data-bitrate",
+            "2000000",
+            "--duration",
+            "1",
+        ],
+    );
+    assert_within_1_percent("FD @ 500 k / 2 M", &can, &offline);
+}

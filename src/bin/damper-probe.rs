@@ -115,6 +115,19 @@ fn main() -> anyhow::Result<()> {
         .iter()
         .map(|c| (c.lvdt, c.command))
         .collect();
+    // The probe times one frame per corner and its own answer: a layout
+    // whose corners share messages has no such pairs.
+    for (i, (l, c)) in corners.iter().enumerate() {
+        if corners[..i]
+            .iter()
+            .any(|(l2, c2)| l2.id == l.id || c2.id == c.id)
+        {
+            anyhow::bail!(
+                "{}: corners share messages; the probe needs one LVDT and one command message per corner (config/damper-ecu-per-corner.toml)",
+                cli.config.display()
+            );
+        }
+    }
     if let Cmd::FramePath { frames } = cli.command {
         let ns = probe::frame_path_ns(&config.settings, frames);
         println!(

@@ -938,11 +938,12 @@ impl Ecu {
         }
         let holdoff = self.settings.command_holdoff;
         for (index, message) in self.command_messages.iter().enumerate() {
-            if message
-                .gathering_since
-                .is_some_and(|since| now >= since.saturating_add(holdoff))
-            {
-                due[index] = true;
+            // A frame is being gathered: it goes when complete or when the
+            // hold-off runs out, carrying the fail-safe current of the
+            // corners that are due one, so a fail-safe repeat never sends
+            // the gathered setpoints half-complete.
+            if let Some(since) = message.gathering_since {
+                due[index] = now >= since.saturating_add(holdoff);
             }
         }
         for index in 0..self.command_messages.len() {

@@ -281,6 +281,9 @@ pub const MAX_STATUS_PERIOD_MS: f64 = 60_000.0;
 pub const MIN_STATS_PERIOD_S: f64 = 0.1;
 /// See [`MIN_STATS_PERIOD_S`].
 pub const MAX_STATS_PERIOD_S: f64 = 86_400.0;
+/// Largest `[bus] max_load`: above 1 the schedule is allowed to overload
+/// the bus, to see what that does on an emulated one.
+pub const MAX_MAX_LOAD: f64 = 10.0;
 /// Highest coil current any setting may name, A (MR dampers run below 5 A).
 pub const MAX_CURRENT_A: f64 = 10.0;
 
@@ -567,7 +570,7 @@ impl LoadedConfig {
         if let Some(e) = check.errors.first() {
             return Err(at("", gain_key, e.clone()));
         }
-        let warnings = check.warnings;
+        let mut warnings = check.warnings;
         let mut damper_params = vehicle.damper;
         damper_params.min_current_a = l.min_current_a;
         damper_params.max_current_a = l.max_current_a;
@@ -840,9 +843,15 @@ impl LoadedConfig {
                     "max_load",
                     table.max_load,
                     0.01,
-                    1.0,
-                    "(a fraction of the bus)",
+                    MAX_MAX_LOAD,
+                    "(a fraction of the bus; above 1 only to study an overloaded bus)",
                 )?;
+                if table.max_load > 1.0 {
+                    warnings.push(format!(
+                        "[bus] max_load = {} lets a schedule start that needs more than the whole bus: frames will queue, setpoints come late, LVDT periods are missed (for studying overload on an emulated bus, never for a vehicle)",
+                        table.max_load
+                    ));
+                }
                 if let Some(d) = table.data_bitrate {
                     range(
                         "bus",

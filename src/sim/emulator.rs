@@ -590,7 +590,7 @@ mod tests {
         settings.controller = controller;
         let td = settings.period;
         let mut ecu = Ecu::new(settings, Duration::ZERO);
-        let mut plant = PlantEmulator::new_full_car(
+        let plant = PlantEmulator::new_full_car(
             FullCar::from_vehicle(&config.vehicle),
             tracks.clone(),
             &layouts(config),
