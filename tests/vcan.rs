@@ -1267,11 +1267,19 @@ fn packed_layout_on_a_modelled_1_mbit_bus_matches_damper_lab_sim_on_the_same_mod
     // (Between the first and the last LVDT frame: the daemon's fail-safe
     // repeats before the plant starts are not answers.)
     let (frames, _) = parse_log(&std::fs::read(&dump.path).unwrap());
-    let lvdt_times: Vec<f64> = frames.iter().filter(|f| f.id == 0x100).filter_map(|f| f.timestamp_s).collect();
+    let lvdt_times: Vec<f64> = frames
+        .iter()
+        .filter(|f| f.id == 0x100)
+        .filter_map(|f| f.timestamp_s)
+        .collect();
     let (first, last) = (lvdt_times[0], lvdt_times[lvdt_times.len() - 1]);
     let commands = frames
         .iter()
-        .filter(|f| f.id == 0x108 && f.timestamp_s.is_some_and(|t| t >= first && t <= last + 0.01))
+        .filter(|f| {
+            f.id == 0x108
+                && f.timestamp_s
+                    .is_some_and(|t| t >= first && t <= last + 0.01)
+        })
         .count();
     let lvdt = lvdt_times.len();
     assert!(

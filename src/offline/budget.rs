@@ -131,23 +131,16 @@ pub fn schedule_from_dbc(
     Ok(out)
 }
 
-/// The bus model's view of a schedule: classic frames, or FD frames with
-/// bit-rate switch when the bus has a data bit rate.
-fn scheduled<'a>(
-    messages: &'a [BudgetMessage],
-    rates: BusBitrates,
-    status_period_s: f64,
-) -> Vec<ScheduledMessage<'a>> {
-    let fd = rates.data_bitrate_bps != rates.nominal_bitrate_bps;
+/// The bus model's view of a schedule: frames of up to 8 bytes classic,
+/// longer ones CAN FD with bit-rate switch (the shells' rule).
+fn scheduled<'a>(messages: &'a [BudgetMessage], status_period_s: f64) -> Vec<ScheduledMessage<'a>> {
     messages
         .iter()
         .map(|m| ScheduledMessage {
             name: &m.name,
-            frame: if fd {
-                FrameSpec::fd(m.id, m.dlc, true)
-            } else {
-                FrameSpec::classic(m.id, m.dlc)
-            },
+            // As the shells send them and --check-config counts them: up
+            // to 8 bytes classic, longer CAN FD with bit-rate switch.
+            frame: FrameSpec::for_payload(m.id, m.dlc),
             rate: if m.per_period {
                 MessageRate::PerControlPeriod { frames: 1 }
             } else {
@@ -210,14 +203,39 @@ pub struct Budget {
     pub rows: Vec<BudgetRow>,
 }
 
+/// The resolutions a DBC's signals give the loop: of its first deflection,
+/// deflection-rate and current-setpoint signals (by id), whatever corner
+/// suffix they carry.
+pub fn dbc_quantisation(db: &Database) -> Quantisation {
+    let mut by_id: Vec<&MessageDef> = db.messages.iter().collect();
+    by_id.sort_by_key(|m| m.id);
+    let factor = |wanted: &dyn Fn(&str) -> bool| {
+        by_id
+            .iter()
+            .flat_map(|m| m.signals.iter())
+            .find(|s| wanted(&s.name))
+            .map(|s| s.codec.factor)
+    };
+    Quantisation {
+        deflection_m: factor(&|n| n.starts_with("Deflection") && !n.starts_with("DeflectionRate")),
+        deflection_rate_mps: factor(&|n| n.starts_with("DeflectionRate")),
+        current_a: factor(&|n| n.starts_with("CurrentSetpoint")),
+    }
+}
+
 /// Comfort of one loop at period `td_s` on the paper's 30 km/h bump, with a
-/// CAN loop's one-period delay and the per-corner DBC's resolutions.
-fn bump_metrics(vehicle: &Vehicle, controller: &Controller, td_s: f64) -> Metrics {
+/// CAN loop's one-period delay and the layout's resolutions.
+fn bump_metrics(
+    vehicle: &Vehicle,
+    controller: &Controller,
+    td_s: f64,
+    quantisation: Quantisation,
+) -> Metrics {
     let cfg = SimConfig {
         td_s,
         duration_s: 5.0,
         actuation_delay_steps: 1,
-        quantisation: Quantisation::PER_CORNER_DBC,
+        quantisation,
         ..SimConfig::default()
     };
     let trace = simulate(vehicle, &paper_bump(30.0), controller, &cfg);
@@ -254,8 +272,10 @@ fn gain_at(vehicle: &Vehicle, td_s: f64, search_eps: bool) -> Result<BudgetGain,
 
 /// The co-design table for `messages` on a bus at `rates`, at each of
 /// `periods_s`, for `vehicle` (`search_eps`: every gain from the ε search).
+#[allow(clippy::too_many_arguments)]
 pub fn budget(
     vehicle: &Vehicle,
+    quantisation: Quantisation,
     messages: Vec<BudgetMessage>,
     rates: BusBitrates,
     max_load: f64,
@@ -263,7 +283,7 @@ pub fn budget(
     periods_s: &[f64],
     search_eps: bool,
 ) -> Result<Budget, ScheduleError> {
-    let schedule = scheduled(&messages, rates, status_period_s);
+    let schedule = scheduled(&messages, status_period_s);
     let shortest = shortest_control_period_s(&schedule, rates, max_load)
         .ok()
         .map(|s| s * 1e3);
@@ -272,7 +292,12 @@ pub fn budget(
         let load = schedule_load_fraction(&schedule, td, rates)?;
         let fits = load <= max_load;
         let gain = gain_at(vehicle, td, search_eps);
-        let passive = bump_metrics(vehicle, &Controller::Passive { current_a: 0.0 }, td);
+        let passive = bump_metrics(
+            vehicle,
+            &Controller::Passive { current_a: 0.0 },
+            td,
+            quantisation,
+        );
         let semi = match (&gain, fits) {
             (Ok(g), true) => Some(
                 bump_metrics(
@@ -285,6 +310,7 @@ pub fn budget(
                         damper: MrDamper::new(vehicle.damper),
                     },
                     td,
+                    quantisation,
                 )
                 .rms_accel,
             ),
@@ -365,6 +391,7 @@ mod tests {
         let messages = schedule_from_dbc(&shipped_dbc(), 4, Some(0.1)).unwrap();
         let b = budget(
             &vehicle,
+            dbc_quantisation(&shipped_dbc()),
             messages,
             BusBitrates::classic(1e6),
             0.5,

@@ -43,7 +43,7 @@ pub(crate) struct BudgetArgs {
 #[cfg(feature = "synth")]
 pub(crate) fn budget(args: BudgetArgs) -> anyhow::Result<()> {
     use damper_ecu::core::bus::BusBitrates;
-    use damper_ecu::offline::budget::{budget, schedule_from_dbc};
+    use damper_ecu::offline::budget::{budget, dbc_quantisation, schedule_from_dbc};
     use damper_ecu::offline::synth::TD_RANGE_S;
 
     let positive = |name: &str, v: f64| {
@@ -90,6 +90,7 @@ pub(crate) fn budget(args: BudgetArgs) -> anyhow::Result<()> {
     let periods: Vec<f64> = args.periods_ms.iter().map(|p| p / 1e3).collect();
     let b = budget(
         &vehicle,
+        dbc_quantisation(&db),
         messages,
         rates,
         args.max_load,
