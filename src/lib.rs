@@ -15,10 +15,10 @@
 //! | folder | room | what | cargo feature |
 //! |---|---|---|---|
 //! | [`model`] | both | the physics: vehicle parameters (Table 1), the MR damper (eq. 1, inverse eq. 13, Bingham, bi-viscous), the state space (eq. 7, 9–11) and its analysis (poles, spectral radius, H∞) | always |
-//! | [`core`] | vehicle | the bus contract (value tables, message layouts), the signal codec and CRC, the control step (eq. 12–13) and the daemon's state machine [`core::ecu::Ecu`]: no I/O, no clock, no allocation on the frame path | always |
-//! | [`files`] | vehicle | config, DBC, vehicle and gain files, validated with file:line:key errors | always |
+//! | [`core`] | vehicle | the bus contract (value tables, message layouts, corners sharing a message), the bus model (frame lengths after `linux/can/length.h`, budgets, arbitration), the signal codec and CRC, the control step (eq. 12–13) and the daemon's state machine [`core::ecu::Ecu`]: no I/O, no clock, no allocation on the frame path | always |
+//! | [`files`] | vehicle | config (with the `[bus]` budget), DBC (classic and CAN FD lengths), vehicle and gain files, validated with file:line:key errors | always |
 //! | [`shell`] | vehicle / bench | tokio, SocketCAN, signals, systemd: the run loops of the daemon, the emulator and the probe | `daemon`, `plant` |
-//! | `sim` | laptop | the quarter-car plant (eq. 2) and the 7-DOF full car, roads (bump eq. 25, ISO 8608, two tracks), the closed loop, metrics, the emulator's core (quarter cars or the full car) | `sim` |
+//! | `sim` | laptop | the quarter-car plant (eq. 2) and the 7-DOF full car, roads (bump eq. 25, ISO 8608, two tracks), the closed loop, metrics, the emulator's core (quarter cars or the full car) and the modelled bus between it and the ECU (`bus_link`) | `sim` |
 //! | `offline` | laptop | LMI (14) and Theorem 1 synthesis, bus and control co-design, damper identification, the paper's tables, plots, candump logs | `lab`, `synth`, `plot` |
 //!
 //! The binaries in `src/bin` are thin: argument parsing, logging set-up and

@@ -317,7 +317,12 @@ fn run(
         .build()?;
     let started = std::time::Instant::now();
     runtime.block_on(async {
-        let cmd_ids: Vec<u32> = layouts.iter().map(|(_, c)| c.id).collect();
+        // The daemon's frames: its setpoints, and its status, which takes
+        // bus time on the modelled bus too.
+        let mut cmd_ids: Vec<u32> = layouts.iter().map(|(_, c)| c.id).collect();
+        cmd_ids.extend(config.settings.status.map(|s| s.id));
+        cmd_ids.sort_unstable();
+        cmd_ids.dedup();
         let bus = SocketCanBus::open_kind(&config.file.interface, Some(&cmd_ids), fd)
             .with_context(|| format!("opening {}", config.file.interface))?;
         run_plant(&bus, &mut link, steps, pacing, td)

@@ -11,6 +11,10 @@ use std::io;
 use std::time::Duration;
 use tokio::time::Instant;
 
+/// The resolution of tokio's timer: a wake-up due sooner than this is
+/// waited for by yielding instead.
+const TIMER_GRAIN: Duration = Duration::from_millis(1);
+
 /// How the emulator paces itself.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Pacing {
@@ -138,7 +142,14 @@ pub async fn run_plant(
                         }
                         _ = async {
                             match wake {
-                                Some(at) => tokio::time::sleep_until(at).await,
+                                // tokio's timer has a 1 ms grain: a delivery due
+                                // sooner is waited for by yielding (a busy wait
+                                // of the emulator, which is a test tool), so the
+                                // model's 135 µs are not rounded up to a period.
+                                Some(at) if at <= Instant::now() + TIMER_GRAIN => {
+                                    tokio::task::yield_now().await
+                                }
+                                Some(at) => tokio::time::sleep_until(at - TIMER_GRAIN).await,
                                 None => std::future::pending().await,
                             }
                         } => {}

@@ -401,7 +401,7 @@ mod tests {
         link
     }
 
-    fn message<'a>(load: &'a BusLoad, id: u32) -> &'a MessageFigures {
+    fn message(load: &BusLoad, id: u32) -> &MessageFigures {
         load.messages.iter().find(|m| m.id == id).unwrap()
     }
 
