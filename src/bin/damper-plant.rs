@@ -12,15 +12,15 @@ use damper_ecu::files::config::LoadedConfig;
 use damper_ecu::sim::emulator::{DriverFallback, FaultPlan, PlantEmulator};
 #[path = "common/bounds.rs"]
 mod bounds;
+#[path = "common/bus.rs"]
+mod bus;
 #[path = "common/scenario.rs"]
 mod scenario;
-use damper_ecu::core::bus::BusBitrates;
 use damper_ecu::core::ecu::CornerConfig;
 use damper_ecu::model::full_car::FullCarParams;
 use damper_ecu::shell::can::SocketCanBus;
 use damper_ecu::shell::plant::{run_plant, Pacing};
-use damper_ecu::sim::bus_link::{BusLoad, ModelledBus, PlantOnBus};
-use damper_ecu::sim::emulator::BusFigures;
+use damper_ecu::sim::bus_link::{ModelledBus, PlantOnBus};
 use damper_ecu::sim::emulator::EmulatorError;
 use damper_ecu::sim::full_car::{FullCar, FullCarSummary, RoadTracks};
 use scenario::{FullCarArgs, ScenarioArgs};
@@ -213,17 +213,7 @@ fn check_options(
     count("--substeps", args.substeps as u64, 1, 64)?;
     window("--silence", args.silence, duration)?;
     window("--freeze-counter", args.freeze_counter, duration)?;
-    if let Some(b) = args.bitrate {
-        within("--bitrate", b, 10_000.0, 1_000_000.0)?;
-    }
-    if let Some(d) = args.data_bitrate {
-        within(
-            "--data-bitrate",
-            d,
-            args.bitrate.unwrap_or(0.0),
-            8_000_000.0,
-        )?;
-    }
+    bus::bitrates(args.bitrate, args.data_bitrate)?;
     if let Some(t) = args.command_timeout_ms {
         above("--command-timeout-ms", t, 0.0, 60_000.0)?;
     }
@@ -297,10 +287,7 @@ fn run(
             .unwrap_or(config.settings.fail_safe_current_a),
     });
     let steps = (duration / td.as_secs_f64()).round() as usize;
-    let rates = args.bitrate.map(|b| match args.data_bitrate {
-        Some(d) => BusBitrates::fd(b, d),
-        None => BusBitrates::classic(b),
-    });
+    let rates = bus::bitrates(args.bitrate, args.data_bitrate)?;
     let fd = config.uses_fd()
         || args.data_bitrate.is_some()
         || layouts.iter().any(|(l, c)| l.dlc > 8 || c.dlc > 8);
@@ -330,12 +317,9 @@ fn run(
             .context("CAN bus")
     })?;
     let wall_s = started.elapsed().as_secs_f64();
-    let bus_load = link.bus.figures(link.step_start_ns(), |id| {
-        config
-            .database
-            .message_by_id(id)
-            .map_or(format!("{id:#X}"), |m| m.name.clone())
-    });
+    let bus_load = link
+        .bus
+        .figures(link.step_start_ns(), |id| config.message_name(id));
     let plant = link.plant;
     let pacing_name = if args.realtime {
         "realtime"
@@ -350,22 +334,7 @@ fn run(
     );
     let bus_line = match &bus_load {
         None => bus_line,
-        Some(load) => {
-            let mut line = format!(
-                "{bus_line}\n  modelled bus at {} bit/s{}: load {:.1} %",
-                load.bitrate,
-                load.data_bitrate
-                    .map_or(String::new(), |d| format!(" / {d} bit/s")),
-                100.0 * load.load
-            );
-            for m in &load.messages {
-                line.push_str(&format!(
-                    "\n    {:<16} {:>7} frames, queueing worst {:>9.1} µs mean {:>8.1} µs, {} overwritten",
-                    m.name, m.frames, m.worst_queueing_us, m.mean_queueing_us, m.overwritten
-                ));
-            }
-            line
-        }
+        Some(load) => format!("{bus_line}\n  {}", load.to_string().replace('\n', "\n  ")),
     };
     let drivers_line = (b.driver_fallback_events > 0).then(|| format!(
         "  drivers: fell back to their own safe current {} time(s), {} step(s) in fallback, longest setpoint gap {:.3} s",
@@ -390,7 +359,7 @@ fn run(
             "wall_s": wall_s,
             "metrics": metrics,
             "per_corner": per_corner,
-            "bus": bus_json(&plant.figures, bus_load.as_ref()),
+            "bus": bus::bus_json(&plant.figures, bus_load.as_ref()),
         })
     };
     let summary = if let Some(car) = plant.full_car() {
@@ -464,18 +433,4 @@ fn run(
         }
     }
     Ok(())
-}
-
-/// The JSON `bus` object: the emulator's counters and, with a bus model, the
-/// measured `load` and per-message queueing (`worst_queueing_us`) under
-/// `messages`.
-fn bus_json(figures: &BusFigures, load: Option<&BusLoad>) -> serde_json::Value {
-    let mut bus = serde_json::to_value(figures).expect("figures serialise");
-    if let Some(load) = load {
-        bus["bitrate"] = json!(load.bitrate);
-        bus["data_bitrate"] = json!(load.data_bitrate);
-        bus["load"] = json!(load.load);
-        bus["messages"] = json!(load.messages);
-    }
-    bus
 }

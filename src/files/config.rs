@@ -322,6 +322,13 @@ pub fn validate_log_level(text: &str) -> Result<(), String> {
 }
 
 impl LoadedConfig {
+    /// The DBC's name of message `id`, or the id in hex if it has none.
+    pub fn message_name(&self, id: u32) -> String {
+        self.database
+            .message_by_id(id)
+            .map_or(format!("{id:#X}"), |m| m.name.clone())
+    }
+
     /// Whether the daemon opens a CAN FD socket: the `[bus]` table has a
     /// `data_bitrate` (and only then may messages be longer than 8 bytes).
     pub fn uses_fd(&self) -> bool {

@@ -66,6 +66,25 @@ pub struct BusLoad {
     pub messages: Vec<MessageFigures>,
 }
 
+/// The figures as the tools print them: the load, then one line per message.
+impl std::fmt::Display for BusLoad {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "modelled bus at {} bit/s", self.bitrate)?;
+        if let Some(d) = self.data_bitrate {
+            write!(f, " / {d} bit/s")?;
+        }
+        write!(f, ": measured load {:.1} %", 100.0 * self.load)?;
+        for m in &self.messages {
+            write!(
+                f,
+                "\n  {:<16} {:>7} frames, queueing worst {:>9.1} µs mean {:>8.1} µs, {} overwritten",
+                m.name, m.frames, m.worst_queueing_us, m.mean_queueing_us, m.overwritten
+            )?;
+        }
+        Ok(())
+    }
+}
+
 /// A bus with bit timing: the arbiter, the rates and the per-id counters.
 #[derive(Debug, Clone)]
 pub struct ModelledBus {

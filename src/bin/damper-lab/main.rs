@@ -14,6 +14,8 @@ mod analyze;
 #[path = "../common/bounds.rs"]
 mod bounds;
 mod budget;
+#[path = "../common/bus.rs"]
+mod bus;
 mod decode;
 mod fit;
 mod reproduce;

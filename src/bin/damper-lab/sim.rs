@@ -342,8 +342,6 @@ fn sim_full_car(args: &SimArgs) -> anyhow::Result<()> {
 /// `damper-lab sim --layout`: the daemon's configuration in-process behind
 /// quarter cars on the scenario's road, over the ideal or the modelled bus.
 fn sim_layout(args: &SimArgs, layout: &Path) -> anyhow::Result<()> {
-    use crate::bounds::*;
-    use damper_ecu::core::bus::BusBitrates;
     use damper_ecu::files::config::LoadedConfig;
     use damper_ecu::sim::bus_link::{run_with_ecu_core, ModelledBus, PlantOnBus};
     use damper_ecu::sim::emulator::{DriverFallback, FaultPlan, PlantEmulator};
@@ -355,17 +353,7 @@ fn sim_layout(args: &SimArgs, layout: &Path) -> anyhow::Result<()> {
     {
         anyhow::bail!("--layout runs the configuration's own controller on quarter cars: --full-car, --gain, --skyhook, --delay-steps and --can-quantisation do not apply");
     }
-    if let Some(b) = args.bitrate {
-        within("--bitrate", b, 10_000.0, 1_000_000.0)?;
-    }
-    if let Some(d) = args.data_bitrate {
-        within(
-            "--data-bitrate",
-            d,
-            args.bitrate.unwrap_or(0.0),
-            8_000_000.0,
-        )?;
-    }
+    let rates = crate::bus::bitrates(args.bitrate, args.data_bitrate)?;
     // An overloaded schedule is what one may want to study here: the bus
     // budget is reported, not enforced.
     let config = LoadedConfig::load_without_bus_check(layout)?;
@@ -405,19 +393,12 @@ fn sim_layout(args: &SimArgs, layout: &Path) -> anyhow::Result<()> {
         command_timeout_s: 5.0 * td.as_secs_f64(),
         fallback_current_a: config.settings.fail_safe_current_a,
     });
-    let rates = args.bitrate.map(|b| match args.data_bitrate {
-        Some(d) => BusBitrates::fd(b, d),
-        None => BusBitrates::classic(b),
-    });
     let mut link = PlantOnBus::new(plant, ModelledBus::new(rates), td.as_nanos() as u64);
     let steps = (duration / td.as_secs_f64()).round() as u64;
     run_with_ecu_core(&mut link, config.settings.clone(), steps);
-    let bus_load = link.bus.figures(link.step_start_ns(), |id| {
-        config
-            .database
-            .message_by_id(id)
-            .map_or(format!("{id:#X}"), |m| m.name.clone())
-    });
+    let bus_load = link
+        .bus
+        .figures(link.step_start_ns(), |id| config.message_name(id));
     let fs = 1.0 / td.as_secs_f64();
     let traces = link.plant.quarter_car_traces().expect("quarter cars");
     let first = traces[0].metrics(fs);
@@ -439,13 +420,7 @@ fn sim_layout(args: &SimArgs, layout: &Path) -> anyhow::Result<()> {
     }
     let figures = link.plant.figures;
     if args.json {
-        let mut bus = serde_json::to_value(figures).expect("figures");
-        if let Some(load) = &bus_load {
-            bus["bitrate"] = json!(load.bitrate);
-            bus["data_bitrate"] = json!(load.data_bitrate);
-            bus["load"] = json!(load.load);
-            bus["messages"] = json!(load.messages);
-        }
+        let bus = crate::bus::bus_json(&figures, bus_load.as_ref());
         println!(
             "{}",
             json!({
@@ -484,21 +459,7 @@ fn sim_layout(args: &SimArgs, layout: &Path) -> anyhow::Result<()> {
         );
         match &bus_load {
             None => println!("  bus: ideal (no --bitrate)"),
-            Some(load) => {
-                println!(
-                    "  bus at {} bit/s{}: measured load {:.1} %",
-                    load.bitrate,
-                    load.data_bitrate
-                        .map_or(String::new(), |d| format!(" / {d} bit/s")),
-                    100.0 * load.load
-                );
-                for m in &load.messages {
-                    println!(
-                        "    {:<16} {:>7} frames, queueing worst {:>9.1} µs mean {:>8.1} µs, {} overwritten",
-                        m.name, m.frames, m.worst_queueing_us, m.mean_queueing_us, m.overwritten
-                    );
-                }
-            }
+            Some(load) => println!("  {}", load.to_string().replace('\n', "\n  ")),
         }
     }
     Ok(())
