@@ -5,6 +5,7 @@
 //! unbounded latency tails from the allocator and, on a gateway, memory that
 //! can run out mid-drive.
 
+use damper_ecu::core::contract::{Frame, MAX_PAYLOAD};
 use damper_ecu::core::ecu::Ecu;
 use damper_ecu::files::config::LoadedConfig;
 use std::alloc::{GlobalAlloc, Layout, System};
@@ -38,27 +39,66 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
+/// One LVDT frame per message of the layout and counter value 0..15, every
+/// corner of a shared message written into it (made before counting).
+fn frames_per_message(config: &LoadedConfig) -> Vec<(u32, Vec<Frame>)> {
+    let mut messages: Vec<(u32, Vec<usize>)> = Vec::new();
+    for (i, c) in config.settings.corners.iter().enumerate() {
+        match messages.iter_mut().find(|(id, _)| *id == c.lvdt.id) {
+            Some((_, corners)) => corners.push(i),
+            None => messages.push((c.lvdt.id, vec![i])),
+        }
+    }
+    messages
+        .into_iter()
+        .map(|(id, corners)| {
+            let frames = (0..16u8)
+                .map(|k| {
+                    let mut data = [0u8; MAX_PAYLOAD];
+                    for &c in &corners {
+                        let deflection = -0.01 + k as f64 * 1e-4 + c as f64 * 1e-3;
+                        config.settings.corners[c]
+                            .lvdt
+                            .write_signals(deflection, 0.2, &mut data);
+                    }
+                    let layout = config.settings.corners[corners[0]].lvdt;
+                    layout.seal(k, &mut data);
+                    Frame::new(id, &data[..layout.dlc as usize])
+                })
+                .collect();
+            (id, frames)
+        })
+        .collect()
+}
+
 #[test]
 fn per_frame_and_timer_paths_do_not_allocate() {
-    let config = LoadedConfig::load(
-        &Path::new(env!("CARGO_MANIFEST_DIR")).join("config/damper-ecu-per-corner.toml"),
-    )
-    .unwrap();
+    // One corner per message, two corners per axle message (the shared
+    // command's gathering and hold-off), and CAN FD's one message for four.
+    for name in [
+        "damper-ecu-per-corner.toml",
+        "damper-ecu.toml",
+        "damper-ecu-fd.toml",
+    ] {
+        let config = LoadedConfig::load(
+            &Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("config")
+                .join(name),
+        )
+        .unwrap();
+        per_frame_and_timer_paths_do_not_allocate_with(name, &config);
+    }
+}
+
+fn per_frame_and_timer_paths_do_not_allocate_with(name: &str, config: &LoadedConfig) {
     let settings = config.settings.clone();
-    let corners: Vec<_> = settings.corners.iter().map(|c| c.lvdt).collect();
-    // Frames made before counting starts: valid ones, one with a bad CRC.
-    let frames: Vec<Vec<damper_ecu::core::contract::Frame>> = corners
-        .iter()
-        .map(|l| {
-            (0..16u8)
-                .map(|k| l.encode(-0.01 + k as f64 * 1e-4, 0.2, k))
-                .collect()
-        })
-        .collect();
-    let mut bad_crc = frames[0][3];
-    bad_crc[7] ^= 0xFF;
+    let messages = frames_per_message(config);
+    let mut bad_crc = messages[0].1[3];
+    let crc_byte = settings.corners[0].lvdt.crc.first_byte();
+    bad_crc[crc_byte] ^= 0xFF;
     let mut ecu = Ecu::new(settings, Duration::ZERO);
     let mut sent = 0usize;
+    ALLOCATIONS.store(0, Ordering::SeqCst);
 
     // The counter itself works: one deliberate allocation is seen.
     COUNTING.store(true, Ordering::SeqCst);
@@ -75,20 +115,20 @@ fn per_frame_and_timer_paths_do_not_allocate() {
     let mut t = Duration::ZERO;
     for round in 0..20_000u32 {
         t += Duration::from_millis(1);
-        // Corner FL goes silent for 50 ms every 5 s: timeout, fail-safe,
-        // recovery.
+        // The first message (and so corner FL) goes silent for 50 ms every
+        // 5 s: timeout, fail-safe, recovery.
         let silent = round % 5000 > 4950;
-        for (c, layout) in corners.iter().enumerate() {
-            if c == 0 && silent {
+        for (m, (id, frames)) in messages.iter().enumerate() {
+            if m == 0 && silent {
                 continue;
             }
             let k = (round as usize + if round % 997 == 0 { 5 } else { 0 }) & 15;
-            let data = if c == 0 && round % 1013 == 0 {
+            let data = if m == 0 && round % 1013 == 0 {
                 &bad_crc
             } else {
-                &frames[c][k]
+                &frames[k]
             };
-            sent += ecu.on_frame(t, layout.id, data).len();
+            sent += ecu.on_frame(t, *id, data).len();
         }
         if ecu.next_deadline() <= t {
             sent += ecu.on_timer(t).len();
@@ -100,14 +140,24 @@ fn per_frame_and_timer_paths_do_not_allocate() {
 
     let allocations = ALLOCATIONS.load(Ordering::SeqCst);
     let stats: Vec<_> = ecu.corner_stats().collect();
-    assert!(sent > 80_000, "{sent}");
+    let command_messages = {
+        let mut ids: Vec<u32> = config
+            .settings
+            .corners
+            .iter()
+            .map(|c| c.command.id)
+            .collect();
+        ids.dedup();
+        ids.len()
+    };
+    assert!(sent > 18_000 * command_messages, "{name}: {sent}");
     let fl = stats[0].2;
     assert!(
         fl.timeouts >= 3 && fl.wrong_crc >= 10 && fl.fail_safe_sent > 0,
-        "{fl:?}"
+        "{name}: {fl:?}"
     );
     assert_eq!(
         allocations, 0,
-        "{allocations} allocations on the per-frame path"
+        "{name}: {allocations} allocations on the per-frame path"
     );
 }

@@ -403,3 +403,125 @@ fn the_dbc_checks_refuse_overlaps_truncation_and_bad_ids_as_cantools_strict_does
         "outside",
     );
 }
+
+// ---- layouts whose corners share messages ----
+
+fn layout_settings(name: &str) -> EcuSettings {
+    LoadedConfig::load(
+        &Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("config")
+            .join(name),
+    )
+    .unwrap()
+    .settings
+}
+
+/// One input event on a shared layout.
+#[derive(Debug, Clone)]
+enum SharedEvent {
+    /// A valid frame of LVDT message `message % n`, each corner it carries
+    /// with its own values.
+    Valid {
+        message: u8,
+        counter_step: u8,
+        values: [(f64, f64); 4],
+    },
+    /// Any payload on or near the layout's ids (or anywhere).
+    Raw { id: u32, payload: Vec<u8> },
+    /// Time passes and the timer runs.
+    Tick,
+}
+
+fn shared_event() -> impl Strategy<Value = SharedEvent> {
+    prop_oneof![
+        6 => (any::<u8>(), prop_oneof![Just(1u8), Just(1), 0u8..16], prop::array::uniform4((extreme(), extreme())))
+            .prop_map(|(message, counter_step, values)| SharedEvent::Valid { message, counter_step, values }),
+        2 => (prop_oneof![0xFEu32..0x10A, 0u32..0x800], prop::collection::vec(any::<u8>(), 0..=64))
+            .prop_map(|(id, payload)| SharedEvent::Raw { id, payload }),
+        1 => Just(SharedEvent::Tick),
+    ]
+}
+
+/// Every corner of every command frame sent: a valid CRC, a finite current
+/// within the limits, a known mode. Returns the (frame, corner) pairs.
+fn check_shared_out(settings: &EcuSettings, out: &damper_ecu::core::ecu::Outgoing) -> u64 {
+    let mut pairs = 0;
+    for (id, data) in out.iter() {
+        let carried: Vec<_> = settings
+            .corners
+            .iter()
+            .filter(|c| c.command.id == id)
+            .collect();
+        if carried.is_empty() {
+            assert_eq!(
+                Some(id),
+                settings.status.map(|s| s.id),
+                "unexpected id {id:#X} sent"
+            );
+            continue;
+        }
+        for c in carried {
+            let (current, mode, _) = c.command.decode(data).expect("a valid CRC");
+            assert!(current.is_finite(), "NaN on the bus");
+            assert!(
+                current >= settings.min_current_a - 1e-9
+                    && current <= settings.max_current_a + 1e-9,
+                "{}: current {current} A outside the limits",
+                c.name
+            );
+            assert!(mode <= Mode::FailSafe as u8);
+            pairs += 1;
+        }
+    }
+    pairs
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig {
+        cases: 1_000,
+        failure_persistence: Some(Box::new(proptest::test_runner::FileFailurePersistence::WithSource("regressions"))),
+        .. ProptestConfig::default()
+    })]
+
+    #[test]
+    fn shared_layouts_never_leave_the_limits(events in prop::collection::vec(shared_event(), 500), dt_us in 1u64..2000, fd in any::<bool>()) {
+        let settings = layout_settings(if fd { "damper-ecu-fd.toml" } else { "damper-ecu.toml" });
+        let mut messages: Vec<(u32, Vec<usize>)> = Vec::new();
+        for (i, c) in settings.corners.iter().enumerate() {
+            match messages.iter_mut().find(|(id, _)| *id == c.lvdt.id) {
+                Some((_, v)) => v.push(i),
+                None => messages.push((c.lvdt.id, vec![i])),
+            }
+        }
+        let mut ecu = Ecu::new(settings.clone(), Duration::ZERO);
+        let mut counters = [0u8; 4];
+        let mut now = Duration::ZERO;
+        let mut pairs = 0u64;
+        for e in &events {
+            now += Duration::from_micros(dt_us);
+            let out = match e {
+                SharedEvent::Valid { message, counter_step, values } => {
+                    let m = *message as usize % messages.len();
+                    counters[m] = counters[m].wrapping_add(*counter_step) & 0xF;
+                    let (id, corners) = &messages[m];
+                    let mut data = [0u8; damper_ecu::core::contract::MAX_PAYLOAD];
+                    for (slot, &c) in corners.iter().enumerate() {
+                        settings.corners[c].lvdt.write_signals(values[slot].0, values[slot].1, &mut data);
+                    }
+                    let layout = settings.corners[corners[0]].lvdt;
+                    layout.seal(counters[m], &mut data);
+                    ecu.on_frame(now, *id, &data[..layout.dlc as usize])
+                }
+                SharedEvent::Raw { id, payload } => ecu.on_frame(now, *id, payload),
+                SharedEvent::Tick => ecu.on_timer(now),
+            };
+            pairs += check_shared_out(&settings, &out);
+            let out = ecu.on_timer(now);
+            pairs += check_shared_out(&settings, &out);
+        }
+        pairs += check_shared_out(&settings, &ecu.fail_safe_all());
+        // Each corner's sent counters add up to the corners in the frames.
+        let sent: u64 = ecu.corner_stats().map(|(_, _, s)| s.setpoints_sent + s.fail_safe_sent + s.held_sent).sum();
+        prop_assert_eq!(sent, pairs);
+    }
+}

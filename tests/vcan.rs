@@ -1233,7 +1233,7 @@ fn packed_layout_on_a_modelled_1_mbit_bus_matches_damper_lab_sim_on_the_same_mod
         "damper-ecu.toml",
         &[(
             "command_holdoff_periods = 0.5",
-            "command_holdoff_periods = 5000",
+            "command_holdoff_periods = 1.0",
         )],
     );
     let daemon = Daemon::start(&cfg, dir.path());

@@ -99,7 +99,8 @@ struct Args {
     #[arg(long)]
     bitrate: Option<f64>,
     /// CAN FD data-phase bit rate, bit/s, with --bitrate (frames over 8
-    /// bytes are sent with bit-rate switch).
+    /// bytes are sent with bit-rate switch); default: the config's `[bus]
+    /// data_bitrate`, if any.
     #[arg(long, requires = "bitrate")]
     data_bitrate: Option<f64>,
     /// Print the summary as JSON.
@@ -213,7 +214,7 @@ fn check_options(
     count("--substeps", args.substeps as u64, 1, 64)?;
     window("--silence", args.silence, duration)?;
     window("--freeze-counter", args.freeze_counter, duration)?;
-    bus::bitrates(args.bitrate, args.data_bitrate)?;
+    bus::bitrates(args.bitrate, args.data_bitrate, config)?;
     if let Some(t) = args.command_timeout_ms {
         above("--command-timeout-ms", t, 0.0, 60_000.0)?;
     }
@@ -287,7 +288,7 @@ fn run(
             .unwrap_or(config.settings.fail_safe_current_a),
     });
     let steps = (duration / td.as_secs_f64()).round() as usize;
-    let rates = bus::bitrates(args.bitrate, args.data_bitrate)?;
+    let rates = bus::bitrates(args.bitrate, args.data_bitrate, config)?;
     let fd = config.uses_fd()
         || args.data_bitrate.is_some()
         || layouts.iter().any(|(l, c)| l.dlc > 8 || c.dlc > 8);

@@ -68,6 +68,9 @@ pub struct CornerStats {
     pub setpoints_sent: u64,
     /// Command frames sent at the fail-safe current.
     pub fail_safe_sent: u64,
+    /// Shared command frames that repeated this corner's last setpoint
+    /// because its fresh data was not there in time (the hold-off ran out).
+    pub held_sent: u64,
     /// Controller setpoints outside `[min_current_a, max_current_a]` (clamped
     /// before sending).
     pub saturated: u64,
@@ -300,11 +303,12 @@ struct CommandMessage {
     gathering_since: Option<Duration>,
 }
 
-/// Up to five frames produced by one event (one per corner and a status
-/// frame): a fixed array, so handling a frame never allocates.
+/// The frames one event produces, at most nine (a gathered command message
+/// flushed and a fresh one per corner, and a status frame): a fixed array,
+/// so handling a frame never allocates.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Outgoing {
-    frames: [Frame; MAX_CORNERS + 1],
+    frames: [Frame; 2 * MAX_CORNERS + 1],
     len: usize,
 }
 
@@ -396,6 +400,9 @@ pub enum BusAction {
 #[derive(Debug, Clone)]
 pub struct Ecu {
     settings: EcuSettings,
+    /// When the core started: a corner still without its first frame one
+    /// LVDT timeout later is taken as dead and holds no shared frame up.
+    started_at: Duration,
     corners: Vec<Corner>,
     lvdt_messages: Vec<LvdtMessage>,
     command_messages: Vec<CommandMessage>,
@@ -470,6 +477,7 @@ impl Ecu {
             });
         }
         Ecu {
+            started_at: now,
             next_status_at: now.saturating_add(settings.status_period),
             settings,
             corners,
@@ -499,7 +507,9 @@ impl Ecu {
     /// corners that still exist and the counters of messages that still
     /// exist: an already-validated config cannot fail here.
     pub fn reconfigure(&mut self, settings: EcuSettings, now: Duration) {
+        let controller_changed = settings.controller != self.settings.controller;
         let mut fresh = Ecu::new(settings, now);
+        fresh.started_at = self.started_at;
         for new in fresh.corners.iter_mut() {
             if let Some(old) = self
                 .corners
@@ -510,7 +520,11 @@ impl Ecu {
                 new.stats = old.stats;
                 new.state = old.state;
                 new.last_valid_at = old.last_valid_at;
-                new.held = old.held;
+                // A setpoint of another control law is not repeated as
+                // this one's: the corner is held at fail-safe until fresh.
+                if !controller_changed {
+                    new.held = old.held;
+                }
             }
         }
         for new in fresh.lvdt_messages.iter_mut() {
@@ -591,6 +605,10 @@ impl Ecu {
                 rt.last_deflection_m = None;
                 rt.rate.reset();
                 rt.next_fail_safe_at = now;
+                rt.fresh = None;
+            }
+            for m in self.command_messages.iter_mut() {
+                m.gathering_since = None;
             }
             return BusAction::None;
         }
@@ -660,7 +678,10 @@ impl Ecu {
                         rt.stats.setpoints_sent += 1;
                         fresh
                     }
-                    None => rt.held,
+                    None => {
+                        rt.stats.held_sent += 1;
+                        rt.held
+                    }
                 }
             } else {
                 rt.fresh = None;
@@ -694,12 +715,18 @@ impl Ecu {
     /// still waiting for its first frame, has a fresh setpoint, and one at
     /// least does: the frame is complete. (A corner in fail-safe or
     /// recovering holds nobody up: it gets the fail-safe current.)
-    fn command_complete(&self, index: usize) -> bool {
+    fn command_complete(&self, index: usize, now: Duration) -> bool {
+        let startup_over = now >= self.started_at.saturating_add(self.settings.lvdt_timeout);
         let mut any_fresh = false;
         for c in self.command_messages[index].carried.iter() {
             let rt = &self.corners[c].runtime;
             any_fresh |= rt.fresh.is_some();
-            if matches!(rt.state, CornerState::Ok | CornerState::Startup) && rt.fresh.is_none() {
+            let waited_for = match rt.state {
+                CornerState::Ok => true,
+                CornerState::Startup => !startup_over,
+                CornerState::FailSafe | CornerState::Recovering => false,
+            };
+            if waited_for && rt.fresh.is_none() {
                 return false;
             }
         }
@@ -765,6 +792,19 @@ impl Ecu {
             }
             return out;
         }
+        // A corner with a setpoint still unsent (its message is being
+        // gathered and this is its next frame): the gathered frame goes
+        // first, so no fresh setpoint is ever dropped unsent.
+        let mut flush = [false; MAX_CORNERS];
+        for c in carried.iter() {
+            let corner = &self.corners[c];
+            if corner.runtime.fresh.is_some() {
+                flush[corner.command_message] = true;
+            }
+        }
+        for (index, _) in flush.iter().enumerate().filter(|(_, f)| **f) {
+            self.send_command(index, now, false, &mut out);
+        }
         let mut touched = [false; MAX_CORNERS];
         for corner_index in carried.iter() {
             if self.on_corner_data(corner_index, received_at, data, check) {
@@ -772,7 +812,7 @@ impl Ecu {
             }
         }
         for (index, _) in touched.iter().enumerate().filter(|(_, t)| **t) {
-            if self.command_complete(index) {
+            if self.command_complete(index, now) {
                 self.send_command(index, now, false, &mut out);
             } else {
                 let message = &mut self.command_messages[index];
@@ -1567,5 +1607,55 @@ mod shared_messages {
                 CornerState::FailSafe
             ]
         );
+    }
+
+    #[test]
+    fn an_axle_dead_from_boot_holds_the_other_up_one_timeout_at_most() {
+        let s = packed();
+        let mut ecu = Ecu::new(s.clone(), Duration::ZERO);
+        // Only the front axle ever sends. Until the LVDT timeout the frame
+        // waits for the rear's first data (the hold-off sends it); after,
+        // the rear is taken as dead and each front frame is answered at once.
+        let mut answered_at_once = Vec::new();
+        for k in 0..8u8 {
+            let t = MS * (k as u32 + 1);
+            let front = axle(&s, 0, 1, [0.01, -0.01], k);
+            answered_at_once.push(ecu.on_frame(t, front.id, front.payload()).len());
+            ecu.on_timer(t + s.command_holdoff);
+        }
+        let timeout_periods = (s.lvdt_timeout.as_nanos() / s.period.as_nanos()) as usize;
+        assert!(
+            answered_at_once[..timeout_periods - 1]
+                .iter()
+                .all(|&n| n == 0),
+            "{answered_at_once:?}"
+        );
+        assert!(
+            answered_at_once[timeout_periods..].iter().all(|&n| n == 1),
+            "{answered_at_once:?}"
+        );
+    }
+
+    #[test]
+    fn a_fresh_setpoint_is_never_overwritten_unsent() {
+        let s = packed();
+        let mut ecu = Ecu::new(s.clone(), Duration::ZERO);
+        for k in 0..2u8 {
+            let t = MS * (k as u32 + 1);
+            let front = axle(&s, 0, 1, [0.01, -0.01], k);
+            let rear = axle(&s, 2, 3, [0.02, -0.02], k);
+            ecu.on_frame(t, front.id, front.payload());
+            ecu.on_frame(t, rear.id, rear.payload());
+        }
+        // Two front frames in a row (the rear's is late): the first one's
+        // setpoints go out before the second's replace them.
+        let t = MS * 3;
+        let first = axle(&s, 0, 1, [0.01, -0.01], 2);
+        assert!(ecu.on_frame(t, first.id, first.payload()).is_empty());
+        let second = axle(&s, 0, 1, [0.012, -0.012], 3);
+        let out = ecu.on_frame(t + Duration::from_micros(100), second.id, second.payload());
+        assert_eq!(out.len(), 1, "the gathered frame is flushed");
+        let stats: Vec<CornerStats> = ecu.corner_stats().map(|(_, _, st)| st).collect();
+        assert_eq!(stats[0].setpoints_sent, 3);
     }
 }

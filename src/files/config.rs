@@ -2,7 +2,7 @@
 //! core's [`EcuSettings`]. Any problem stops start-up (or a reload) with the
 //! file, line and reason; nothing is half-applied.
 
-use crate::core::contract::{CommandLayout, LvdtLayout, StatusLayout, MAX_CORNERS};
+use crate::core::contract::{CommandLayout, LvdtLayout, Mode, StatusLayout, MAX_CORNERS};
 use crate::core::control::Controller;
 use crate::core::ecu::{CornerConfig, EcuSettings};
 use crate::files::dbc::{corner_signal_name, Database};
@@ -94,8 +94,8 @@ pub struct Timing {
     pub stats_log_period_s: f64,
     /// A command message that carries several corners goes out once every
     /// corner in `Ok` has fresh data, or this many periods after the first
-    /// did (default 0.5): a lost LVDT frame of one axle delays the other
-    /// axle's setpoints by at most this much.
+    /// did (default 0.5, at most 1): a lost LVDT frame of one axle delays
+    /// the other axle's setpoints by at most this much.
     #[serde(default = "default_command_holdoff")]
     pub command_holdoff_periods: f64,
 }
@@ -702,24 +702,9 @@ impl LoadedConfig {
                 }
             }
             // Corners may share a message (one counter and CRC for all), but
-            // never a signal: each reads and writes its own.
+            // never a signal: checked below, once every corner is resolved.
             for other in &corners {
                 let other: &CornerConfig = other;
-                if other.lvdt.id == lvdt.id && other.lvdt.deflection == lvdt.deflection {
-                    return Err(corner_err(
-                        "lvdt_message",
-                        format!("corner {name} reads {}.{deflection_signal}, as corner {} does: give each corner of a shared message its own signals (deflection_signal)", entry.lvdt_message, other.name),
-                    ));
-                }
-                if other.command.id == command.id
-                    && (other.command.current_setpoint == command.current_setpoint
-                        || other.command.mode == command.mode)
-                {
-                    return Err(corner_err(
-                        "command_message",
-                        format!("corner {name} writes {}.{setpoint_signal} or .{mode_signal}, as corner {} does: give each corner of a shared message its own signals (setpoint_signal, mode_signal)", entry.command_message, other.name),
-                    ));
-                }
                 if other.lvdt.id == command.id || other.command.id == lvdt.id {
                     return Err(corner_err(
                         "command_message",
@@ -771,6 +756,76 @@ impl LoadedConfig {
                 command,
             });
         }
+        // Within a message every corner's signals are its own and none is
+        // the counter or the CRC (the DBC already refuses overlapping
+        // signals, so the same signal named twice is what is left).
+        let mut used: Vec<(u32, crate::core::codec::SignalCodec, String)> = Vec::new();
+        for (c, entry) in corners.iter().zip(&file.corner) {
+            let roles = [
+                (
+                    c.lvdt.id,
+                    Some(c.lvdt.deflection),
+                    &entry.lvdt_message,
+                    "lvdt_message",
+                ),
+                (
+                    c.lvdt.id,
+                    c.lvdt.deflection_rate,
+                    &entry.lvdt_message,
+                    "lvdt_message",
+                ),
+                (
+                    c.command.id,
+                    Some(c.command.current_setpoint),
+                    &entry.command_message,
+                    "command_message",
+                ),
+                (
+                    c.command.id,
+                    Some(c.command.mode),
+                    &entry.command_message,
+                    "command_message",
+                ),
+            ];
+            for (id, codec, message, key) in roles {
+                let Some(codec) = codec else { continue };
+                let clash = used
+                    .iter()
+                    .find(|(i, u, _)| *i == id && *u == codec)
+                    .map(|(_, _, who)| who.clone());
+                let reserved =
+                    [c.lvdt.counter, c.lvdt.crc, c.command.counter, c.command.crc].contains(&codec);
+                if clash.is_some() || reserved {
+                    let line = text
+                        .lines()
+                        .position(|l| l.trim() == format!("name = \"{}\"", entry.name))
+                        .map(|i| i + 1);
+                    return Err(FileError::new(
+                        path,
+                        line,
+                        Some(&format!("corner.{key}")),
+                        format!(
+                            "corner {} uses a signal of {message} that {}: each corner of a shared message needs its own signals (deflection_signal, deflection_rate_signal, setpoint_signal, mode_signal)",
+                            c.name,
+                            clash.map_or("is the message's Counter or CRC".to_string(), |who| format!("corner {who} uses too"))
+                        ),
+                    ));
+                }
+                used.push((id, codec, c.name.to_string()));
+            }
+            // Every mode value must come back from the frame as itself.
+            for mode in [Mode::Passive, Mode::SemiActive, Mode::FailSafe] {
+                let mut data = [0u8; crate::core::contract::MAX_PAYLOAD];
+                c.command.mode.write_raw(mode as u64, &mut data);
+                if c.command.mode.raw(&data) != mode as u64 || c.command.mode.signed {
+                    return Err(at(
+                        "",
+                        "corner",
+                        format!("{}: the mode signal of corner {} cannot carry {:?} ({}): it needs 2 unsigned bits or more", entry.command_message, c.name, mode, mode as u8),
+                    ));
+                }
+            }
+        }
         let status = match &file.status_message {
             Some(name) => {
                 if db.message(name).is_some_and(|m| m.extended) {
@@ -807,8 +862,8 @@ impl LoadedConfig {
             "command_holdoff_periods",
             t.command_holdoff_periods,
             0.0,
-            t.lvdt_timeout_periods as f64,
-            "periods (at most lvdt_timeout_periods)",
+            1.0,
+            "periods (a longer wait would let the next period's data overtake the frame)",
         )?;
         let command_holdoff = duration(
             "timing",
@@ -1169,7 +1224,10 @@ mod bus_budget {
         });
         let err = LoadedConfig::load(&path).unwrap_err();
         assert_eq!(err.key.as_deref(), Some("corner.lvdt_message"), "{err}");
-        assert!(err.reason.contains("Deflection_FL"), "{err}");
+        assert!(
+            err.reason.contains("LVDT_FRONT") && err.reason.contains("corner FL"),
+            "{err}"
+        );
         let (_dir, path) = shipped("damper-ecu.toml", |t| {
             t.replace(
                 "name = \"RR\"\nlvdt_message = \"LVDT_REAR\"\ncommand_message = \"DAMPER_CMD\"",
@@ -1178,5 +1236,36 @@ mod bus_budget {
         });
         let err = LoadedConfig::load(&path).unwrap_err();
         assert_eq!(err.key.as_deref(), Some("corner.command_message"), "{err}");
+        // A role signal on another corner's setpoint, or on the counter.
+        for wrong in ["CurrentSetpoint_FL", "Counter"] {
+            let (_dir, path) = shipped("damper-ecu.toml", |t| {
+                t.replace(
+                    "name = \"RR\"\nlvdt_message = \"LVDT_REAR\"\ncommand_message = \"DAMPER_CMD\"",
+                    &format!("name = \"RR\"\nlvdt_message = \"LVDT_REAR\"\ncommand_message = \"DAMPER_CMD\"\nmode_signal = \"{wrong}\""),
+                )
+            });
+            let err = LoadedConfig::load(&path).unwrap_err();
+            assert_eq!(
+                err.key.as_deref(),
+                Some("corner.command_message"),
+                "{wrong}: {err}"
+            );
+        }
+    }
+
+    #[test]
+    fn the_holdoff_is_at_most_one_period() {
+        let (_dir, path) = shipped("damper-ecu.toml", |t| {
+            t.replace(
+                "command_holdoff_periods = 0.5",
+                "command_holdoff_periods = 1.5",
+            )
+        });
+        let err = LoadedConfig::load(&path).unwrap_err();
+        assert_eq!(
+            err.key.as_deref(),
+            Some("timing.command_holdoff_periods"),
+            "{err}"
+        );
     }
 }

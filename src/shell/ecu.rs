@@ -433,6 +433,7 @@ fn log_stats(ecu: &Ecu) {
             ok = s.frames_ok,
             setpoints = s.setpoints_sent,
             fail_safe = s.fail_safe_sent,
+            held = s.held_sent,
             crc = s.wrong_crc,
             repeated = s.repeated,
             sequence = s.wrong_sequence,

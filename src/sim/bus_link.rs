@@ -7,8 +7,8 @@
 //!
 //! One implementation for the three users: `damper-plant` in lockstep
 //! (emulated time; the daemon answers over vcan) and in real time (the wall
-//! clock), and `damper-lab sim --layout`, which runs the daemon's own core
-//! in-process on the same bus. The caller owns time: it says when a step
+//! clock), and `damper-lab sim --layout` ([`run_with_ecu_core`]), which runs
+//! the daemon's own core in-process on the same bus. The caller owns time: it says when a step
 //! starts, when the ECU sent a frame, and up to when to deliver.
 //!
 //! Model, as for [`BusArbiter`]: no error frames or retransmissions. Each
@@ -308,38 +308,12 @@ impl PlantOnBus {
     }
 }
 
-/// Runs `steps` lockstep periods of `link` against an ECU that answers at
-/// once: `ecu(frame, at_ns)` is handed each plant frame as the bus delivers
-/// it and returns what the ECU sends (in-process, as `damper-lab sim
-/// --layout` does with the daemon's core); `timer(now_ns)` is asked, at
-/// each step start, for what the ECU's timers send.
-pub fn run_lockstep<E, T, I, J>(link: &mut PlantOnBus, steps: u64, mut ecu: E, mut timer: T)
-where
-    E: FnMut(&Frame, u64) -> I,
-    I: IntoIterator<Item = Frame>,
-    T: FnMut(u64) -> J,
-    J: IntoIterator<Item = Frame>,
-{
-    for _ in 0..steps {
-        let t0 = link.step_start_ns();
-        let t1 = link.step_end_ns();
-        for frame in timer(t0) {
-            link.from_ecu(frame, t0);
-        }
-        link.begin_step(t0);
-        while let Some((frame, at_ns)) = link.poll(t1) {
-            for answer in ecu(&frame, at_ns) {
-                link.from_ecu(answer, at_ns);
-            }
-        }
-        link.end_step();
-    }
-}
-
 /// Runs `steps` lockstep periods of `link` against the daemon's own core
 /// in-process, configured with `settings`: each delivered frame handled at
-/// its delivery time, the timers asked at each step start. What `damper-lab
-/// sim --layout` runs, and what `damper-plant` over vcan must agree with.
+/// its delivery time, and the core's timers (fail-safe repeats, the
+/// hold-off of a shared command message, status) at their deadlines within
+/// the step, as the daemon's run loop serves them. What `damper-lab sim
+/// --layout` runs, and what `damper-plant` over vcan must agree with.
 pub fn run_with_ecu_core(
     link: &mut PlantOnBus,
     settings: crate::core::ecu::EcuSettings,
@@ -347,24 +321,40 @@ pub fn run_with_ecu_core(
 ) {
     use crate::core::ecu::Ecu;
     use std::time::Duration;
-    let ecu = std::cell::RefCell::new(Ecu::new(settings, Duration::ZERO));
-    run_lockstep(
-        link,
-        steps,
-        |frame, at_ns| {
-            let now = Duration::from_nanos(at_ns);
-            ecu.borrow_mut()
-                .on_frame(now, frame.id, frame.payload())
-                .frames()
-                .to_vec()
-        },
-        |at_ns| {
-            ecu.borrow_mut()
-                .on_timer(Duration::from_nanos(at_ns))
-                .frames()
-                .to_vec()
-        },
-    );
+    let mut ecu = Ecu::new(settings, Duration::ZERO);
+    let ns = |d: Duration| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX);
+    for _ in 0..steps {
+        let t0 = link.step_start_ns();
+        let t1 = link.step_end_ns();
+        link.begin_step(t0);
+        let mut now = t0;
+        loop {
+            // Deliver up to the step's end or the core's next deadline,
+            // whichever comes first; then serve the deadline.
+            let deadline = ns(ecu.next_deadline()).max(now);
+            let until = deadline.min(t1);
+            while let Some((frame, at_ns)) = link.poll(until) {
+                let out = ecu.on_frame(Duration::from_nanos(at_ns), frame.id, frame.payload());
+                for answer in out.frames() {
+                    link.from_ecu(*answer, at_ns);
+                }
+            }
+            now = until;
+            if deadline >= t1 {
+                break;
+            }
+            for frame in ecu.on_timer(Duration::from_nanos(deadline)).frames() {
+                link.from_ecu(*frame, deadline);
+            }
+            // The timer always moves every deadline it served past `now`;
+            // should one not move, the rest of the step is left to the next.
+            if ns(ecu.next_deadline()) <= deadline {
+                debug_assert!(false, "a deadline at {deadline} ns did not move");
+                break;
+            }
+        }
+        link.end_step();
+    }
 }
 
 #[cfg(test)]

@@ -550,15 +550,13 @@ impl PlantEmulator {
 mod tests {
     use super::*;
     use crate::core::control::Controller;
-    use crate::core::ecu::Ecu;
     use crate::files::config::LoadedConfig;
     use crate::model::full_car::FullCarParams;
-    use crate::sim::bus_link::{run_lockstep, ModelledBus, PlantOnBus};
+    use crate::sim::bus_link::{run_with_ecu_core, ModelledBus, PlantOnBus};
     use crate::sim::full_car::{simulate_full_car, FullCarSimOptions, Side};
     use crate::sim::road::{Bump, Iso8608, Iso8608Class};
     use crate::sim::Quantisation;
     use std::path::Path;
-    use std::time::Duration;
 
     fn shipped_config() -> LoadedConfig {
         LoadedConfig::load(Path::new(concat!(
@@ -589,7 +587,6 @@ mod tests {
         let mut settings = config.settings.clone();
         settings.controller = controller;
         let td = settings.period;
-        let mut ecu = Ecu::new(settings, Duration::ZERO);
         let plant = PlantEmulator::new_full_car(
             FullCar::from_vehicle(&config.vehicle),
             tracks.clone(),
@@ -602,15 +599,7 @@ mod tests {
         .unwrap();
         let steps = (duration_s / td.as_secs_f64()).round() as u64;
         let mut link = PlantOnBus::new(plant, ModelledBus::new(None), td.as_nanos() as u64);
-        run_lockstep(
-            &mut link,
-            steps,
-            |frame, at_ns| {
-                let out = ecu.on_frame(Duration::from_nanos(at_ns), frame.id, frame.payload());
-                out.frames().to_vec()
-            },
-            |_| Vec::new(),
-        );
+        run_with_ecu_core(&mut link, settings, steps);
         assert_eq!(
             link.plant.figures.late, 0,
             "a corner was not answered in its step"

@@ -5,19 +5,25 @@
 
 use crate::bounds::{within, OutOfRange};
 use damper_ecu::core::bus::BusBitrates;
+use damper_ecu::files::config::LoadedConfig;
 use damper_ecu::sim::bus_link::BusLoad;
 use damper_ecu::sim::emulator::BusFigures;
 use serde_json::json;
 
 /// `--bitrate` (10 k to 1 M) and `--data-bitrate` (from the bit rate to
-/// 8 M) as bit rates; `None` without `--bitrate`: the ideal bus.
+/// 8 M) as bit rates; `None` without `--bitrate`: the ideal bus. Without
+/// `--data-bitrate` a CAN FD configuration's own `[bus] data_bitrate`
+/// applies, so its FD frames are not timed at the nominal rate.
 pub fn bitrates(
     bitrate: Option<f64>,
     data_bitrate: Option<f64>,
+    config: &LoadedConfig,
 ) -> Result<Option<BusBitrates>, OutOfRange> {
     let Some(nominal) = bitrate else {
         return Ok(None);
     };
+    let data_bitrate =
+        data_bitrate.or_else(|| config.file.bus.as_ref().and_then(|b| b.data_bitrate));
     within("--bitrate", nominal, 10_000.0, 1_000_000.0)?;
     Ok(Some(match data_bitrate {
         Some(d) => BusBitrates::fd(nominal, within("--data-bitrate", d, nominal, 8_000_000.0)?),

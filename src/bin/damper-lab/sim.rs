@@ -353,10 +353,10 @@ fn sim_layout(args: &SimArgs, layout: &Path) -> anyhow::Result<()> {
     {
         anyhow::bail!("--layout runs the configuration's own controller on quarter cars: --full-car, --gain, --skyhook, --delay-steps and --can-quantisation do not apply");
     }
-    let rates = crate::bus::bitrates(args.bitrate, args.data_bitrate)?;
     // An overloaded schedule is what one may want to study here: the bus
     // budget is reported, not enforced.
     let config = LoadedConfig::load_without_bus_check(layout)?;
+    let rates = crate::bus::bitrates(args.bitrate, args.data_bitrate, &config)?;
     let td = config.settings.period;
     let corners = args
         .corners
@@ -395,7 +395,11 @@ fn sim_layout(args: &SimArgs, layout: &Path) -> anyhow::Result<()> {
     });
     let mut link = PlantOnBus::new(plant, ModelledBus::new(rates), td.as_nanos() as u64);
     let steps = (duration / td.as_secs_f64()).round() as u64;
-    run_with_ecu_core(&mut link, config.settings.clone(), steps);
+    // The core serves the emulated corners only: a corner configured but
+    // not emulated would hold a shared command message up.
+    let mut settings = config.settings.clone();
+    settings.corners.truncate(corners);
+    run_with_ecu_core(&mut link, settings, steps);
     let bus_load = link
         .bus
         .figures(link.step_start_ns(), |id| config.message_name(id));
