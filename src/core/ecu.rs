@@ -661,10 +661,11 @@ impl Ecu {
 
     /// Sends command message `index` once, for every corner it carries: a
     /// corner in `Ok` with its fresh setpoint (or, if it has none yet, the
-    /// one it was last sent), any other corner the fail-safe current. After
-    /// a send that the fail-safe timer did not ask for, the corners it
-    /// carried at fail-safe restart their fail-safe cadence from `now`.
-    fn send_command(&mut self, index: usize, now: Duration, from_timer: bool, out: &mut Outgoing) {
+    /// one it was last sent), any other corner the fail-safe current; the
+    /// corners it carried at fail-safe have their next repeat at
+    /// `next_fail_safe`, so the corners of one message share one cadence and
+    /// the message goes once per period, not once per corner.
+    fn send_command(&mut self, index: usize, next_fail_safe: Duration, out: &mut Outgoing) {
         let settings = &self.settings;
         let message = &mut self.command_messages[index];
         let mut data = [0u8; MAX_PAYLOAD];
@@ -686,9 +687,7 @@ impl Ecu {
             } else {
                 rt.fresh = None;
                 rt.stats.fail_safe_sent += 1;
-                if !from_timer {
-                    rt.next_fail_safe_at = now.saturating_add(settings.period);
-                }
+                rt.next_fail_safe_at = next_fail_safe;
                 (settings.fail_safe_current_a, Mode::FailSafe)
             };
             // The last line of defence: whatever the controller or the config
@@ -803,7 +802,7 @@ impl Ecu {
             }
         }
         for (index, _) in flush.iter().enumerate().filter(|(_, f)| **f) {
-            self.send_command(index, now, false, &mut out);
+            self.send_command(index, now.saturating_add(self.settings.period), &mut out);
         }
         let mut touched = [false; MAX_CORNERS];
         for corner_index in carried.iter() {
@@ -813,7 +812,7 @@ impl Ecu {
         }
         for (index, _) in touched.iter().enumerate().filter(|(_, t)| **t) {
             if self.command_complete(index, now) {
-                self.send_command(index, now, false, &mut out);
+                self.send_command(index, now.saturating_add(self.settings.period), &mut out);
             } else {
                 let message = &mut self.command_messages[index];
                 message.gathering_since.get_or_insert(now);
@@ -943,6 +942,9 @@ impl Ecu {
         let timeout = self.settings.lvdt_timeout;
         let period = self.settings.period;
         let mut due = [false; MAX_CORNERS];
+        // Per command message, the cadence of its fail-safe repeats: the
+        // latest next repeat of its corners that were due.
+        let mut cadence: [Option<Duration>; MAX_CORNERS] = [None; MAX_CORNERS];
         for corner in self.corners.iter_mut() {
             let rt = &mut corner.runtime;
             if rt.state == CornerState::Ok
@@ -974,6 +976,8 @@ impl Ecu {
                     rt.valid_in_row = 0;
                 }
                 due[corner.command_message] = true;
+                let c = &mut cadence[corner.command_message];
+                *c = Some(c.map_or(rt.next_fail_safe_at, |t| t.max(rt.next_fail_safe_at)));
             }
         }
         let holdoff = self.settings.command_holdoff;
@@ -988,7 +992,8 @@ impl Ecu {
         }
         for index in 0..self.command_messages.len() {
             if due[index] {
-                self.send_command(index, now, true, &mut out);
+                let next = cadence[index].unwrap_or(now.saturating_add(period));
+                self.send_command(index, next, &mut out);
             }
         }
         if now >= self.next_status_at {
@@ -1051,7 +1056,8 @@ impl Ecu {
             corner.runtime.state = CornerState::FailSafe;
         }
         for index in 0..self.command_messages.len() {
-            self.send_command(index, Duration::ZERO, true, &mut out);
+            let next = self.settings.period;
+            self.send_command(index, next, &mut out);
         }
         out
     }
@@ -1657,5 +1663,41 @@ mod shared_messages {
         assert_eq!(out.len(), 1, "the gathered frame is flushed");
         let stats: Vec<CornerStats> = ecu.corner_stats().map(|(_, _, st)| st).collect();
         assert_eq!(stats[0].setpoints_sent, 3);
+    }
+
+    #[test]
+    fn a_shared_frame_in_fail_safe_goes_once_per_period_whatever_its_corners_cadences() {
+        let s = packed();
+        let mut ecu = Ecu::new(s.clone(), Duration::ZERO);
+        // The front axle sends for a while from 0.1 ms past each period and
+        // stops; the rear never does: two fail-safe cadences in one message.
+        let offset = Duration::from_micros(100);
+        for k in 0..3u8 {
+            let t = MS * (k as u32 + 1) + offset;
+            let front = axle(&s, 0, 1, [0.01, -0.01], k);
+            ecu.on_frame(t, front.id, front.payload());
+            ecu.on_timer(t + s.command_holdoff);
+        }
+        let mut sends = Vec::new();
+        let mut t = MS * 4;
+        while t < MS * 40 {
+            t += Duration::from_micros(100);
+            let out = ecu.on_timer(t);
+            if out.iter().any(|(id, _)| id == s.corners[0].command.id) {
+                sends.push(t);
+            }
+        }
+        let states: Vec<CornerState> = ecu.corner_stats().map(|(_, st, _)| st).collect();
+        assert_eq!(states[0], CornerState::FailSafe);
+        // From 10 ms on (the front's timeout long past), one frame a period.
+        let late: Vec<_> = sends.iter().filter(|t| **t >= MS * 10).collect();
+        for pair in late.windows(2) {
+            assert!(*pair[1] - *pair[0] >= s.period, "{sends:?}");
+        }
+        assert!(
+            late.len() >= 29 && late.len() <= 31,
+            "{} sends in 30 periods: {sends:?}",
+            late.len()
+        );
     }
 }
