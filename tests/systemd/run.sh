@@ -17,26 +17,68 @@ LVDT="$ROOT/scripts/lvdt-frame.py"
 IF=can0
 ETC=/etc/damper-ecu
 U=damper-ecu
-DEFL=-0.01234
-RATE=0.5
+# The packaged configuration is the packed layout (dbc/damper-packed.dbc):
+# LVDT_FRONT (0x100) carries FL and FR, LVDT_REAR (0x101) RL and RR, and
+# DAMPER_CMD (0x108) the four setpoints. Each LVDT message carries a left
+# corner (DEFL_L, RATE_L) and a right one (DEFL_R, RATE_R), with different
+# values, so that a setpoint in the wrong place of DAMPER_CMD is seen.
+DEFL_L=-0.01234
+RATE_L=0.5
+DEFL_R=0.015
+RATE_R=-0.3
+# LVDT frames in a row that bring corners back from fail-safe: more than
+# recovery_frames (10 in the packaged configuration, read from it).
+BURST=12
+# Bursts tried in turn until one is answered: the guest's emulated CPU, on a
+# loaded host, sometimes handles a burst more than the 3 ms LVDT timeout
+# after it came (stale: never used, by design).
+ATTEMPTS=3
 # The gain a reload switches to (stable for the packaged vehicle at 1 ms).
 K_NEW="[-1500.0, 800.0]"
 # The guest's CPU is emulated: a Python start costs seconds there (more once
 # the daemon keeps it busy with 4 kHz of fail-safe frames). So everything
-# Python computes is computed before the package is installed: the cansend
-# strings (scripts/lvdt-frame.py) and the expected eq. 13 currents
+# Python computes is computed before the package is installed: the LVDT
+# frames (scripts/lvdt-frame.py --packed, as canplayer logs) and the expected eq. 13 currents
 # (tests/systemd/eq13.py, from the repository's vehicle and gain files, which
 # the package ships unchanged: checked after install). scripts/test-systemd
 # computes them on the host and passes them as DAMPER_SYSTEMD_EXPECT (a file
 # of shell assignments from `tests/systemd/run.sh --expect`); without it they
 # are computed here. Decoding the bus is awk (tests/systemd/frames.awk).
+# frame AXLE COUNTER: LVDT_FRONT (FL left, FR right) or LVDT_REAR with the
+# values swapped (RL right, RR left), so that every corner's place in
+# DAMPER_CMD is checked: FL and RR get the left values, FR and RL the right.
+frame() {
+  if [ "$1" = front ]; then python3 "$LVDT" --packed front "$DEFL_L" "$RATE_L" "$DEFL_R" "$RATE_R" "$2"
+  else python3 "$LVDT" --packed rear "$DEFL_R" "$RATE_R" "$DEFL_L" "$RATE_L" "$2"; fi
+}
 expect() {
-  local c
-  for c in 110 111 112; do
-    echo "FRAME_$c=$(python3 "$LVDT" "$c" "$DEFL" "$RATE" 3)"
+  local axle c k a
+  # canplayer logs (sent back to back: canplayer -t -g 0), $ATTEMPTS of each:
+  # PAIRS_n, LVDT_FRONT and LVDT_REAR of one period, $BURST periods; then per
+  # axle BURST_AXLE_n, $BURST frames. The counters go on from one to the next
+  # (a log not sent makes the next one's first frame a counter jump: dropped
+  # or taken as lost frames, the rest of it in sequence).
+  for ((a = 1; a <= ATTEMPTS; a++)); do
+    local pair=""
+    for ((c = (a - 1) * BURST; c < a * BURST; c++)); do
+      pair+="(0.000000) $IF $(frame front $((c % 16)))"$'\n'"(0.000000) $IF $(frame rear $((c % 16)))"$'\n'
+    done
+    printf 'PAIRS_%d=%q\n' "$a" "$pair"
   done
-  echo "WANT_PACKAGED=$(python3 "$HERE/eq13.py" "$ROOT/config/vehicle.toml" "$ROOT/config/gain.toml" "$DEFL" "$RATE")"
-  echo "WANT_NEW=$(python3 "$HERE/eq13.py" "$ROOT/config/vehicle.toml" "$(tr -d '[] ' <<<"$K_NEW")" "$DEFL" "$RATE")"
+  for axle in front rear; do
+    for ((a = 1; a <= ATTEMPTS; a++)); do
+      local burst=""
+      for ((c = (ATTEMPTS + a - 1) * BURST; c < (ATTEMPTS + a) * BURST; c++)); do
+        burst+="(0.000000) $IF $(frame "$axle" $((c % 16)))"$'\n'
+      done
+      printf 'BURST_%s_%d=%q\n' "${axle^^}" "$a" "$burst"
+    done
+  done
+  for k in L R; do
+    local d="DEFL_$k" r="RATE_$k"
+    echo "WANT_PACKAGED_$k=$(python3 "$HERE/eq13.py" "$ROOT/config/vehicle.toml" "$ROOT/config/gain.toml" "${!d}" "${!r}")"
+    echo "WANT_NEW_$k=$(python3 "$HERE/eq13.py" "$ROOT/config/vehicle.toml" "$(tr -d '[] ' <<<"$K_NEW")" "${!d}" "${!r}")"
+  done
 }
 if [ "$DEB" = --expect ]; then expect; exit 0; fi
 if [ -s "${DAMPER_SYSTEMD_EXPECT:-}" ]; then
@@ -72,13 +114,14 @@ wait_for() {
     sleep 0.2
   done
 }
-# dump_start NAME: candump of the command ids into $T/NAME.log, returning once
+# dump_start NAME: candump of DAMPER_CMD (0x108) and the LVDT messages (0x100,
+# 0x101: the sends, for their order and time) into $T/NAME.log, returning once
 # candump is seen to record (the daemon sends fail-safe frames every period,
 # so the first line comes within milliseconds of candump's socket being
 # bound). A fixed sleep was not enough: with the guest busy, candump bound its
 # socket after the cansend and the only semi-active answer was missed.
 dump_start() {
-  candump -L "$IF,120:7FC" > "$T/$1.log" 2>/dev/null & echo $! > "$T/candump.pid"
+  candump -L "$IF,108:7FF,100:7FE" > "$T/$1.log" 2>/dev/null & echo $! > "$T/candump.pid"
   wait_for 10 test -s "$T/$1.log" || note "candump wrote nothing within 10 s"
 }
 dump_stop() { sleep "${1:-0.3}"; kill "$(cat "$T/candump.pid")" 2>/dev/null; wait "$(cat "$T/candump.pid")" 2>/dev/null; }
@@ -87,21 +130,52 @@ near() { awk -v a="$1" -v b="$2" 'BEGIN { d = a - b; if (d < 0) d = -d; exit(d <
 # frames WHAT LOG [ID]: tests/systemd/frames.awk
 frames() { awk -v what="$1" -v id="${3:-}" -f "$HERE/frames.awk" "$2"; }
 summary() { frames summary "$1"; }
-# all_fail_safe LOG: every DAMPER_CMD id present, only fail-safe, at 0.5 A.
+# all_fail_safe LOG: DAMPER_CMD frames, every corner in them only fail-safe, at 0.5 A.
 all_fail_safe() {
   local s
   s=$(summary "$1")
   [ "$(grep -c . <<<"$s")" = 4 ] && ! grep -q -E 'semi_active|passive' <<<"$s" && ! grep -v -q 'currents=0.500$' <<<"$s"
 }
-# lvdt_setpoint NAME LVDT_ID CMD_ID: one cansend frame on a corner that has
-# had none yet (trusted at once), the current of its semi-active answer.
-lvdt_setpoint() {
-  dump_start "$1"
-  local f="FRAME_$2"
-  cansend "$IF" "${!f}"
+# answer NAME CMD...: runs CMD (the LVDT sends) under a candump; the first
+# DAMPER_CMD frame with a semi-active corner (frames.awk first-semi: a line
+# "CORNER MODE CURRENT" per corner, then how many LVDT frames were logged
+# before it and how long after the last of them it came) into $T/NAME.first.
+answer() {
+  local name=$1; shift
+  dump_start "$name"
+  "$@"
   dump_stop 0.5
-  frames first-semi "$T/$1.log" "$3"
+  awk -v what=first-semi -v need="${NEED:-1}" -f "$HERE/frames.awk" "$T/$name.log" > "$T/$name.first"
 }
+# attempts NAME LOGS CHECK...: answer NAME play LOGS_1, _2, ... until
+# CHECK NAME succeeds; $T/NAME.first and NAME.log are those of the last
+# attempt, $tries how many were made.
+attempts() {
+  local name=$1 logs=$2; shift 2
+  for ((tries = 1; tries <= ATTEMPTS; tries++)); do
+    answer "$name" play "${logs}_$tries"
+    "$@" "$name" && return 0
+    sleep 0.5
+  done
+  tries=$ATTEMPTS
+  return 1
+}
+# in_answer NAME CORNER: "MODE CURRENT" of CORNER in that frame
+in_answer() { awk -v c="$2" '$1 == c { print $2, $3 }' "$T/$1.first"; }
+# answer_field NAME KEY: lvdt_before or delay_ms of that frame
+answer_field() { tr ' ' '\n' < "$T/$1.first" | sed -n "s/^$2=//p"; }
+# semi_near NAME CORNER WANT: CORNER semi-active in that frame, within half a mA of WANT
+semi_near() { local m; m=$(in_answer "$1" "$2"); [ "${m% *}" = semi_active ] && near "${m#* }" "$3"; }
+# fail_safe_in NAME CORNER: CORNER fail-safe at 0.5 A in that frame
+fail_safe_in() { [ "$(in_answer "$1" "$2")" = "fail_safe 0.500" ]; }
+# shown NAME: the frame on one line
+shown() { tr '\n' ' ' < "$T/$1.first" 2>/dev/null; }
+# play LOG: canplayer log LOG (written from the variable of that name), its
+# frames back to back. Not single cansends: in this emulated guest the daemon
+# handles a frame 1-2 ms after the kernel got it, and an LVDT_FRONT alone
+# (RL and RR still to come) is timed out (3 ms, from its receive time) before
+# the hold-off timer has sent it; a burst is handled at once.
+play() { printf '%s' "${!1}" > "$T/$1.log"; canplayer -t -g 0 -I "$T/$1.log"; }
 
 echo "== damper-ecu under systemd $(systemctl --version | head -n 1 | cut -d' ' -f2), kernel $(uname -r), $(systemctl is-system-running)"
 ip link show "$IF" >/dev/null 2>&1 || { fail "setup: no $IF in the guest"; echo "$passed passed, $failed failed"; exit 1; }
@@ -120,13 +194,23 @@ getent passwd "$U" > "$T/passwd" && pass "system user from sysusers.d: $(cut -d:
 wait_for 20 systemctl is-active --quiet "$U"
 [ "$(systemctl is-active "$U")" = active ] && pass "started on install (active, MainPID $(prop MainPID))" \
   || fail "not active after install: $(systemctl status --no-pager "$U" 2>&1 | tail -n 8)"
-conf=$(dpkg-query -W -f='${Conffiles}\n' "$U" | awk 'NF{print $1}' | sort | tr '\n' ' ')
-if [ "$conf" = "$ETC/damper-ecu.toml $ETC/damper.dbc $ETC/gain.toml $ETC/vehicle.toml " ] \
-    && cmp -s "$ETC/vehicle.toml" "$ROOT/config/vehicle.toml" && cmp -s "$ETC/gain.toml" "$ROOT/config/gain.toml" \
-    && cmp -s "$ETC/damper.dbc" "$ROOT/dbc/damper.dbc" && grep -q '^interface = "can0"' "$ETC/damper-ecu.toml"; then
-  pass "conffiles: $conf(vehicle, gain, DBC as in the repository; interface can0)"
+# Every file in /etc/damper-ecu is a conffile: the configuration (packed
+# layout), the three DBCs (the packed one it names, the per-corner and FD ones
+# for the examples), vehicle and gain. C collation: '-' before '.'.
+conf=$(dpkg-query -W -f='${Conffiles}\n' "$U" | awk 'NF{print $1}' | LC_ALL=C sort | tr '\n' ' ')
+want_conf="$ETC/damper-ecu.toml $ETC/damper-fd.dbc $ETC/damper-packed.dbc $ETC/damper.dbc $ETC/gain.toml $ETC/vehicle.toml "
+same=1
+for f in vehicle.toml gain.toml; do cmp -s "$ETC/$f" "$ROOT/config/$f" || same=0; done
+for f in damper-packed.dbc damper.dbc damper-fd.dbc; do cmp -s "$ETC/$f" "$ROOT/dbc/$f" || same=0; done
+for f in damper-ecu-per-corner.toml damper-ecu-fd.toml; do
+  cmp -s "/usr/share/doc/$U/examples/$f" "$ROOT/config/$f" || same=0
+done
+cmp -s "$ETC/damper-ecu.toml" "$ROOT/packaging/etc/damper-ecu.toml" || same=0
+if [ "$conf" = "$want_conf" ] && [ $same = 1 ] && grep -q '^interface = "can0"' "$ETC/damper-ecu.toml" \
+    && grep -q '^dbc = "damper-packed.dbc"' "$ETC/damper-ecu.toml" && grep -q '^bitrate = 1_000_000' "$ETC/damper-ecu.toml"; then
+  pass "conffiles: $conf(as in the repository; interface can0, dbc damper-packed.dbc, 1 Mbit/s; examples in /usr/share/doc/$U/examples)"
 else
-  fail "conffiles: '$conf', or their content differs from config/, dbc/ and packaging/etc/"
+  fail "conffiles: '$conf' (want '$want_conf'), or their content (or the examples') differs from config/, dbc/ and packaging/etc/"
 fi
 
 # ---- start: READY=1, fail-safe until the first frame, eq. 13 ----------------
@@ -149,14 +233,28 @@ fi
 if all_fail_safe "$T/start.log"; then
   pass "fail-safe on every corner before any LVDT frame: $(summary "$T/start.log" | awk '{print $1 ":" $2}' | tr '\n' ' ')"
 else
-  fail "before any LVDT frame, expected only fail-safe 0.5 A on 0x120-0x123: $(summary "$T/start.log")"
+  fail "before any LVDT frame, expected DAMPER_CMD (0x108) with only fail-safe 0.5 A on every corner: $(summary "$T/start.log")"
 fi
-want=$WANT_PACKAGED
-got=$(lvdt_setpoint lvdt-fl 110 120)
-if [ -n "$got" ] && near "$got" "$want"; then
-  pass "cansend LVDT_FL ($DEFL m, $RATE m/s): semi-active setpoint $got A, eq. 13 with the packaged K gives $want A"
+# The command frames themselves: CRC-8/SAE-J1850 (frames.awk, independent of
+# the Rust codec) and the rolling counter, +1 per frame.
+chk=$(frames check "$T/start.log")
+if grep -q -E '^frames=[1-9][0-9]* bad_crc=0 bad_length=0 counter_gaps=0$' <<<"$chk"; then
+  pass "DAMPER_CMD frames since the start: $chk (CRC and counter checked in awk)"
 else
-  fail "LVDT_FL: semi-active setpoint '${got:-none}' A, eq. 13 gives $want A: $(summary "$T/lvdt-fl.log")"
+  fail "DAMPER_CMD frames since the start: $chk"
+fi
+# LVDT_FRONT and LVDT_REAR of $BURST periods, every corner in startup
+# (trusted at once): DAMPER_CMD goes once both have come, the four setpoints
+# in it (the first frame with all four semi-active).
+all_packaged() {
+  semi_near "$1" FL "$WANT_PACKAGED_L" && semi_near "$1" FR "$WANT_PACKAGED_R" \
+    && semi_near "$1" RL "$WANT_PACKAGED_R" && semi_near "$1" RR "$WANT_PACKAGED_L"
+}
+NEED=4 attempts pairs PAIRS all_packaged
+if all_packaged pairs; then
+  pass "($tries of $ATTEMPTS) LVDT_FRONT + LVDT_REAR (left $DEFL_L m, $RATE_L m/s; right $DEFL_R m, $RATE_R m/s; rear swapped): DAMPER_CMD FL $(in_answer pairs FL), FR $(in_answer pairs FR), RL $(in_answer pairs RL), RR $(in_answer pairs RR) A; eq. 13 with the packaged K: $WANT_PACKAGED_L (FL, RR), $WANT_PACKAGED_R (FR, RL) A"
+else
+  fail "LVDT_FRONT + LVDT_REAR: no DAMPER_CMD with FL RR $WANT_PACKAGED_L, FR RL $WANT_PACKAGED_R semi-active ('$(shown pairs)'): $(summary "$T/pairs.log")"
 fi
 
 # ---- reload --------------------------------------------------------------------
@@ -166,12 +264,15 @@ sed -i "s/^k = .*/k = $K_NEW/" "$ETC/gain.toml"
 mark
 systemctl reload "$U"
 if wait_for 10 bash -c "journalctl -q -o cat -u $U --after-cursor='$(cat "$T/cursor")' | grep -q 'configuration reloaded'"; then
-  want=$WANT_NEW
-  got=$(lvdt_setpoint lvdt-fr 111 121)
-  if [ -n "$got" ] && near "$got" "$want" && [ "$(prop MainPID)" = "$pid" ]; then
-    pass "systemctl reload applies K = $K_NEW: LVDT_FR setpoint $got A (eq. 13: $want A), same PID $pid"
+  # Every corner has timed out since: RL and RR come back after
+  # recovery_frames valid LVDT_REAR frames in a row ($BURST are sent), and
+  # with FL and FR in fail-safe, DAMPER_CMD goes at once.
+  rear_new() { semi_near "$1" RL "$WANT_NEW_R" && semi_near "$1" RR "$WANT_NEW_L" && fail_safe_in "$1" FL && fail_safe_in "$1" FR; }
+  attempts burst-rear BURST_REAR rear_new; rear_tries=$tries
+  if rear_new burst-rear && [ "$(prop MainPID)" = "$pid" ]; then
+    pass "systemctl reload applies K = $K_NEW: LVDT_REAR frames answered with RL $(in_answer burst-rear RL), RR $(in_answer burst-rear RR) A (eq. 13: $WANT_NEW_R, $WANT_NEW_L A), FL FR fail-safe, same PID $pid (burst $rear_tries of $ATTEMPTS)"
   else
-    fail "after reload to K = $K_NEW: setpoint '${got:-none}' A, eq. 13 gives $want A; PID $pid -> $(prop MainPID)"
+    fail "after reload to K = $K_NEW: first semi-active DAMPER_CMD '$(shown burst-rear)', want RL $WANT_NEW_R RR $WANT_NEW_L semi-active, FL FR fail_safe 0.500; PID $pid -> $(prop MainPID): $(summary "$T/burst-rear.log")"
   fi
 else
   fail "systemctl reload: no 'configuration reloaded' in the journal: $(since -u "$U" | tail -n 5)"
@@ -182,13 +283,38 @@ mark
 systemctl reload "$U"; rc=$?
 if wait_for 10 bash -c "journalctl -q -o cat -u $U --after-cursor='$(cat "$T/cursor")' | grep -q 'reload refused'"; then
   why=$(since -u "$U" | grep -m1 'reload refused')
-  want=$WANT_NEW
-  got=$(lvdt_setpoint lvdt-rl 112 122)
-  if [ "$(systemctl is-active "$U")" = active ] && [ "$(prop MainPID)" = "$pid" ] && [ -n "$got" ] && near "$got" "$want" \
-      && grep -q "gain.toml" <<<"$why"; then
-    pass "broken gain.toml refused on reload, still active (PID $pid), LVDT_RL setpoint $got A with the previous K; journal: ${why#*WARN }"
+  # FL and FR back after recovery_frames LVDT_FRONT frames in a row.
+  front_new() { semi_near "$1" FL "$WANT_NEW_L" && semi_near "$1" FR "$WANT_NEW_R" && fail_safe_in "$1" RL && fail_safe_in "$1" RR; }
+  # The daemon's own counters of FL (its "corner counters" line, every
+  # stats_log_period_s) before and after the bursts, for the recovery check.
+  fl_line() { grep -m1 'corner counters corner="FL"'; }
+  l0=$(journalctl -q --no-pager -o cat -u "$U" _PID="$pid" | tac | fl_line)
+  attempts burst BURST_FRONT front_new; front_tries=$tries
+  mark
+  wait_for 15 bash -c "journalctl -q -o cat -u $U --after-cursor='$(cat "$T/cursor")' | grep -q 'corner counters corner=\"FL\"'"
+  l1=$(since -u "$U" | fl_line)
+  if [ "$(systemctl is-active "$U")" = active ] && [ "$(prop MainPID)" = "$pid" ] \
+      && front_new burst && grep -q "gain.toml" <<<"$why"; then
+    pass "broken gain.toml refused on reload, still active (PID $pid), FL $(in_answer burst FL) A, FR $(in_answer burst FR) A with the previous K (burst $front_tries of $ATTEMPTS); journal: ${why#*WARN }"
   else
-    fail "broken reload: state $(systemctl is-active "$U"), PID $pid -> $(prop MainPID), setpoint '${got:-none}' (want $want), journal: $why"
+    fail "broken reload: state $(systemctl is-active "$U"), PID $pid -> $(prop MainPID), first semi-active DAMPER_CMD '$(shown burst)' (want FL $WANT_NEW_L FR $WANT_NEW_R), journal: $why"
+  fi
+  # Recovery: of the valid frames in a row (ok, from the daemon's counters;
+  # stale ones are neither ok nor counted towards it), the first
+  # recovery_frames - 1 bring no setpoint, each one after that brings one
+  # (setpoints: fresh ones sent; the held repeats on the bus are not counted).
+  rf=$(sed -n 's/^recovery_frames = \([0-9]*\).*/\1/p' "$ETC/damper-ecu.toml")
+  num() { sed -n "s/.* $1=\([0-9]*\).*/\1/p" <<<"$2"; }
+  delta() { local a b; a=$(num "$1" "$l0"); b=$(num "$1" "$l1"); echo $(( ${b:-0} - ${a:-0} )); }
+  d_ok=$(delta ok); d_sp=$(delta setpoints); d_stale=$(delta stale)
+  # At most: a frame handled more than the timeout after the previous valid
+  # one's arrival (the guest lagging) restarts the count. FL must have been
+  # in fail-safe before (after the pairs: ok, then timed out).
+  if [ -n "$rf" ] && grep -q 'state=FailSafe' <<<"$l0" && [ -n "$l1" ] && [ "$d_sp" -ge 1 ] \
+      && [ "$d_sp" -le $((d_ok - rf + 1)) ]; then
+    pass "recovery from fail-safe (recovery_frames = $rf): FL's counters over $front_tries LVDT_FRONT burst(s) of $BURST: $d_ok valid, $d_stale stale, $d_sp setpoints (at most valid - $rf + 1 = $((d_ok - rf + 1)))"
+  else
+    fail "recovery (recovery_frames = '${rf:-?}', $front_tries burst(s)): FL ok +${d_ok:-?}, setpoints +${d_sp:-?}, stale +${d_stale:-?}; before: '${l0:-none}'; after: '${l1:-none}'"
   fi
 else
   fail "broken reload (systemctl rc $rc): no 'reload refused' in the journal: $(since -u "$U" | tail -n 5)"
@@ -269,8 +395,8 @@ stop_s=$(elapsed "$s")
 dump_stop 0.3
 last=$(frames last "$T/stop.log")
 if [ $rc = 0 ] && [ "$(systemctl is-active "$U")" = inactive ] && [ "$(prop ExecMainStatus)" = 0 ] && [ "$(prop Result)" = success ] \
-    && [ "$(grep -c 'fail_safe 0.500' <<<"$last")" = 4 ] && since -u "$U" | grep -q 'fail-safe sent on every corner'; then
-  pass "systemctl stop in $stop_s s: last frame on every corner fail-safe 0.5 A, inactive, exit 0"
+    && [ "$(grep -c -E '^(FL|FR|RL|RR) fail_safe 0.500$' <<<"$last")" = 4 ] && since -u "$U" | grep -q 'fail-safe sent on every corner'; then
+  pass "systemctl stop in $stop_s s: last DAMPER_CMD frame fail-safe 0.5 A on every corner, inactive, exit 0"
 else
   fail "systemctl stop: rc $rc, state $(systemctl is-active "$U"), ExecMainStatus $(prop ExecMainStatus), Result $(prop Result); last frames: $(tr '\n' ' ' <<<"$last"); journal: $(since -u "$U" | tail -n 4)"
 fi
