@@ -124,13 +124,14 @@ pub async fn run_plant(
             for k in 0..steps {
                 link.begin_step(now_ns());
                 loop {
-                    while let Some((frame, _)) = link.poll(now_ns()) {
+                    let now = now_ns();
+                    while let Some((frame, _)) = link.poll(now) {
                         send(bus, &frame).await?;
                     }
                     let wake = link
                         .bus
                         .next_event_ns()
-                        .map(|ns| start + Duration::from_nanos(ns.max(now_ns())));
+                        .map(|ns| start + Duration::from_nanos(ns.max(now)));
                     tokio::select! {
                         biased;
                         _ = ticker.tick() => break,
@@ -146,7 +147,7 @@ pub async fn run_plant(
                                 // sooner is waited for by yielding (a busy wait
                                 // of the emulator, which is a test tool), so the
                                 // model's 135 µs are not rounded up to a period.
-                                Some(at) if at <= Instant::now() + TIMER_GRAIN => {
+                                Some(at) if at <= start + Duration::from_nanos(now) + TIMER_GRAIN => {
                                     tokio::task::yield_now().await
                                 }
                                 Some(at) => tokio::time::sleep_until(at - TIMER_GRAIN).await,

@@ -227,6 +227,9 @@ pub struct PlantOnBus {
     pub bus: ModelledBus,
     td_ns: u64,
     step: u64,
+    /// On the ideal bus: this step's plant frames not yet handed out, in
+    /// order (no arbitration to model, so no arbiter on the way).
+    ideal_pending: std::collections::VecDeque<(Frame, u64)>,
 }
 
 impl PlantOnBus {
@@ -237,6 +240,9 @@ impl PlantOnBus {
             bus,
             td_ns,
             step: 0,
+            ideal_pending: std::collections::VecDeque::with_capacity(
+                crate::core::contract::MAX_CORNERS,
+            ),
         }
     }
 
@@ -254,22 +260,38 @@ impl PlantOnBus {
     /// (the step start in lockstep, the wall clock in real time).
     pub fn begin_step(&mut self, now_ns: u64) {
         for frame in self.plant.publish() {
-            self.bus.offer(Sender::Plant, frame, now_ns);
+            if self.bus.is_ideal() {
+                self.ideal_pending.push_back((frame, now_ns));
+            } else {
+                self.bus.offer(Sender::Plant, frame, now_ns);
+            }
         }
     }
 
-    /// The ECU sent `frame` at `now_ns`: it waits for the bus from then.
+    /// The ECU sent `frame` at `now_ns`: it waits for the bus from then (on
+    /// the ideal bus it is delivered at once).
     pub fn from_ecu(&mut self, frame: Frame, now_ns: u64) {
         if self.plant.is_command_id(frame.id) {
             self.plant.on_sent_by_ecu(frame.id, frame.payload());
+            if self.bus.is_ideal() {
+                self.plant.on_frame(frame.id, frame.payload());
+                return;
+            }
         }
-        self.bus.offer(Sender::Ecu, frame, now_ns);
+        if !self.bus.is_ideal() {
+            self.bus.offer(Sender::Ecu, frame, now_ns);
+        }
     }
 
     /// Delivers what the bus has finished by `until_ns`: setpoints go to the
     /// damper drivers (acting from the next step); the next plant frame is
     /// returned, with its delivery time, for the ECU.
     pub fn poll(&mut self, until_ns: u64) -> Option<(Frame, u64)> {
+        if self.bus.is_ideal() {
+            let (frame, at_ns) = self.ideal_pending.pop_front()?;
+            self.plant.on_delivered_to_ecu(frame.id);
+            return Some((frame, at_ns));
+        }
         while let Some((sender, frame, at_ns)) = self.bus.next_delivery(until_ns) {
             match sender {
                 Sender::Ecu => {
