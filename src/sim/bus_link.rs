@@ -330,6 +330,44 @@ impl PlantOnBus {
     }
 }
 
+/// The ECU's first `corners` corners as quarter cars of `vehicle` on
+/// `road`, stepped at the ECU's period in `substeps` RK4 steps (coil lag
+/// `current_lag_s`), behind `bus`, their drivers falling back to the
+/// fail-safe current after five periods without a setpoint (`damper-plant`'s
+/// default): what `damper-lab sim --layout` and the tests run.
+pub fn quarter_cars_on_bus(
+    vehicle: &crate::model::vehicle::Vehicle,
+    settings: &crate::core::ecu::EcuSettings,
+    road: crate::sim::road::Road,
+    corners: usize,
+    substeps: usize,
+    current_lag_s: Option<f64>,
+    bus: ModelledBus,
+) -> PlantOnBus {
+    use crate::sim::emulator::{DriverFallback, FaultPlan};
+    let td_s = settings.period.as_secs_f64();
+    let layouts: Vec<_> = settings
+        .corners
+        .iter()
+        .take(corners)
+        .map(|c| (c.lvdt, c.command))
+        .collect();
+    let mut plant = PlantEmulator::new(
+        vehicle,
+        road,
+        &layouts,
+        td_s,
+        substeps,
+        current_lag_s,
+        FaultPlan::default(),
+    );
+    plant.driver = Some(DriverFallback {
+        command_timeout_s: 5.0 * td_s,
+        fallback_current_a: settings.fail_safe_current_a,
+    });
+    PlantOnBus::new(plant, bus, settings.period.as_nanos() as u64)
+}
+
 /// Runs `steps` lockstep periods of `link` against the daemon's own core
 /// in-process, configured with `settings`: each delivered frame handled at
 /// its delivery time, and the core's timers (fail-safe repeats, the
@@ -383,7 +421,6 @@ pub fn run_with_ecu_core(
 mod tests {
     use super::*;
     use crate::files::config::LoadedConfig;
-    use crate::sim::emulator::{DriverFallback, FaultPlan};
     use crate::sim::road::{Bump, Road};
     use std::path::Path;
 
@@ -407,26 +444,15 @@ mod tests {
             speed_mps: 30.0 / 3.6,
             start_time_s: 0.0,
         });
-        let layouts: Vec<_> = config
-            .settings
-            .corners
-            .iter()
-            .map(|c| (c.lvdt, c.command))
-            .collect();
-        let mut plant = PlantEmulator::new(
+        let mut link = quarter_cars_on_bus(
             &config.vehicle,
+            &config.settings,
             road,
-            &layouts,
-            td.as_secs_f64(),
+            config.settings.corners.len(),
             4,
             None,
-            FaultPlan::default(),
+            ModelledBus::new(rates),
         );
-        plant.driver = Some(DriverFallback {
-            command_timeout_s: 5.0 * td.as_secs_f64(),
-            fallback_current_a: config.settings.fail_safe_current_a,
-        });
-        let mut link = PlantOnBus::new(plant, ModelledBus::new(rates), td.as_nanos() as u64);
         let steps = (duration_s / td.as_secs_f64()).round() as u64;
         run_with_ecu_core(&mut link, config.settings.clone(), steps);
         link

@@ -289,6 +289,13 @@ if wait_for 10 bash -c "journalctl -q -o cat -u $U --after-cursor='$(cat "$T/cur
   # stats_log_period_s) before and after the bursts, for the recovery check.
   fl_line() { grep -m1 'corner counters corner="FL"'; }
   l0=$(journalctl -q --no-pager -o cat -u "$U" _PID="$pid" | tac | fl_line)
+  if [ -z "$l0" ]; then
+    # No counters line of this process in the journal yet (or journald did
+    # not tag it with the PID): wait for the next one, before the bursts.
+    mark
+    wait_for 15 bash -c "journalctl -q -o cat -u $U --after-cursor='$(cat "$T/cursor")' | grep -q 'corner counters corner=\"FL\"'"
+    l0=$(since -u "$U" | fl_line)
+  fi
   attempts burst BURST_FRONT front_new; front_tries=$tries
   mark
   wait_for 15 bash -c "journalctl -q -o cat -u $U --after-cursor='$(cat "$T/cursor")' | grep -q 'corner counters corner=\"FL\"'"

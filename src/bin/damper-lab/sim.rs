@@ -343,8 +343,7 @@ fn sim_full_car(args: &SimArgs) -> anyhow::Result<()> {
 /// quarter cars on the scenario's road, over the ideal or the modelled bus.
 fn sim_layout(args: &SimArgs, layout: &Path) -> anyhow::Result<()> {
     use damper_ecu::files::config::LoadedConfig;
-    use damper_ecu::sim::bus_link::{run_with_ecu_core, ModelledBus, PlantOnBus};
-    use damper_ecu::sim::emulator::{DriverFallback, FaultPlan, PlantEmulator};
+    use damper_ecu::sim::bus_link::{quarter_cars_on_bus, run_with_ecu_core, ModelledBus};
     if args.full_car.full_car
         || args.gain.is_some()
         || args.skyhook.is_some()
@@ -370,30 +369,17 @@ fn sim_layout(args: &SimArgs, layout: &Path) -> anyhow::Result<()> {
     }
     let scenario = args.scenario.scenario();
     let (road, duration) = scenario.build()?;
-    let layouts: Vec<_> = config
-        .settings
-        .corners
-        .iter()
-        .take(corners)
-        .map(|c| (c.lvdt, c.command))
-        .collect();
-    let mut plant = PlantEmulator::new(
+    let mut link = quarter_cars_on_bus(
         &config.vehicle,
+        &config.settings,
         road,
-        &layouts,
-        td.as_secs_f64(),
+        corners,
         args.substeps,
         args.current_lag_ms
             .filter(|ms| *ms > 0.0)
             .map(|ms| ms / 1000.0),
-        FaultPlan::default(),
+        ModelledBus::new(rates),
     );
-    // The drivers' fallback as damper-plant's default: 5 periods.
-    plant.driver = Some(DriverFallback {
-        command_timeout_s: 5.0 * td.as_secs_f64(),
-        fallback_current_a: config.settings.fail_safe_current_a,
-    });
-    let mut link = PlantOnBus::new(plant, ModelledBus::new(rates), td.as_nanos() as u64);
     let steps = (duration / td.as_secs_f64()).round() as u64;
     // The core serves the emulated corners only: a corner configured but
     // not emulated would hold a shared command message up.
