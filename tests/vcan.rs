@@ -29,15 +29,12 @@ fn require_vcan() {
     );
 }
 
-/// A config derived from the shipped one, with absolute paths and edits.
-fn config(dir: &Path, edits: &[(&str, &str)], corners: usize) -> PathBuf {
-    let mut text =
-        std::fs::read_to_string(Path::new(ROOT).join("config/damper-ecu-per-corner.toml")).unwrap();
+/// The text of a shipped config (`config/NAME`) with absolute paths and
+/// `edits` (each must apply).
+fn shipped_config_text(name: &str, edits: &[(&str, &str)]) -> String {
+    let mut text = std::fs::read_to_string(Path::new(ROOT).join("config").join(name)).unwrap();
     text = text
-        .replace(
-            "dbc = \"../dbc/damper.dbc\"",
-            &format!("dbc = \"{ROOT}/dbc/damper.dbc\""),
-        )
+        .replace("dbc = \"../dbc/", &format!("dbc = \"{ROOT}/dbc/"))
         .replace(
             "vehicle = \"vehicle.toml\"",
             &format!("vehicle = \"{ROOT}/config/vehicle.toml\""),
@@ -50,6 +47,13 @@ fn config(dir: &Path, edits: &[(&str, &str)], corners: usize) -> PathBuf {
         assert!(text.contains(from), "{from}");
         text = text.replace(from, to);
     }
+    text
+}
+
+/// A config derived from the shipped per-corner one, with absolute paths,
+/// edits and its first `corners` corners.
+fn config(dir: &Path, edits: &[(&str, &str)], corners: usize) -> PathBuf {
+    let text = shipped_config_text("damper-ecu-per-corner.toml", edits);
     // Keep the first `corners` [[corner]] tables.
     let parts: Vec<&str> = text.split("[[corner]]").collect();
     let mut out = parts[0].to_string();
@@ -1156,22 +1160,9 @@ fn a_panic_leaves_fail_safe_on_every_corner_and_a_non_zero_exit() {
 /// lockstep (emulated time is not wall time: the LVDT timeout and the
 /// command hold-off are the daemon's wall-clock timers), and `edits`.
 fn shipped_lockstep_config(dir: &Path, name: &str, edits: &[(&str, &str)]) -> PathBuf {
-    let mut text = std::fs::read_to_string(Path::new(ROOT).join("config").join(name)).unwrap();
-    text = text
-        .replace("dbc = \"../dbc/", &format!("dbc = \"{ROOT}/dbc/"))
-        .replace(
-            "vehicle = \"vehicle.toml\"",
-            &format!("vehicle = \"{ROOT}/config/vehicle.toml\""),
-        )
-        .replace(
-            "gain = \"gain.toml\"",
-            &format!("gain = \"{ROOT}/config/gain.toml\""),
-        )
-        .replace("lvdt_timeout_periods = 3", "lvdt_timeout_periods = 5000");
-    for (from, to) in edits {
-        assert!(text.contains(from), "{from}");
-        text = text.replace(from, to);
-    }
+    let relaxed = [("lvdt_timeout_periods = 3", "lvdt_timeout_periods = 5000")];
+    let edits: Vec<(&str, &str)> = relaxed.iter().chain(edits).copied().collect();
+    let text = shipped_config_text(name, &edits);
     let path = dir.join(name);
     std::fs::write(&path, text).unwrap();
     path

@@ -289,9 +289,8 @@ fn run(
     });
     let steps = (duration / td.as_secs_f64()).round() as usize;
     let rates = bus::bitrates(args.bitrate, args.data_bitrate, config)?;
-    let fd = config.uses_fd()
-        || args.data_bitrate.is_some()
-        || layouts.iter().any(|(l, c)| l.dlc > 8 || c.dlc > 8);
+    // Frames over 8 bytes exist only with the config's data_bitrate.
+    let fd = config.uses_fd();
     let mut link = PlantOnBus::new(plant, ModelledBus::new(rates), td.as_nanos() as u64);
     let pacing = if args.realtime {
         Pacing::Realtime

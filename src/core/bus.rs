@@ -571,6 +571,22 @@ impl BusBitrates {
         }
     }
 
+    /// [`Self::fd`] with a data bit rate, [`Self::classic`] without: how
+    /// a config's `[bus]` table and the tools' `--bitrate`/`--data-bitrate`
+    /// name a bus.
+    pub const fn new(nominal_bitrate_bps: f64, data_bitrate_bps: Option<f64>) -> Self {
+        match data_bitrate_bps {
+            Some(data) => Self::fd(nominal_bitrate_bps, data),
+            None => Self::classic(nominal_bitrate_bps),
+        }
+    }
+
+    /// The data-phase bit rate if it differs from the nominal one (a CAN FD
+    /// bus with bit-rate switch), else `None`.
+    pub fn data_phase(&self) -> Option<f64> {
+        (self.data_bitrate_bps != self.nominal_bitrate_bps).then_some(self.data_bitrate_bps)
+    }
+
     fn validate(&self) -> Result<(), BudgetError> {
         if positive_finite(self.nominal_bitrate_bps) && positive_finite(self.data_bitrate_bps) {
             Ok(())
@@ -1018,6 +1034,9 @@ pub struct MessageStats {
     pub worst_queueing_delay_ns: u64,
     /// Sum of queueing delays, for the mean.
     pub total_queueing_delay_ns: u64,
+    /// Frames replaced while still waiting by a newer one of the same id
+    /// ([`BusArbiter::enqueue_replacing`]): periods the message missed.
+    pub replaced: u64,
 }
 
 #[derive(Debug, Clone)]
@@ -1141,6 +1160,7 @@ impl<T> BusArbiter<T> {
         let replaced = match self.pending.iter().position(|q| q.id == id) {
             Some(i) => {
                 self.pending.swap_remove(i);
+                self.stats_entry(id).replaced += 1;
                 true
             }
             None => false,
@@ -1230,8 +1250,9 @@ impl<T> BusArbiter<T> {
         }
     }
 
-    fn record(&mut self, id: ArbitrationId, delay_ns: u64) {
-        let s = match self.stats.iter().position(|s| s.id == id) {
+    /// The statistics of `id`, created on its first event.
+    fn stats_entry(&mut self, id: ArbitrationId) -> &mut MessageStats {
+        match self.stats.iter().position(|s| s.id == id) {
             Some(i) => &mut self.stats[i],
             None => {
                 self.stats.push(MessageStats {
@@ -1239,11 +1260,16 @@ impl<T> BusArbiter<T> {
                     delivered: 0,
                     worst_queueing_delay_ns: 0,
                     total_queueing_delay_ns: 0,
+                    replaced: 0,
                 });
                 let last = self.stats.len() - 1;
                 &mut self.stats[last]
             }
-        };
+        }
+    }
+
+    fn record(&mut self, id: ArbitrationId, delay_ns: u64) {
+        let s = self.stats_entry(id);
         s.delivered += 1;
         s.worst_queueing_delay_ns = s.worst_queueing_delay_ns.max(delay_ns);
         s.total_queueing_delay_ns = s.total_queueing_delay_ns.saturating_add(delay_ns);
@@ -1291,7 +1317,7 @@ impl<T> BusArbiter<T> {
         }
     }
 
-    /// Statistics per id, in order of first delivery.
+    /// Statistics per id, in order of first delivery or replacement.
     pub fn stats(&self) -> &[MessageStats] {
         &self.stats
     }

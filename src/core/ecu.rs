@@ -257,8 +257,6 @@ struct CornerRuntime {
 struct Corner {
     config: CornerConfig,
     runtime: CornerRuntime,
-    /// Index of its LVDT message in [`Ecu::lvdt_messages`].
-    lvdt_message: usize,
     /// Index of its command message in [`Ecu::command_messages`].
     command_message: usize,
 }
@@ -349,6 +347,34 @@ struct StatusWindow {
     dropped_sequence: u64,
     dropped_implausible: u64,
     worst_latency_us: u64,
+}
+
+impl StatusWindow {
+    /// Counts one LVDT frame dropped by `check` (for the whole frame, or
+    /// for one corner's data) into the status window: the one place a check
+    /// becomes a fault bit and a dropped-frame count. Returns `false` for a
+    /// check that keeps the frame.
+    fn record_drop(&mut self, check: FrameCheck) -> bool {
+        let bit = match check {
+            FrameCheck::Ok | FrameCheck::LostSome(_) => return false,
+            FrameCheck::Repeated | FrameCheck::WrongSequence => {
+                self.dropped_sequence += 1;
+                fault::SEQUENCE
+            }
+            FrameCheck::WrongCrc => {
+                self.dropped_crc += 1;
+                fault::CRC
+            }
+            FrameCheck::BadLength => fault::LENGTH,
+            FrameCheck::Implausible => {
+                self.dropped_implausible += 1;
+                fault::IMPLAUSIBLE
+            }
+            FrameCheck::Stale => fault::TIMEOUT,
+        };
+        self.faults |= bit;
+        true
+    }
 }
 
 /// Error frames the kernel reported, per kind, since start.
@@ -472,7 +498,6 @@ impl Ecu {
                     rate: RateEstimator::new(settings.rate_filter_cutoff_hz, period_s),
                     stats: CornerStats::default(),
                 },
-                lvdt_message,
                 command_message,
             });
         }
@@ -663,9 +688,10 @@ impl Ecu {
     /// corner in `Ok` with its fresh setpoint (or, if it has none yet, the
     /// one it was last sent), any other corner the fail-safe current; the
     /// corners it carried at fail-safe have their next repeat at
-    /// `next_fail_safe`, so the corners of one message share one cadence and
-    /// the message goes once per period, not once per corner.
-    fn send_command(&mut self, index: usize, next_fail_safe: Duration, out: &mut Outgoing) {
+    /// `next_fail_safe` (unchanged with `None`), so the corners of one
+    /// message share one cadence and the message goes once per period, not
+    /// once per corner.
+    fn send_command(&mut self, index: usize, next_fail_safe: Option<Duration>, out: &mut Outgoing) {
         let settings = &self.settings;
         let message = &mut self.command_messages[index];
         let mut data = [0u8; MAX_PAYLOAD];
@@ -687,7 +713,9 @@ impl Ecu {
             } else {
                 rt.fresh = None;
                 rt.stats.fail_safe_sent += 1;
-                rt.next_fail_safe_at = next_fail_safe;
+                if let Some(next) = next_fail_safe {
+                    rt.next_fail_safe_at = next;
+                }
                 (settings.fail_safe_current_a, Mode::FailSafe)
             };
             // The last line of defence: whatever the controller or the config
@@ -767,25 +795,7 @@ impl Ecu {
         let stale = now.saturating_sub(received_at) >= self.settings.lvdt_timeout;
         let check = self.check_message(message_index, data, stale);
         let carried = self.lvdt_messages[message_index].carried;
-        let frame_fault = match check {
-            FrameCheck::Ok | FrameCheck::LostSome(_) => None,
-            FrameCheck::Repeated | FrameCheck::WrongSequence => {
-                self.window.dropped_sequence += 1;
-                Some(fault::SEQUENCE)
-            }
-            FrameCheck::WrongCrc => {
-                self.window.dropped_crc += 1;
-                Some(fault::CRC)
-            }
-            FrameCheck::BadLength => Some(fault::LENGTH),
-            FrameCheck::Implausible => {
-                self.window.dropped_implausible += 1;
-                Some(fault::IMPLAUSIBLE)
-            }
-            FrameCheck::Stale => Some(fault::TIMEOUT),
-        };
-        if let Some(bit) = frame_fault {
-            self.window.faults |= bit;
+        if self.window.record_drop(check) {
             for c in carried.iter() {
                 self.corners[c].runtime.stats.record(check);
             }
@@ -802,7 +812,11 @@ impl Ecu {
             }
         }
         for (index, _) in flush.iter().enumerate().filter(|(_, f)| **f) {
-            self.send_command(index, now.saturating_add(self.settings.period), &mut out);
+            self.send_command(
+                index,
+                Some(now.saturating_add(self.settings.period)),
+                &mut out,
+            );
         }
         let mut touched = [false; MAX_CORNERS];
         for corner_index in carried.iter() {
@@ -812,7 +826,11 @@ impl Ecu {
         }
         for (index, _) in touched.iter().enumerate().filter(|(_, t)| **t) {
             if self.command_complete(index, now) {
-                self.send_command(index, now.saturating_add(self.settings.period), &mut out);
+                self.send_command(
+                    index,
+                    Some(now.saturating_add(self.settings.period)),
+                    &mut out,
+                );
             } else {
                 let message = &mut self.command_messages[index];
                 message.gathering_since.get_or_insert(now);
@@ -849,8 +867,7 @@ impl Ecu {
             || !step_ok
         {
             rt.stats.record(FrameCheck::Implausible);
-            self.window.dropped_implausible += 1;
-            self.window.faults |= fault::IMPLAUSIBLE;
+            self.window.record_drop(FrameCheck::Implausible);
             return false;
         }
         rt.stats.record(check);
@@ -993,7 +1010,7 @@ impl Ecu {
         for index in 0..self.command_messages.len() {
             if due[index] {
                 let next = cadence[index].unwrap_or(now.saturating_add(period));
-                self.send_command(index, next, &mut out);
+                self.send_command(index, Some(next), &mut out);
             }
         }
         if now >= self.next_status_at {
@@ -1056,8 +1073,7 @@ impl Ecu {
             corner.runtime.state = CornerState::FailSafe;
         }
         for index in 0..self.command_messages.len() {
-            let next = self.settings.period;
-            self.send_command(index, next, &mut out);
+            self.send_command(index, None, &mut out);
         }
         out
     }
@@ -1073,21 +1089,27 @@ impl BusState {
     }
 }
 
+/// The core's settings from a shipped configuration (`config/NAME`), for
+/// the tests of every module below.
+#[cfg(test)]
+fn shipped_settings(name: &str) -> EcuSettings {
+    crate::files::config::LoadedConfig::load(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("config")
+            .join(name),
+    )
+    .unwrap()
+    .settings
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::files::config::LoadedConfig;
-    use std::path::Path;
 
     const MS: Duration = Duration::from_millis(1);
 
     fn settings() -> EcuSettings {
-        LoadedConfig::load(Path::new(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/config/damper-ecu-per-corner.toml"
-        )))
-        .unwrap()
-        .settings
+        super::shipped_settings("damper-ecu-per-corner.toml")
     }
 
     fn one_corner() -> EcuSettings {
@@ -1304,18 +1326,11 @@ mod tests {
 mod robustness {
     use super::*;
     use crate::core::can_error::{CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_RESTARTED};
-    use crate::files::config::LoadedConfig;
-    use std::path::Path;
 
     const MS: Duration = Duration::from_millis(1);
 
     fn settings() -> EcuSettings {
-        LoadedConfig::load(Path::new(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/config/damper-ecu-per-corner.toml"
-        )))
-        .unwrap()
-        .settings
+        super::shipped_settings("damper-ecu-per-corner.toml")
     }
 
     fn modes(s: &EcuSettings, out: &Outgoing) -> Vec<u8> {
@@ -1450,18 +1465,11 @@ mod robustness {
 mod shared_messages {
     //! The packed layout: two corners per LVDT message, four per command.
     use super::*;
-    use crate::files::config::LoadedConfig;
-    use std::path::Path;
 
     const MS: Duration = Duration::from_millis(1);
 
     fn packed() -> EcuSettings {
-        LoadedConfig::load(Path::new(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/config/damper-ecu.toml"
-        )))
-        .unwrap()
-        .settings
+        super::shipped_settings("damper-ecu.toml")
     }
 
     /// One axle's frame: corners `a` and `b` of the settings (0/1 front, 2/3 rear).
@@ -1476,6 +1484,20 @@ mod shared_messages {
         let layout = s.corners[a].lvdt;
         layout.seal(counter, &mut data);
         Frame::new(layout.id, &data[..layout.dlc as usize])
+    }
+
+    /// `periods` periods of both axle frames (counters 0, 1, ...) at 1, 2, ...
+    /// ms: how many frames the core sent on each rear frame.
+    fn both_axles(ecu: &mut Ecu, s: &EcuSettings, periods: u8) -> Vec<usize> {
+        (0..periods)
+            .map(|k| {
+                let t = MS * (k as u32 + 1);
+                let front = axle(s, 0, 1, [0.01, -0.01], k);
+                let rear = axle(s, 2, 3, [0.02, -0.02], k);
+                ecu.on_frame(t, front.id, front.payload());
+                ecu.on_frame(t, rear.id, rear.payload()).len()
+            })
+            .collect()
     }
 
     fn decoded(s: &EcuSettings, frame: &Frame) -> Vec<(f64, u8)> {
@@ -1553,13 +1575,7 @@ mod shared_messages {
     fn a_lost_axle_frame_delays_the_command_by_the_holdoff_only() {
         let s = packed();
         let mut ecu = Ecu::new(s.clone(), Duration::ZERO);
-        for k in 0..3u8 {
-            let t = MS * (k as u32 + 1);
-            let front = axle(&s, 0, 1, [0.01, -0.01], k);
-            let rear = axle(&s, 2, 3, [0.02, -0.02], k);
-            ecu.on_frame(t, front.id, front.payload());
-            assert_eq!(ecu.on_frame(t, rear.id, rear.payload()).len(), 1);
-        }
+        assert_eq!(both_axles(&mut ecu, &s, 3), [1, 1, 1]);
         // The rear frame of the fourth period is lost.
         let t = MS * 4;
         let front = axle(&s, 0, 1, [0.011, -0.011], 3);
@@ -1581,13 +1597,7 @@ mod shared_messages {
     fn a_silent_axle_gets_fail_safe_in_the_shared_frame_and_holds_nobody_up() {
         let s = packed();
         let mut ecu = Ecu::new(s.clone(), Duration::ZERO);
-        for k in 0..3u8 {
-            let t = MS * (k as u32 + 1);
-            let front = axle(&s, 0, 1, [0.01, -0.01], k);
-            let rear = axle(&s, 2, 3, [0.02, -0.02], k);
-            ecu.on_frame(t, front.id, front.payload());
-            ecu.on_frame(t, rear.id, rear.payload());
-        }
+        both_axles(&mut ecu, &s, 3);
         // The rear axle goes silent: after the timeout its corners are in
         // fail-safe, and the front's frames are answered at once again.
         for k in 3..12u8 {
@@ -1646,13 +1656,7 @@ mod shared_messages {
     fn a_fresh_setpoint_is_never_overwritten_unsent() {
         let s = packed();
         let mut ecu = Ecu::new(s.clone(), Duration::ZERO);
-        for k in 0..2u8 {
-            let t = MS * (k as u32 + 1);
-            let front = axle(&s, 0, 1, [0.01, -0.01], k);
-            let rear = axle(&s, 2, 3, [0.02, -0.02], k);
-            ecu.on_frame(t, front.id, front.payload());
-            ecu.on_frame(t, rear.id, rear.payload());
-        }
+        both_axles(&mut ecu, &s, 2);
         // Two front frames in a row (the rear's is late): the first one's
         // setpoints go out before the second's replace them.
         let t = MS * 3;

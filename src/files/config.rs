@@ -57,6 +57,14 @@ pub struct EcuFile {
     pub corner: Vec<CornerEntry>,
 }
 
+impl EcuFile {
+    /// Whether the daemon opens a CAN FD socket: the `[bus]` table has a
+    /// `data_bitrate` (and only then may messages be longer than 8 bytes).
+    pub fn uses_fd(&self) -> bool {
+        self.bus.as_ref().is_some_and(|b| b.data_bitrate.is_some())
+    }
+}
+
 fn default_controller() -> String {
     "semi_active".into()
 }
@@ -324,18 +332,12 @@ pub fn validate_log_level(text: &str) -> Result<(), String> {
 impl LoadedConfig {
     /// The DBC's name of message `id`, or the id in hex if it has none.
     pub fn message_name(&self, id: u32) -> String {
-        self.database
-            .message_by_id(id)
-            .map_or(format!("{id:#X}"), |m| m.name.clone())
+        self.database.message_name(id)
     }
 
-    /// Whether the daemon opens a CAN FD socket: the `[bus]` table has a
-    /// `data_bitrate` (and only then may messages be longer than 8 bytes).
+    /// Whether the daemon opens a CAN FD socket ([`EcuFile::uses_fd`]).
     pub fn uses_fd(&self) -> bool {
-        self.file
-            .bus
-            .as_ref()
-            .is_some_and(|b| b.data_bitrate.is_some())
+        self.file.uses_fd()
     }
 
     /// Reads and validates the config at `path` and the vehicle, gain and
@@ -692,9 +694,7 @@ impl LoadedConfig {
                         format!("{name} has an extended id: the bus contract uses 11-bit ids (its CRC covers an 11-bit id)"),
                     ));
                 }
-                if db.message(name).is_some_and(|m| m.dlc > 8)
-                    && file.bus.as_ref().is_none_or(|b| b.data_bitrate.is_none())
-                {
+                if db.message(name).is_some_and(|m| m.dlc > 8) && !file.uses_fd() {
                     return Err(corner_err(
                         key,
                         format!("{name} is {} bytes, a CAN FD frame: set [bus] data_bitrate (which opens CAN FD sockets)", db.message(name).map_or(0, |m| m.dlc)),
@@ -948,10 +948,7 @@ fn bus_report(table: &BusTable, settings: &EcuSettings, db: &Database) -> BusRep
         bus_budget, required_bitrates, schedule_at_period, shortest_control_period_s, BusBitrates,
         FrameSpec, MessageRate, ScheduledMessage,
     };
-    let name_of = |id: u32| {
-        db.message_by_id(id)
-            .map_or(format!("{id:#X}"), |m| m.name.clone())
-    };
+    let name_of = |id: u32| db.message_name(id);
     let mut names: Vec<(String, u32, u8, MessageRate)> = Vec::new();
     let mut add = |id: u32, dlc: u8, rate: MessageRate| {
         if !names.iter().any(|(_, i, _, _)| *i == id) {
@@ -989,10 +986,7 @@ fn bus_report(table: &BusTable, settings: &EcuSettings, db: &Database) -> BusRep
             rate: *rate,
         })
         .collect();
-    let rates = match table.data_bitrate {
-        Some(data) => BusBitrates::fd(table.bitrate, data),
-        None => BusBitrates::classic(table.bitrate),
-    };
+    let rates = BusBitrates::new(table.bitrate, table.data_bitrate);
     let period_s = settings.period.as_secs_f64();
     let periodic = schedule_at_period(&schedule, period_s);
     let (messages, load) = match bus_budget(&periodic, rates) {

@@ -275,6 +275,12 @@ impl Database {
         self.by_id.get(&id).map(|&i| &self.messages[i])
     }
 
+    /// The name of message `id`, or the id in hex if the DBC has none.
+    pub fn message_name(&self, id: u32) -> String {
+        self.message_by_id(id)
+            .map_or(format!("{id:#X}"), |m| m.name.clone())
+    }
+
     /// Looks up `message.signal`, with an error that names the DBC when absent.
     pub fn require(
         &self,

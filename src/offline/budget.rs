@@ -325,11 +325,10 @@ pub fn budget(
             rms_accel_passive: passive.rms_accel,
         });
     }
-    let fd = rates.data_bitrate_bps != rates.nominal_bitrate_bps;
     Ok(Budget {
         messages,
         bitrate: rates.nominal_bitrate_bps,
-        data_bitrate: fd.then_some(rates.data_bitrate_bps),
+        data_bitrate: rates.data_phase(),
         max_load,
         shortest_period_ms: shortest,
         rows,

@@ -90,7 +90,6 @@ impl std::fmt::Display for BusLoad {
 pub struct ModelledBus {
     arbiter: BusArbiter<(Sender, Frame)>,
     rates: Option<BusBitrates>,
-    overwritten: Vec<(u32, u64)>,
 }
 
 impl ModelledBus {
@@ -99,7 +98,6 @@ impl ModelledBus {
         ModelledBus {
             arbiter: BusArbiter::with_capacity(64, 16),
             rates,
-            overwritten: Vec::new(),
         }
     }
 
@@ -123,15 +121,8 @@ impl ModelledBus {
             return;
         };
         let tx = self.tx_time_ns(&frame);
-        if self
-            .arbiter
-            .enqueue_replacing(id, tx, ready_ns, (sender, frame))
-        {
-            match self.overwritten.iter_mut().find(|(i, _)| *i == frame.id) {
-                Some((_, n)) => *n += 1,
-                None => self.overwritten.push((frame.id, 1)),
-            }
-        }
+        self.arbiter
+            .enqueue_replacing(id, tx, ready_ns, (sender, frame));
     }
 
     /// The next frame the bus delivers at or before `until_ns`, with the
@@ -189,27 +180,13 @@ impl ModelledBus {
                 } else {
                     s.total_queueing_delay_ns as f64 / s.delivered as f64 / 1000.0
                 },
-                overwritten: 0,
+                overwritten: s.replaced,
             })
             .collect();
-        for &(id, n) in &self.overwritten {
-            match messages.iter_mut().find(|m| m.id == id) {
-                Some(m) => m.overwritten = n,
-                None => messages.push(MessageFigures {
-                    name: name_of(id),
-                    id,
-                    frames: 0,
-                    worst_queueing_us: 0.0,
-                    mean_queueing_us: 0.0,
-                    overwritten: n,
-                }),
-            }
-        }
         messages.sort_by_key(|m| m.id);
         Some(BusLoad {
             bitrate: rates.nominal_bitrate_bps,
-            data_bitrate: (rates.data_bitrate_bps != rates.nominal_bitrate_bps)
-                .then_some(rates.data_bitrate_bps),
+            data_bitrate: rates.data_phase(),
             load: self.arbiter.measured_load_fraction(t_ns),
             messages,
         })

@@ -25,10 +25,10 @@ pub fn bitrates(
     let data_bitrate =
         data_bitrate.or_else(|| config.file.bus.as_ref().and_then(|b| b.data_bitrate));
     within("--bitrate", nominal, 10_000.0, 1_000_000.0)?;
-    Ok(Some(match data_bitrate {
-        Some(d) => BusBitrates::fd(nominal, within("--data-bitrate", d, nominal, 8_000_000.0)?),
-        None => BusBitrates::classic(nominal),
-    }))
+    if let Some(d) = data_bitrate {
+        within("--data-bitrate", d, nominal, 8_000_000.0)?;
+    }
+    Ok(Some(BusBitrates::new(nominal, data_bitrate)))
 }
 
 /// The JSON `bus` object: the emulator's counters and, with a bus model,

@@ -83,10 +83,7 @@ pub(crate) fn budget(args: BudgetArgs) -> anyhow::Result<()> {
     let status_s = args.status_period_ms / 1e3;
     let messages = schedule_from_dbc(&db, args.corners as usize, Some(status_s))
         .map_err(|e| InvalidInput(e.to_string()))?;
-    let rates = match args.data_bitrate {
-        Some(d) => BusBitrates::fd(args.bitrate, d),
-        None => BusBitrates::classic(args.bitrate),
-    };
+    let rates = BusBitrates::new(args.bitrate, args.data_bitrate);
     let periods: Vec<f64> = args.periods_ms.iter().map(|p| p / 1e3).collect();
     let b = budget(
         &vehicle,
