@@ -30,6 +30,13 @@ pub struct CandumpFrame {
     pub extended: bool,
     /// CAN FD frame (`##` in the log format).
     pub fd: bool,
+    /// CAN FD bit-rate switch: the data phase went at the data bit rate
+    /// (flag bit 0 after `##`; false for classic frames and the screen
+    /// format, which does not print it).
+    pub brs: bool,
+    /// CAN FD error state indicator: the sender was error-passive (flag bit
+    /// 1 after `##`).
+    pub esi: bool,
     /// Remote transmission request (`#R`).
     pub remote: bool,
     /// Error frame (candump logs them with the CAN_ERR_FLAG id `20000xxx`).
@@ -96,6 +103,10 @@ fn hex_bytes(text: &str) -> Result<Vec<u8>, CandumpErrorKind> {
         })
         .collect()
 }
+
+/// The flags nibble after `##` (linux/can.h: CANFD_BRS, CANFD_ESI).
+const FD_FLAG_BRS: u8 = 0x01;
+const FD_FLAG_ESI: u8 = 0x02;
 
 /// candump's CAN_ERR_FLAG in the printed id.
 const ERR_FLAG: u32 = 0x2000_0000;
@@ -168,17 +179,17 @@ pub fn parse_line(line_no: usize, line: &str) -> Result<Option<CandumpFrame>, Ca
     if let Some((id_text, rest)) = frame.split_once('#') {
         // Log format.
         let (id, extended, error) = parse_id(id_text).map_err(err)?;
-        let (fd, remote, data) = if let Some(fd_rest) = rest.strip_prefix('#') {
+        let (fd, fd_flags, remote, data) = if let Some(fd_rest) = rest.strip_prefix('#') {
             // `##<flags nibble><data>`
             let flags = fd_rest.get(..1).ok_or(err(CandumpErrorKind::Malformed(
                 "CAN FD frame without flags",
             )))?;
-            u8::from_str_radix(flags, 16).map_err(|_| err(CandumpErrorKind::BadHex))?;
-            (true, false, hex_bytes(&fd_rest[1..]).map_err(err)?)
+            let flags = u8::from_str_radix(flags, 16).map_err(|_| err(CandumpErrorKind::BadHex))?;
+            (true, flags, false, hex_bytes(&fd_rest[1..]).map_err(err)?)
         } else if rest.starts_with('R') || rest.starts_with('r') {
-            (false, true, Vec::new())
+            (false, 0, true, Vec::new())
         } else {
-            (false, false, hex_bytes(rest).map_err(err)?)
+            (false, 0, false, hex_bytes(rest).map_err(err)?)
         };
         check_len(data.len(), fd).map_err(err)?;
         if parts.next().is_some() && !fd {
@@ -191,6 +202,8 @@ pub fn parse_line(line_no: usize, line: &str) -> Result<Option<CandumpFrame>, Ca
             id,
             extended,
             fd,
+            brs: fd_flags & FD_FLAG_BRS != 0,
+            esi: fd_flags & FD_FLAG_ESI != 0,
             remote,
             error,
             data,
@@ -238,6 +251,8 @@ pub fn parse_line(line_no: usize, line: &str) -> Result<Option<CandumpFrame>, Ca
         id,
         extended,
         fd,
+        brs: false,
+        esi: false,
         remote,
         error,
         data,
@@ -299,8 +314,12 @@ mod tests {
         let fd = parse_line(1, "(1.0) can0 111##1000102030405060708090A0B")
             .unwrap()
             .unwrap();
-        assert!(fd.fd);
+        assert!(fd.fd && fd.brs && !fd.esi);
         assert_eq!(fd.data.len(), 12);
+        let slow = parse_line(1, "(1.0) can0 111##2000102030405060708090A0B")
+            .unwrap()
+            .unwrap();
+        assert!(slow.fd && !slow.brs && slow.esi);
         let ext = parse_line(1, "(1.0) can0 18DAF110#00").unwrap().unwrap();
         assert!(ext.extended && !ext.error);
         assert_eq!(ext.id, 0x18DA_F110);

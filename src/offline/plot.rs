@@ -55,6 +55,9 @@ macro_rules! render {
     }};
 }
 
+/// The marks of frames missing by the counters in [`decoded_log`].
+const GAP_COLOUR: RGBColor = RGBColor(230, 120, 0);
+
 const COLOURS: [RGBColor; 4] = [
     RGBColor(120, 120, 120),
     RGBColor(200, 40, 40),
@@ -507,7 +510,9 @@ where
 /// A decoded candump log, one row per corner: deflection, deflection rate,
 /// and current setpoint (points coloured by mode: semi-active blue, passive
 /// grey, fail-safe red), with frames the daemon drops (wrong CRC or length)
-/// as red ticks along the bottom of the panel they belong to.
+/// as red ticks along the bottom of the panel they belong to, and the frames
+/// that never came (a jump of the message's counter) as orange crosses along
+/// the top.
 pub fn decoded_log(
     path: &Path,
     title: &str,
@@ -578,7 +583,7 @@ where
             ),
         ];
         for (col, (name, y_desc, y_range)) in panel_specs.into_iter().enumerate() {
-            let y_lo = y_range.start;
+            let (y_lo, y_top) = (y_range.start, y_range.end);
             let mut chart = ChartBuilder::on(&panels[row * 3 + col])
                 .caption(format!("{}: {name}", c.corner), ("sans-serif", 15))
                 .margin(8)
@@ -634,15 +639,24 @@ where
                         .map_err(e)?;
                 }
             }
-            let bad = if col == 2 {
-                &c.command_bad
+            let (bad, gaps) = if col == 2 {
+                (&c.command_bad, &c.command_gaps)
             } else {
-                &c.lvdt_bad
+                (&c.lvdt_bad, &c.lvdt_gaps)
             };
             chart
                 .draw_series(
                     bad.iter()
                         .map(|&t| TriangleMarker::new((t, y_lo), 5, RED.filled())),
+                )
+                .map_err(e)?;
+            // Frames that never came (a counter jump): a cross on the top
+            // edge at the frame after them, apart from the red drops below.
+            let y_hi = y_lo + 0.97 * (y_top - y_lo);
+            chart
+                .draw_series(
+                    gaps.iter()
+                        .map(|&(t, _)| Cross::new((t, y_hi), 5, GAP_COLOUR.stroke_width(2))),
                 )
                 .map_err(e)?;
         }

@@ -1,13 +1,13 @@
 //! `damper-lab budget`: bus load, certified gain and comfort per control
 //! period, for one DBC, corner count and bus (`damper_ecu::offline::budget`).
 
-use crate::decode::load_dbc;
+use crate::decode::{load_dbc, PER_CORNER_DBC};
 use crate::{load_vehicle, InvalidInput};
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
 pub(crate) struct BudgetArgs {
-    /// DBC of the layout (default: the shipped per-corner dbc/damper.dbc, built in).
+    /// DBC of the layout (default: the per-corner dbc/damper.dbc, built in).
     #[arg(long)]
     dbc: Option<PathBuf>,
     /// Corners the schedule carries.
@@ -79,7 +79,7 @@ pub(crate) fn budget(args: BudgetArgs) -> anyhow::Result<()> {
         }
     }
     let vehicle = load_vehicle(args.vehicle.as_deref())?;
-    let db = load_dbc(args.dbc.as_deref())?;
+    let db = load_dbc(args.dbc.as_deref(), PER_CORNER_DBC)?;
     let status_s = args.status_period_ms / 1e3;
     let messages = schedule_from_dbc(&db, args.corners as usize, Some(status_s))
         .map_err(|e| InvalidInput(e.to_string()))?;

@@ -1,5 +1,7 @@
 //! `damper-lab decode`: a candump log through the DBC, frame by frame, with
 //! the CRC judged; lines that are not frames are reported with their number.
+//! Any of the three shipped layouts (per corner, packed, CAN FD) decodes;
+//! without `--dbc` the shipped daemon's (packed) one.
 
 use damper_ecu::core::codec::frame_crc;
 use damper_ecu::files::dbc::Database;
@@ -7,8 +9,19 @@ use damper_ecu::offline::candump::parse_log;
 use std::io::Read;
 use std::path::{Path, PathBuf};
 
-/// The shipped DBC, built in so `decode` works from any directory.
-pub(crate) const BUILTIN_DBC: &str = include_str!("../../../dbc/damper.dbc");
+/// The DBC of the shipped config (config/damper-ecu.toml), built in so that
+/// `decode` reads the shipped daemon's bus from any directory without `--dbc`.
+pub(crate) const PACKED_DBC: (&str, &str) = (
+    "<built-in dbc/damper-packed.dbc>",
+    include_str!("../../../dbc/damper-packed.dbc"),
+);
+
+/// The per-corner DBC, built in: `budget`'s default (its README figures are
+/// of this layout).
+pub(crate) const PER_CORNER_DBC: (&str, &str) = (
+    "<built-in dbc/damper.dbc>",
+    include_str!("../../../dbc/damper.dbc"),
+);
 
 /// Largest log read (a candump of one hour of four corners at 1 kHz in `-L`
 /// format is about 1 GB; anything bigger is not a log).
@@ -16,25 +29,31 @@ const MAX_LOG_BYTES: u64 = 2 << 30;
 
 #[derive(clap::Args)]
 pub(crate) struct DecodeArgs {
-    /// DBC file (default: the shipped dbc/damper.dbc, built in).
+    /// DBC file (default: dbc/damper-packed.dbc, the shipped config's
+    /// packed layout, built in). `--dbc dbc/damper.dbc` for the per-corner
+    /// layout, `--dbc dbc/damper-fd.dbc` for CAN FD.
     #[arg(long)]
     dbc: Option<PathBuf>,
     /// Log file; standard input if absent.
     file: Option<PathBuf>,
-    /// Write the decoded signals as CSV columns (one row per frame) here.
+    /// Write the decoded signals as CSV columns (one row per frame) here:
+    /// t_s, id, message, status (ok, crc_error, bad_length, unknown),
+    /// counter_gap (frames of the message missing before this one, by its
+    /// counter), then MESSAGE.Signal for every signal.
     #[arg(long)]
     csv: Option<PathBuf>,
     /// Draw per corner deflection, rate and current setpoint (by mode) over
-    /// time, with dropped frames marked (.png or .svg).
+    /// time, with frames of wrong CRC or length (red) and frames missing by
+    /// the counters (orange) marked (.png or .svg).
     #[arg(long)]
     plot: Option<PathBuf>,
 }
 
-/// The DBC at `path`, or the built-in one.
-pub(crate) fn load_dbc(path: Option<&Path>) -> anyhow::Result<Database> {
+/// The DBC at `path`, or the built-in `(name, text)`.
+pub(crate) fn load_dbc(path: Option<&Path>, builtin: (&str, &str)) -> anyhow::Result<Database> {
     Ok(match path {
         Some(p) => Database::load(p)?,
-        None => Database::parse(Path::new("<built-in dbc/damper.dbc>"), BUILTIN_DBC)?,
+        None => Database::parse(Path::new(builtin.0), builtin.1)?,
     })
 }
 
@@ -60,7 +79,7 @@ pub(crate) fn read_log(file: Option<&Path>) -> anyhow::Result<Vec<u8>> {
 }
 
 pub(crate) fn decode(args: DecodeArgs) -> anyhow::Result<()> {
-    let db = load_dbc(args.dbc.as_deref())?;
+    let db = load_dbc(args.dbc.as_deref(), PACKED_DBC)?;
     let bytes = read_log(args.file.as_deref())?;
     let (frames, errors) = parse_log(&bytes);
     if args.csv.is_some() || args.plot.is_some() {
@@ -78,6 +97,12 @@ pub(crate) fn decode(args: DecodeArgs) -> anyhow::Result<()> {
                 log.columns.len(),
                 path.display()
             );
+            if log.corners.is_empty() {
+                eprintln!(
+                    "damper-lab: no frame of a corner's message in the log: is {} its DBC?",
+                    db.path.display()
+                );
+            }
         }
         if let Some(path) = &args.plot {
             plot_log(path, &log)?;
@@ -147,13 +172,9 @@ pub(crate) fn decode(args: DecodeArgs) -> anyhow::Result<()> {
 
 #[cfg(feature = "plot")]
 fn plot_log(path: &Path, log: &damper_ecu::offline::decoded::DecodedLog) -> anyhow::Result<()> {
-    let dropped: usize = log
-        .corners
-        .iter()
-        .map(|c| c.lvdt_bad.len() + c.command_bad.len())
-        .sum();
+    let (dropped, missing) = log.marked();
     let title = format!(
-        "candump log through the DBC: {} frames, {dropped} dropped (CRC/length, red marks)",
+        "candump log through the DBC: {} frames, {dropped} dropped (CRC/length, red), {missing} missing by the counters (orange)",
         log.rows.len()
     );
     damper_ecu::offline::plot::decoded_log(path, &title, &log.corners)

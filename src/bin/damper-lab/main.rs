@@ -5,8 +5,9 @@
 //! against control period and comfort.
 //!
 //! Every default file is built in (the paper's vehicle, damper and gain, the
-//! shipped DBC), so the tools work from any directory; a file given on the
-//! command line wins.
+//! DBCs: `decode` reads the shipped config's packed dbc/damper-packed.dbc,
+//! `budget` weighs the per-corner dbc/damper.dbc), so the tools work from
+//! any directory; a file given on the command line wins.
 //!
 //! Exit codes: 0 success; 2 invalid input (arguments, files); 1 other failure.
 
@@ -102,7 +103,8 @@ enum Command {
     },
     /// Identify the damper: eq. (1), Bingham and bi-viscous fitted to rig data.
     Fit(fit::FitArgs),
-    /// Decode a candump log (default or -L format) through the DBC.
+    /// Decode a candump log (default or -L format) through the DBC (built-in
+    /// default: the shipped packed dbc/damper-packed.dbc; --dbc for another).
     Decode(decode::DecodeArgs),
     /// Bus and control co-design: per candidate period, the worst-case bus
     /// load of a DBC's schedule, the gain Theorem 1 certifies at that period
