@@ -678,6 +678,8 @@ fn plant_silence_gives_fail_safe_within_the_timeout_then_recovery_and_the_log_de
     let out = Command::new(env!("CARGO_BIN_EXE_damper-lab"))
         .args([
             "decode",
+            "--dbc",
+            &format!("{ROOT}/dbc/damper.dbc"),
             "--csv",
             csv.to_str().unwrap(),
             "--plot",
@@ -719,6 +721,173 @@ fn plant_silence_gives_fail_safe_within_the_timeout_then_recovery_and_the_log_de
         fail_safe_rows >= in_gap.len(),
         "{fail_safe_rows} fail-safe rows"
     );
+    let figure = std::fs::read(&png).unwrap();
+    assert!(
+        figure.starts_with(b"\x89PNG") && figure.len() > 20_000,
+        "a PNG figure, {} bytes",
+        figure.len()
+    );
+}
+
+#[test]
+#[ignore = "needs vcan0: run through scripts/vcan-run (scripts/test does)"]
+fn the_shipped_packed_layout_decodes_with_its_silence_and_crc_errors_marked() {
+    require_vcan();
+    let dir = tempfile::tempdir().unwrap();
+    // The shipped packed config, four corners, at 10 ms as the other
+    // wall-clock tests (an emulated guest keeps real time at 10 ms).
+    let cfg = dir.path().join("damper-ecu.toml");
+    std::fs::write(
+        &cfg,
+        shipped_config_text(
+            "damper-ecu.toml",
+            &[("period_ms = 1.0", "period_ms = 10.0")],
+        ),
+    )
+    .unwrap();
+    let dump = candump(dir.path(), "100:7FF,101:7FF,108:7FF");
+    let daemon = Daemon::start(&cfg, dir.path());
+    let out = Command::new(PLANT)
+        .args([
+            "--config",
+            cfg.to_str().unwrap(),
+            "--scenario",
+            "bump",
+            "--realtime",
+            "--corners",
+            "4",
+        ])
+        .args(["--duration", "2.5", "--silence", "0.8:1.4"])
+        .args(["--corrupt-crc-rate", "0.05", "--json"])
+        .output()
+        .unwrap();
+    let run = json_summary("damper-plant", out);
+    std::thread::sleep(Duration::from_millis(200));
+    let (status, log) = daemon.stop();
+    let dump_path = dump.path.clone();
+    drop(dump.finish());
+    assert!(status.success(), "{log}");
+    let corrupted = run["bus"]["frames_corrupted"].as_u64().unwrap();
+    assert!(corrupted > 5, "{run}");
+
+    // Without --dbc: the built-in default is the shipped packed DBC.
+    let csv = dir.path().join("decoded.csv");
+    let png = dir.path().join("decoded.png");
+    let out = Command::new(LAB)
+        .args([
+            "decode",
+            "--csv",
+            csv.to_str().unwrap(),
+            "--plot",
+            png.to_str().unwrap(),
+        ])
+        .arg(&dump_path)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let table = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = table.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| *h == name)
+            .unwrap_or_else(|| panic!("no {name} in {header:?}"))
+    };
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert!(rows.iter().all(|r| r.len() == header.len()));
+    let (t, message, status_col, gap) = (
+        col("t_s"),
+        col("message"),
+        col("status"),
+        col("counter_gap"),
+    );
+    let time = |r: &Vec<&str>| r[t].parse::<f64>().unwrap();
+    let of = |name: &'static str| rows.iter().filter(move |r| r[message] == name);
+
+    // Every corrupted LVDT frame is a flagged row, with no counter verdict.
+    let crc_rows: Vec<_> = rows
+        .iter()
+        .filter(|r| r[status_col] == "crc_error")
+        .collect();
+    assert_eq!(crc_rows.len() as u64, corrupted, "{run}");
+    assert!(crc_rows
+        .iter()
+        .all(|r| r[message].starts_with("LVDT_") && r[gap].is_empty()));
+    assert!(of("DAMPER_CMD").all(|r| r[status_col] == "ok"));
+
+    for corner in ["FL", "FR", "RL", "RR"] {
+        let lvdt_message = if corner.starts_with('F') {
+            "LVDT_FRONT"
+        } else {
+            "LVDT_REAR"
+        };
+        let deflection = col(&format!("{lvdt_message}.Deflection_{corner}"));
+        let rate = col(&format!("{lvdt_message}.DeflectionRate_{corner}"));
+        let setpoint = col(&format!("DAMPER_CMD.CurrentSetpoint_{corner}"));
+        let mode = col(&format!("DAMPER_CMD.Mode_{corner}"));
+        let lvdt: Vec<_> = of(lvdt_message).filter(|r| r[status_col] == "ok").collect();
+        assert!(
+            lvdt.len() > 100
+                && lvdt
+                    .iter()
+                    .all(|r| !r[deflection].is_empty() && !r[rate].is_empty()),
+            "{corner}: {} LVDT rows",
+            lvdt.len()
+        );
+        let commands: Vec<(f64, u8, f64)> = of("DAMPER_CMD")
+            .map(|r| {
+                (
+                    time(r),
+                    r[mode].parse().unwrap(),
+                    r[setpoint].parse().unwrap(),
+                )
+            })
+            .collect();
+        assert!(commands.len() > 100, "{corner}");
+        // The silence: the longest gap between this message's frames (good
+        // or not), ≈ 0.6 s; no LVDT row inside it.
+        let times: Vec<f64> = of(lvdt_message).map(time).collect();
+        let (last, resumed) = times
+            .windows(2)
+            .map(|w| (w[0], w[1]))
+            .max_by(|a, b| (a.1 - a.0).total_cmp(&(b.1 - b.0)))
+            .unwrap();
+        assert!(
+            (resumed - last - 0.6).abs() < 0.15,
+            "{corner}: silence of {} s",
+            resumed - last
+        );
+        // Fail-safe on this corner's setpoint for the silence (the first
+        // frames after `last` may still answer it).
+        let in_gap: Vec<_> = commands
+            .iter()
+            .filter(|c| c.0 > last && c.0 < resumed)
+            .skip_while(|c| c.1 == 1)
+            .collect();
+        assert!(in_gap.len() > 20, "{corner}: {in_gap:?}");
+        assert!(
+            in_gap.iter().all(|c| c.1 == 2 && c.2 == 0.5),
+            "{corner}: only fail-safe during the silence: {in_gap:?}"
+        );
+        assert!(commands.iter().any(|c| c.0 < last && c.1 == 1), "{corner}");
+        // Frames with a wrong CRC came, so the counter shows frames missing
+        // at most once: after the silence (the plant's counter runs on
+        // through it; 16 values cannot tell how far).
+        let gaps: Vec<_> = lvdt
+            .iter()
+            .filter(|r| !matches!(r[gap], "" | "0"))
+            .map(|r| (time(r), r[gap]))
+            .collect();
+        assert!(
+            gaps.len() <= 1 && gaps.iter().all(|g| g.0 >= resumed),
+            "{corner}: counter gaps {gaps:?}, silence {last}..{resumed} s"
+        );
+    }
     let figure = std::fs::read(&png).unwrap();
     assert!(
         figure.starts_with(b"\x89PNG") && figure.len() > 20_000,
@@ -769,15 +938,12 @@ fn interface_down_and_up_is_survived_and_the_loop_answers_again() {
     for counter in 0..100u8 {
         cansend(&lvdt_frame("110", 0.01, -0.3, counter % 16));
         std::thread::sleep(Duration::from_millis(100));
-        let log = std::fs::read_to_string(&dump.path).unwrap();
-        let semi_active = |l: &str| {
-            l.split('#')
-                .nth(1)
-                .and_then(|d| d.get(4..6))
-                .and_then(|b| u8::from_str_radix(b, 16).ok())
-                .is_some_and(|b| b & 0x3 == 1)
+        // candump may be writing the last line: the frames before it count.
+        let (seen, _) = parse_log(&std::fs::read(&dump.path).unwrap());
+        let semi_active = |f: &damper_ecu::offline::candump::CandumpFrame| {
+            f.data.get(2).is_some_and(|b| b & 0x3 == 1)
         };
-        if log.lines().any(semi_active) {
+        if seen.iter().any(semi_active) {
             answered = true;
             break;
         }
@@ -1391,19 +1557,18 @@ fn fd_layout_runs_end_to_end_through_fd_sockets() {
     assert!((0.32..0.35).contains(&load), "{bus}");
     // On the wire: CAN FD frames (candump's `##`), 20 and 12 bytes.
     let text = std::fs::read_to_string(&dump.path).unwrap();
-    let lvdt = text.lines().filter(|l| l.contains(" 100##")).count();
-    let commands = text.lines().filter(|l| l.contains(" 108##")).count();
+    let (frames, _) = parse_log(text.as_bytes());
+    let fd = |id: u32| frames.iter().filter(move |f| f.id == id && f.fd);
+    let lvdt = fd(0x100).count();
+    let commands = fd(0x108).count();
     assert!(
         lvdt == 1000 && commands >= 1000,
         "{lvdt} LVDT_ALL and {commands} DAMPER_CMD FD frames in\n{}",
         &text[..text.len().min(2000)]
     );
-    let sample = text.lines().find(|l| l.contains(" 100##")).unwrap();
-    // `100##<flags><40 hex digits>`: flag bit 0 = bit-rate switch.
-    let payload = sample.split("##").nth(1).unwrap();
-    assert_eq!(payload.len(), 1 + 2 * 20, "{sample}");
-    let flags = u8::from_str_radix(&payload[..1], 16).unwrap();
-    assert_eq!(flags & 1, 1, "BRS flag: {sample}");
+    let sample = fd(0x100).next().unwrap();
+    assert_eq!(sample.data.len(), 20, "{sample:?}");
+    assert!(sample.brs, "BRS flag: {sample:?}");
     let offline = lab_layout(
         &cfg,
         &[
