@@ -43,20 +43,31 @@
 //!     env!("CARGO_MANIFEST_DIR"),
 //!     "/config/damper-ecu-per-corner.toml"
 //! )))?;
-//! let lvdt = config.settings.corners[0].lvdt;
+//! let (lvdt, command) = (config.settings.corners[0].lvdt, config.settings.corners[0].command);
 //! let mut ecu = Ecu::new(config.settings.clone(), Duration::ZERO);
+//! // What the ECU sent to corner 0 in `out`: (current A, mode).
+//! let setpoint = |out: &damper_ecu::core::ecu::Outgoing| {
+//!     out.iter()
+//!         .find(|(id, _)| *id == command.id)
+//!         .and_then(|(_, data)| command.decode(data))
+//!         .map(|(current_a, mode, _counter)| (current_a, mode))
+//! };
 //!
 //! // A valid LVDT frame (deflection −12.3 mm, rate 0.5 m/s, counter 0)
-//! // received at t = 1 ms is answered at once with a current setpoint.
+//! // received at t = 1 ms is answered at once with a semi-active setpoint
+//! // (mode 1), within the configured limits.
 //! let frame = lvdt.encode(-0.0123, 0.5, 0);
 //! let out = ecu.on_frame(Duration::from_millis(1), frame.id, frame.payload());
-//! assert_eq!(out.len(), 1);
+//! let (current_a, mode) = setpoint(&out).expect("an answer");
+//! assert_eq!(mode, 1);
+//! assert!((0.0..=1.8).contains(&current_a));
 //!
 //! // Time passes with nothing received: the shell sleeps until
-//! // `next_deadline`, then the timer sends fail-safe setpoints.
+//! // `next_deadline`; past the LVDT timeout the timer sends the fail-safe
+//! // current (0.5 A, mode 2).
 //! let deadline = ecu.next_deadline();
 //! let out = ecu.on_timer(deadline + Duration::from_millis(10));
-//! assert!(!out.is_empty());
+//! assert_eq!(setpoint(&out), Some((0.5, 2)));
 //! # Ok::<(), damper_ecu::files::error::FileError>(())
 //! ```
 #![deny(unsafe_code)]

@@ -66,3 +66,52 @@ fn semi_active_beats_passive_within_the_safety_limits_on_both_roads() {
             .all(|i| (0.0..=1.8).contains(i)));
     }
 }
+
+/// `damper-lab` in a directory that has none of the repository's files:
+/// the paper's vehicle, damper and gain are built in, and give what the
+/// shipped files give when named from the repository.
+#[test]
+fn damper_lab_runs_from_anywhere_on_its_built_in_defaults() {
+    let lab = env!("CARGO_BIN_EXE_damper-lab");
+    let elsewhere = tempfile::tempdir().unwrap();
+    let root = env!("CARGO_MANIFEST_DIR");
+    let run = |dir: &std::path::Path, args: &[&str]| {
+        let out = std::process::Command::new(lab)
+            .args(args)
+            .current_dir(dir)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "damper-lab {args:?} in {}: {}",
+            dir.display(),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
+    };
+    let files = [
+        "--vehicle",
+        "config/vehicle.toml",
+        "--gain",
+        "config/gain.toml",
+    ];
+    for command in [&["sim", "--json"][..], &["analyze", "--json"][..]] {
+        let built_in = run(elsewhere.path(), command);
+        let mut named = command.to_vec();
+        named.extend_from_slice(&files);
+        let shipped = run(std::path::Path::new(root), &named);
+        assert_eq!(built_in, shipped, "damper-lab {command:?}");
+    }
+    // A file named on the command line still wins over the built-in one.
+    let gain = elsewhere.path().join("gain.toml");
+    std::fs::write(
+        &gain,
+        "k = [-1500.0, 900.0]\ntd_s = 0.001\nsource = \"test\"\n",
+    )
+    .unwrap();
+    let other = run(
+        elsewhere.path(),
+        &["sim", "--json", "--gain", gain.to_str().unwrap()],
+    );
+    assert_ne!(other, run(elsewhere.path(), &["sim", "--json"]));
+}

@@ -193,3 +193,163 @@ async fn a_bad_reload_is_refused_and_the_loop_keeps_running() {
     let summary = daemon.await.unwrap().unwrap();
     assert_eq!((summary.reloads, summary.refused_reloads), (1, 1));
 }
+
+/// A bus that always has a frame ready: valid LVDT frames of the `flooded`
+/// corners, round robin, each returned at once after `spacing` of busy
+/// work (a frame's handling cost). It never yields, so a loop that reads the
+/// bus before its timers never gets to them on it. Real time: tokio's paused
+/// clock cannot advance under a task that never yields.
+struct FloodBus {
+    frames: Vec<(u32, Vec<Vec<u8>>)>,
+    next: std::sync::Arc<std::sync::atomic::AtomicUsize>,
+    spacing: Duration,
+    sent: mpsc::UnboundedSender<(Instant, u32, Vec<u8>)>,
+}
+
+impl CanIo for FloodBus {
+    async fn recv(&self) -> io::Result<RxFrame> {
+        if self.frames.is_empty() {
+            std::future::pending::<()>().await;
+        }
+        let ready = std::time::Instant::now() + self.spacing;
+        while std::time::Instant::now() < ready {
+            std::hint::spin_loop();
+        }
+        let k = self.next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let (id, payloads) = &self.frames[k % self.frames.len()];
+        let round = k / self.frames.len();
+        Ok(RxFrame::data(*id, &payloads[round % payloads.len()]))
+    }
+    async fn send(&self, id: u32, data: &[u8]) -> io::Result<()> {
+        self.sent
+            .send((Instant::now(), id, data.to_vec()))
+            .map_err(|_| io::Error::other("closed"))
+    }
+}
+
+struct FloodOpener(Mutex<Option<FloodBus>>);
+
+impl BusOpener for FloodOpener {
+    type Bus = FloodBus;
+    fn open(&self, _: &str, _: &[u32], _: bool) -> io::Result<FloodBus> {
+        self.0
+            .lock()
+            .unwrap()
+            .take()
+            .ok_or_else(|| io::Error::other("no more buses"))
+    }
+}
+
+/// One second of the four-corner daemon with `flooded` corners fed a frame
+/// every `spacing` (each corner's counter in sequence): what it sent, and
+/// how many frames the bus delivered.
+async fn one_second_with_flood(
+    flooded: &[usize],
+    spacing: Duration,
+) -> (Vec<(Instant, u32, Vec<u8>)>, usize) {
+    let config = LoadedConfig::load(Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/config/damper-ecu-per-corner.toml"
+    )))
+    .unwrap();
+    let frames = flooded
+        .iter()
+        .map(|&c| {
+            let lvdt = config.settings.corners[c].lvdt;
+            let payloads = (0..16u8)
+                .map(|counter| lvdt.encode(0.01, 0.2, counter).payload().to_vec())
+                .collect();
+            (lvdt.id, payloads)
+        })
+        .collect();
+    let (sent_tx, mut sent_rx) = mpsc::unbounded_channel();
+    let (requests_tx, requests_rx) = mpsc::channel(4);
+    let delivered = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    let opener = FloodOpener(Mutex::new(Some(FloodBus {
+        frames,
+        next: delivered.clone(),
+        spacing,
+        sent: sent_tx,
+    })));
+    // The daemon on a thread of its own: the flood never yields it, so the
+    // test's own timer runs beside it.
+    let daemon = std::thread::spawn(move || {
+        tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap()
+            .block_on(run_ecu(config, opener, requests_rx))
+    });
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    // What was sent before the frames delivered so far were counted.
+    let sent_cut = Instant::now();
+    let delivered = delivered.load(std::sync::atomic::Ordering::Relaxed);
+    requests_tx.send(ControlRequest::Shutdown).await.unwrap();
+    // A loop that starves its requests as well would never end: give up.
+    let deadline = std::time::Instant::now() + Duration::from_secs(10);
+    while !daemon.is_finished() {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the daemon does not answer a shutdown under the flood"
+        );
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    daemon.join().unwrap().unwrap();
+    let mut sent = Vec::new();
+    while let Ok(f) = sent_rx.try_recv() {
+        if f.0 < sent_cut {
+            sent.push(f);
+        }
+    }
+    (sent, delivered)
+}
+
+/// Frames of `id` and the longest gap between two of them.
+fn cadence(sent: &[(Instant, u32, Vec<u8>)], id: u32) -> (usize, Duration) {
+    let times: Vec<Instant> = sent.iter().filter(|f| f.1 == id).map(|f| f.0).collect();
+    let gap = times
+        .windows(2)
+        .map(|w| w[1] - w[0])
+        .max()
+        .unwrap_or_default();
+    (times.len(), gap)
+}
+
+#[tokio::test]
+async fn a_flood_of_valid_frames_starves_neither_the_silent_corner_nor_the_status() {
+    // The case: three corners flooded with valid frames (one always
+    // waiting, 20 µs of work each), the fourth silent. Unloaded, its
+    // fail-safe goes at the 1 ms period and ECU_STATUS every 100 ms. Wall
+    // time on a shared machine: the bounds allow for being descheduled; a
+    // loop that reads the bus first sends none of them under the flood.
+    let spacing = Duration::from_micros(20);
+    let (quiet, _) = one_second_with_flood(&[], spacing).await;
+    let (flooded, delivered) = one_second_with_flood(&[0, 1, 2], spacing).await;
+    let (silent, status, answered) = (0x123, 0x130, 0x120);
+    let (quiet_fail_safe, _) = cadence(&quiet, silent);
+    let (flood_fail_safe, flood_gap) = cadence(&flooded, silent);
+    let (quiet_status, _) = cadence(&quiet, status);
+    let (flood_status, _) = cadence(&flooded, status);
+    eprintln!(
+        "silent corner: {quiet_fail_safe} fail-safe frames in 1 s unloaded, {flood_fail_safe} flooded (worst gap {flood_gap:?}); ECU_STATUS {quiet_status} / {flood_status}; {delivered} frames delivered"
+    );
+    assert!(quiet_fail_safe >= 400, "{quiet_fail_safe} unloaded");
+    assert!(
+        flood_fail_safe as f64 >= 0.8 * quiet_fail_safe as f64,
+        "flooded {flood_fail_safe} against {quiet_fail_safe} fail-safe frames unloaded"
+    );
+    assert!(
+        flood_status + 2 >= quiet_status && flood_status >= 8,
+        "ECU_STATUS {flood_status} flooded, {quiet_status} unloaded"
+    );
+    // The flood itself was served: frames kept coming and FL was answered
+    // (each of its frames on a quiet machine; on a loaded one a thread
+    // descheduled past the 3 ms LVDT timeout costs recovery_frames answers).
+    assert!(delivered > 10_000, "{delivered} frames delivered in 1 s");
+    let (answers, _) = cadence(&flooded, answered);
+    assert!(
+        2 * answers >= delivered / 3,
+        "FL answered {answers} times of {} frames",
+        delivered / 3
+    );
+}

@@ -1110,8 +1110,22 @@ fn a_panic_leaves_fail_safe_on_every_corner_and_a_non_zero_exit() {
         "{binary} missing: scripts/test builds it"
     );
     let dir = tempfile::tempdir().unwrap();
-    let cfg = config(dir.path(), &[("period_ms = 1.0", "period_ms = 10.0")], 2);
-    let to_send: Vec<String> = (0..3).map(|c| lvdt_frame("110", 0.01, 0.2, c)).collect();
+    // A 1 s LVDT timeout: both corners are still semi-active (no timer
+    // fail-safe) when the third frame panics the daemon, so only the panic
+    // hook can put fail-safe on the bus after their answers.
+    let cfg = config(
+        dir.path(),
+        &[
+            ("period_ms = 1.0", "period_ms = 10.0"),
+            ("lvdt_timeout_periods = 3", "lvdt_timeout_periods = 100"),
+        ],
+        2,
+    );
+    let to_send = [
+        lvdt_frame("110", 0.01, 0.2, 0),
+        lvdt_frame("111", 0.01, 0.2, 0),
+        lvdt_frame("110", 0.01, 0.2, 1),
+    ];
     let dump = candump(dir.path(), "120:7FE");
     let log = dir.path().join("ecu.log");
     let mut guard = KillOnDrop(
@@ -1142,16 +1156,437 @@ fn a_panic_leaves_fail_safe_on_every_corner_and_a_non_zero_exit() {
     let frames = dump.finish();
     let log = std::fs::read_to_string(&log).unwrap();
     assert!(!status.success(), "a panic must not exit 0: {log}");
-    assert!(log.contains("fail-safe frame(s) sent"), "{log}");
-    // The last frame of each corner on the bus is fail-safe.
+    let hook_sent: u64 = log
+        .split("damper-ecu: panic: ")
+        .nth(1)
+        .and_then(|s| s.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no panic hook line: {log}"));
+    assert!(hook_sent >= 2, "the hook sent {hook_sent} frames: {log}");
+    // Each corner: answered semi-actively, then fail-safe from the hook,
+    // and nothing else after it.
     for id in [0x120, 0x121] {
+        let ours: Vec<_> = frames.iter().filter(|f| f.1 == id).collect();
+        let last_semi = ours
+            .iter()
+            .rposition(|f| setpoint(&f.2).1 == 1)
+            .unwrap_or_else(|| panic!("corner {id:#X} never answered: {frames:?}"));
+        let after = &ours[last_semi + 1..];
+        assert!(
+            !after.is_empty() && after.iter().all(|f| setpoint(&f.2) == (0.5, 2)),
+            "corner {id:#X}: fail-safe after its last answer: {frames:?}"
+        );
+    }
+}
+
+/// Frames recorded by a listener of the test's own: kernel receive
+/// timestamps, an 8 MiB receive buffer and a kernel filter passing only
+/// `ids` (candump drops frames when the machine is loaded).
+struct Listener {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<std::thread::JoinHandle<Vec<(f64, u32, Vec<u8>)>>>,
+}
+
+fn listen(ids: &[u32]) -> Listener {
+    use damper_ecu::shell::can::{CanIo, SocketCanBus};
+    use std::os::fd::AsRawFd;
+    use std::sync::atomic::Ordering;
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    let ids = ids.to_vec();
+    let stopping = stop.clone();
+    let thread = std::thread::spawn(move || {
+        let runtime = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        runtime.block_on(async move {
+            let bus = SocketCanBus::open("vcan0", Some(&ids)).unwrap();
+            let fd = match &bus {
+                SocketCanBus::Classic(s) => s.as_raw_fd(),
+                SocketCanBus::Fd(s) => s.as_raw_fd(),
+            };
+            let size: libc::c_int = 8 << 20;
+            // SO_RCVBUFFORCE (root, as in the guest) lifts rmem_max's cap.
+            for option in [libc::SO_RCVBUFFORCE, libc::SO_RCVBUF] {
+                let rc = unsafe {
+                    libc::setsockopt(
+                        fd,
+                        libc::SOL_SOCKET,
+                        option,
+                        &size as *const libc::c_int as *const libc::c_void,
+                        std::mem::size_of::<libc::c_int>() as libc::socklen_t,
+                    )
+                };
+                if rc == 0 {
+                    break;
+                }
+            }
+            ready_tx.send(()).unwrap();
+            let mut frames = Vec::new();
+            while !stopping.load(Ordering::Relaxed) {
+                let next = tokio::time::timeout(Duration::from_millis(20), bus.recv()).await;
+                if let Ok(Ok(frame)) = next {
+                    let at = frame
+                        .rx_time
+                        .expect("kernel timestamp")
+                        .duration_since(std::time::UNIX_EPOCH)
+                        .unwrap()
+                        .as_secs_f64();
+                    frames.push((at, frame.id(), frame.payload().to_vec()));
+                }
+            }
+            frames
+        })
+    });
+    ready_rx.recv().unwrap();
+    Listener {
+        stop,
+        thread: Some(thread),
+    }
+}
+
+impl Listener {
+    fn finish(mut self) -> Vec<(f64, u32, Vec<u8>)> {
+        std::thread::sleep(Duration::from_millis(200));
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        self.thread.take().unwrap().join().unwrap()
+    }
+}
+
+/// Valid LVDT frames for `corners` (indices into the config), round robin
+/// as fast as vcan takes them, until the returned flag is set; returns the
+/// number sent.
+fn flood_valid_frames(
+    config: &LoadedConfig,
+    corners: &[usize],
+) -> (
+    std::sync::Arc<std::sync::atomic::AtomicBool>,
+    std::thread::JoinHandle<u64>,
+) {
+    use embedded_can::{Frame as _, StandardId};
+    use socketcan::{CanFrame, Socket};
+    use std::sync::atomic::Ordering;
+    let layouts: Vec<_> = corners
+        .iter()
+        .map(|&c| config.settings.corners[c].lvdt)
+        .collect();
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let stopping = stop.clone();
+    let thread = std::thread::spawn(move || {
+        let socket = socketcan::CanSocket::open("vcan0").unwrap();
+        let mut sent = 0u64;
+        let mut counter = 0u8;
+        while !stopping.load(Ordering::Relaxed) {
+            for lvdt in &layouts {
+                let frame = lvdt.encode(0.01, 0.2, counter);
+                let out = CanFrame::new(StandardId::new(lvdt.id as u16).unwrap(), frame.payload())
+                    .unwrap();
+                match socket.write_frame(&out) {
+                    Ok(()) => sent += 1,
+                    // ENOBUFS: the queue is full; that is the flood.
+                    Err(_) => std::thread::yield_now(),
+                }
+            }
+            counter = (counter + 1) % 16;
+        }
+        sent
+    });
+    (stop, thread)
+}
+
+fn rss_kib(pid: u32) -> u64 {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+        .unwrap()
+}
+
+/// Frames of `id` in `[from, to)` and the longest gap between them.
+fn cadence(frames: &[(f64, u32, Vec<u8>)], id: u32, from: f64, to: f64) -> (usize, f64) {
+    let times: Vec<f64> = frames
+        .iter()
+        .filter(|f| f.1 == id && f.0 >= from && f.0 < to)
+        .map(|f| f.0)
+        .collect();
+    let gap = times.windows(2).map(|w| w[1] - w[0]).fold(0.0, f64::max);
+    (times.len(), gap)
+}
+
+fn wall_s() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_secs_f64()
+}
+
+#[test]
+#[ignore = "needs vcan0: run through scripts/vcan-run (scripts/test does)"]
+fn under_a_flood_a_silent_corner_keeps_its_fail_safe_period_and_status_keeps_its_period() {
+    require_vcan();
+    let dir = tempfile::tempdir().unwrap();
+    // 10 ms period (a cadence the emulated guest keeps unloaded); counters
+    // in the log every 0.5 s so a stalled stats timer would show too.
+    let edits = [
+        ("period_ms = 1.0", "period_ms = 10.0"),
+        ("stats_log_period_s = 10.0", "stats_log_period_s = 0.5"),
+    ];
+    let cfg = config(dir.path(), &edits, 4);
+    let loaded = LoadedConfig::load(&cfg).unwrap();
+    let silent = loaded.settings.corners[3].command;
+    let status_id = loaded.settings.status.expect("ECU_STATUS").id;
+    let commands: Vec<u32> = loaded
+        .settings
+        .corners
+        .iter()
+        .map(|c| c.command.id)
+        .collect();
+    let mut ids = commands.clone();
+    ids.push(status_id);
+    let listener = listen(&ids);
+    let mut daemon = Daemon::start(&cfg, dir.path());
+    let pid = daemon.child.id();
+    std::thread::sleep(Duration::from_millis(500));
+
+    // 1. Unloaded: 2 s of the silent corner's fail-safe and of ECU_STATUS.
+    let quiet = (wall_s(), wall_s() + 2.0);
+    std::thread::sleep(Duration::from_secs(2));
+    // 2. Three corners flooded with valid frames for 2 s.
+    let (stop_flood, flood) = flood_valid_frames(&loaded, &[0, 1, 2]);
+    std::thread::sleep(Duration::from_millis(300));
+    let rss_start = rss_kib(pid);
+    let loaded_window = (wall_s(), wall_s() + 2.0);
+    std::thread::sleep(Duration::from_secs(2));
+    // 3. Still flooded: a SIGHUP storm, then a reload with a bad value (refused).
+    for _ in 0..20 {
+        signal(&daemon, libc::SIGHUP);
+        std::thread::sleep(Duration::from_millis(25));
+    }
+    let good = std::fs::read_to_string(&cfg).unwrap();
+    std::fs::write(
+        &cfg,
+        good.replace("status_period_ms = 100.0", "status_period_ms = 1e300"),
+    )
+    .unwrap();
+    signal(&daemon, libc::SIGHUP);
+    std::thread::sleep(Duration::from_millis(500));
+    std::fs::write(&cfg, &good).unwrap();
+    std::thread::sleep(Duration::from_millis(500));
+    let rss_end = rss_kib(pid);
+    assert!(
+        daemon.child.try_wait().unwrap().is_none(),
+        "the daemon died under the flood: {}",
+        std::fs::read_to_string(&daemon.log).unwrap()
+    );
+    // 4. SIGTERM while still flooded.
+    let (status, log) = daemon.stop();
+    stop_flood.store(true, std::sync::atomic::Ordering::Relaxed);
+    let flooded_frames = flood.join().unwrap();
+    let frames = listener.finish();
+    assert!(status.success(), "exit {status:?}: {log}");
+
+    let period = 0.010;
+    let status_period = 0.100;
+    let (quiet_fail_safe, quiet_gap) = cadence(&frames, silent.id, quiet.0, quiet.1);
+    let (flood_fail_safe, flood_gap) =
+        cadence(&frames, silent.id, loaded_window.0, loaded_window.1);
+    let (quiet_status, quiet_status_gap) = cadence(&frames, status_id, quiet.0, quiet.1);
+    let (flood_status, flood_status_gap) =
+        cadence(&frames, status_id, loaded_window.0, loaded_window.1);
+    let answered = frames
+        .iter()
+        .filter(|f| {
+            f.1 == commands[0]
+                && f.0 >= loaded_window.0
+                && f.0 < loaded_window.1
+                && setpoint(&f.2).1 == 1
+        })
+        .count();
+    eprintln!(
+        "flood: {flooded_frames} valid frames sent; silent corner {quiet_fail_safe} fail-safe frames in 2 s unloaded (worst gap {:.1} ms), {flood_fail_safe} flooded (worst gap {:.1} ms); ECU_STATUS {quiet_status} unloaded (worst gap {:.1} ms), {flood_status} flooded (worst gap {:.1} ms); FL answered {answered} times in the flooded 2 s; RSS {rss_start} -> {rss_end} KiB",
+        quiet_gap * 1e3,
+        flood_gap * 1e3,
+        quiet_status_gap * 1e3,
+        flood_status_gap * 1e3
+    );
+    // Every fail-safe frame of the silent corner is fail-safe (0.5 A, mode 2).
+    assert!(frames
+        .iter()
+        .filter(|f| f.1 == silent.id)
+        .all(|f| setpoint(&f.2) == (0.5, 2)));
+    // The flood ran and was served: the flooded corners were answered.
+    assert!(
+        flooded_frames > 10_000,
+        "only {flooded_frames} frames flooded"
+    );
+    assert!(
+        answered > 200,
+        "FL answered {answered} times under the flood"
+    );
+    // Time first: the silent corner keeps its period and ECU_STATUS its own,
+    // against the same run unloaded (before the fix: a few fail-safe frames
+    // a second, status gaps of seconds).
+    assert!(
+        quiet_fail_safe >= 150,
+        "unloaded: {quiet_fail_safe} fail-safe frames in 2 s"
+    );
+    assert!(
+        flood_fail_safe as f64 >= 0.8 * quiet_fail_safe as f64,
+        "flooded {flood_fail_safe} against {quiet_fail_safe} fail-safe frames unloaded"
+    );
+    assert!(
+        flood_gap <= 5.0 * period,
+        "a {:.1} ms gap in the silent corner's fail-safe under the flood",
+        flood_gap * 1e3
+    );
+    assert!(
+        flood_status as f64 >= 0.8 * quiet_status as f64 && flood_status_gap <= 2.0 * status_period,
+        "ECU_STATUS {flood_status} flooded (gap {flood_status_gap} s) against {quiet_status} unloaded"
+    );
+    // The stats timer ran under the flood too (a line every 0.5 s).
+    assert!(
+        log.matches("corner counters").count() >= 4 * 6,
+        "counter lines: {log}"
+    );
+    // SIGHUPs: the storm reloaded, the bad value was refused by name.
+    assert!(log.contains("configuration reloaded"), "{log}");
+    assert!(
+        log.contains("reload refused") && log.contains("status_period_ms"),
+        "{log}"
+    );
+    // Memory flat through the flood and the reloads.
+    assert!(
+        rss_end <= rss_start + 1024,
+        "RSS grew from {rss_start} to {rss_end} KiB"
+    );
+    // SIGTERM during the flood: the last frame of every corner is fail-safe.
+    for id in &commands {
         let last = frames
             .iter()
             .rev()
-            .find(|f| f.1 == id)
-            .expect("frames of both corners");
-        assert_eq!(setpoint(&last.2), (0.5, 2), "corner {id:#X}: {frames:?}");
+            .find(|f| f.1 == *id)
+            .expect("frames of every corner");
+        assert_eq!(setpoint(&last.2), (0.5, 2), "corner {id:#X} last frame");
     }
+    let last_semi = frames
+        .iter()
+        .rposition(|f| commands[..3].contains(&f.1) && setpoint(&f.2).1 == 1)
+        .expect("semi-active answers under the flood");
+    assert!(
+        frames[last_semi..]
+            .iter()
+            .filter(|f| commands.contains(&f.1) && setpoint(&f.2) == (0.5, 2))
+            .count()
+            >= 4,
+        "fail-safe on every corner after the last semi-active answer"
+    );
+}
+
+#[test]
+#[ignore = "needs vcan0: run through scripts/vcan-run (scripts/test does)"]
+fn a_deleted_interface_keeps_the_watchdog_fed_and_is_reopened_when_it_comes_back() {
+    require_vcan();
+    // An interface of its own, so deleting it leaves vcan0 to the others.
+    let _ = Command::new("ip").args(["link", "del", "vcan7"]).status();
+    ip_link(&["add", "dev", "vcan7", "type", "vcan"]);
+    ip_link(&["set", "vcan7", "up"]);
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(
+        dir.path(),
+        &[
+            ("period_ms = 1.0", "period_ms = 10.0"),
+            ("interface = \"vcan0\"", "interface = \"vcan7\""),
+        ],
+        1,
+    );
+    let (_socket_dir, socket_path, socket) = ["/run", "/dev/shm", "/tmp"]
+        .iter()
+        .find_map(|base| {
+            let d = tempfile::tempdir_in(base).ok()?;
+            let p = d.path().join("notify.sock");
+            let s = std::os::unix::net::UnixDatagram::bind(&p).ok()?;
+            Some((d, p, s))
+        })
+        .expect("a directory that can hold a unix socket");
+    socket
+        .set_read_timeout(Some(Duration::from_secs(30)))
+        .unwrap();
+    let log = dir.path().join("ecu.log");
+    let mut guard = KillOnDrop(
+        Command::new("sh")
+            .args(["-c", "WATCHDOG_PID=$$ exec \"$0\" --config \"$1\""])
+            .arg(ECU)
+            .arg(&cfg)
+            .env("NOTIFY_SOCKET", &socket_path)
+            .env("WATCHDOG_USEC", "400000")
+            .env("RUST_LOG", "info")
+            .stderr(std::fs::File::create(&log).unwrap())
+            .spawn()
+            .unwrap(),
+    );
+    let mut buf = [0u8; 512];
+    let mut receive = || {
+        let n = socket.recv(&mut buf).expect("a notify message");
+        (
+            Instant::now(),
+            String::from_utf8_lossy(&buf[..n]).to_string(),
+        )
+    };
+    let (_, first) = receive();
+    assert!(first.contains("READY=1"), "{first}");
+    receive();
+    // The interface goes away for 3 s: sends fail with ENODEV, the socket
+    // is dropped and every open fails until it is back.
+    ip_link(&["del", "vcan7"]);
+    let deleted = Instant::now();
+    let mut pets = vec![deleted];
+    while deleted.elapsed() < Duration::from_secs(3) {
+        let (t, msg) = receive();
+        assert!(msg.contains("WATCHDOG=1"), "{msg}");
+        pets.push(t);
+    }
+    ip_link(&["add", "dev", "vcan7", "type", "vcan"]);
+    ip_link(&["set", "vcan7", "up"]);
+    let back = Instant::now();
+    let text = || std::fs::read_to_string(&log).unwrap();
+    while !text().contains("CAN interface reopened") {
+        assert!(
+            back.elapsed() < Duration::from_secs(10),
+            "not reopened: {}",
+            text()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let reopen_s = back.elapsed().as_secs_f64();
+    let child = &mut guard.0;
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    let status = child.wait().unwrap();
+    let _ = Command::new("ip").args(["link", "del", "vcan7"]).status();
+    assert!(status.success(), "{}", text());
+    assert!(
+        text().contains("cannot open CAN interface"),
+        "the interface really was gone: {}",
+        text()
+    );
+    // systemd's watchdog (WatchdogSec, here 400 ms) would have killed a
+    // daemon that stopped pinging while it waited for its interface.
+    let worst = pets.windows(2).map(|w| w[1] - w[0]).max().unwrap();
+    eprintln!(
+        "interface deleted for 3 s: {} watchdog pings, worst gap {worst:?}; reopened {reopen_s:.2} s after it came back",
+        pets.len() - 1
+    );
+    assert!(
+        worst < Duration::from_millis(400),
+        "watchdog fed every {worst:?} while the interface was gone"
+    );
+    // Back-off at most 1 s: not deaf for long once the interface is back.
+    assert!(
+        reopen_s < 2.5,
+        "reopened {reopen_s} s after the interface came back"
+    );
 }
 
 // ---- the modelled bus: layouts that fit and one that does not ----

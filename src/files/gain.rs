@@ -263,6 +263,21 @@ mod tests {
     }
 
     #[test]
+    fn the_shipped_gain_file_is_the_built_in_paper_gain() {
+        // damper-lab's built-in default and config/gain.toml must not drift.
+        let shipped = GainFile::load(std::path::Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/config/gain.toml"
+        )))
+        .unwrap();
+        let paper = GainFile::paper();
+        assert_eq!(
+            (shipped.k, shipped.td_s, shipped.source.as_str()),
+            (paper.k, paper.td_s, paper.source.as_str())
+        );
+    }
+
+    #[test]
     fn paper_gain_is_stable_and_a_sign_flip_of_the_rate_gain_is_caught() {
         let v = Vehicle::paper();
         let paper = GainFile::paper();

@@ -340,7 +340,7 @@ pub struct GainReport {
 /// `gain` analysed: what `damper-lab analyze` reports.
 pub fn analyze_gain(
     vehicle: &crate::model::vehicle::Vehicle,
-    gain: &crate::core::control::OutputFeedbackGain,
+    gain: &crate::model::gain::OutputFeedbackGain,
     td_s: f64,
 ) -> GainReport {
     let sys = crate::model::state_space::StateSpace::continuous(vehicle).euler(td_s);

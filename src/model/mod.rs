@@ -5,5 +5,6 @@
 pub mod analysis;
 pub mod damper;
 pub mod full_car;
+pub mod gain;
 pub mod state_space;
 pub mod vehicle;

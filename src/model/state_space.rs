@@ -4,7 +4,7 @@
 //! x = [zs − zu, zu − zr, żs, żu], y = [zs − zu, żs − żu], ω = żr,
 //! z = [z̈s, zdef/zmax, NDTL].
 
-use crate::core::control::OutputFeedbackGain;
+use crate::model::gain::OutputFeedbackGain;
 use crate::model::vehicle::{Vehicle, GRAVITY_MPS2};
 use nalgebra::{Matrix1x2, Matrix2x4, Matrix3x1, Matrix3x4, Matrix4, Vector4};
 

@@ -70,9 +70,17 @@ struct FailSafeLast {
 
 static FAIL_SAFE_LAST: Mutex<Option<FailSafeLast>> = Mutex::new(None);
 
+/// Rounds of fail-safe frames the panic hook sends.
+const PANIC_FAIL_SAFE_ROUNDS: usize = 3;
+
 fn arm_fail_safe(interface: &str, ecu: &Ecu) {
+    // Successive rounds from one copy of the core carry successive rolling
+    // counters, so a driver that drops a frame repeating the last counter
+    // it saw still takes at least two of the three.
     let mut copy = ecu.clone();
-    let frames = copy.fail_safe_all().frames().to_vec();
+    let frames = (0..PANIC_FAIL_SAFE_ROUNDS)
+        .flat_map(|_| copy.fail_safe_all().frames().to_vec())
+        .collect();
     let mut slot = FAIL_SAFE_LAST.lock().unwrap_or_else(|p| p.into_inner());
     *slot = Some(FailSafeLast {
         interface: interface.to_string(),
@@ -99,7 +107,7 @@ pub fn install_fail_safe_on_panic() {
             Err(std::sync::TryLockError::WouldBlock) => None,
         };
         if let Some((interface, frames)) = armed {
-            let sent = crate::shell::can::send_blocking(&interface, &frames, 3);
+            let sent = crate::shell::can::send_blocking(&interface, &frames, 1);
             let _ = writeln!(
                 std::io::stderr(),
                 "damper-ecu: panic: {sent} fail-safe frame(s) sent on {interface}; aborting"
@@ -195,13 +203,11 @@ impl<O: BusOpener> Daemon<O> {
                 Ok(bus) => bus,
                 Err(e) => {
                     warn!(interface = %self.config.file.interface, error = %e, retry_ms = self.backoff.as_millis() as u64, "cannot open CAN interface");
-                    tokio::select! {
-                        request = requests.recv() => match request {
-                            Some(ControlRequest::Shutdown) => return Ok(self.stopped()),
-                            None => return Err(ShellError::SignalsLost),
-                            Some(ControlRequest::Reload) => { self.reload(); }
-                        },
-                        _ = tokio::time::sleep(self.backoff) => {}
+                    // No socket: nothing can be sent, so a shutdown ends here.
+                    match self.wait_to_reopen(&mut requests, true).await {
+                        Some(Served::Shutdown) => return Ok(self.stopped()),
+                        Some(Served::SignalsLost) => return Err(ShellError::SignalsLost),
+                        Some(Served::Reopen) | None => {}
                     }
                     self.backoff = (self.backoff * 2).min(REOPEN_BACKOFF_MAX);
                     continue;
@@ -220,7 +226,49 @@ impl<O: BusOpener> Daemon<O> {
                 Served::Reopen => {}
             }
             drop(bus);
-            tokio::time::sleep(self.backoff).await;
+            // Requests wait for the next socket: a shutdown then still
+            // sends fail-safe on it.
+            self.wait_to_reopen(&mut requests, false).await;
+        }
+    }
+
+    /// Waits one back-off before the next attempt to open the interface,
+    /// pinging the watchdog meanwhile: a daemon waiting for its interface
+    /// is alive, and a restart by systemd would not bring the interface
+    /// back. With `answer_requests`, a request ends the wait (a reload is
+    /// applied and the wait goes on).
+    async fn wait_to_reopen(
+        &mut self,
+        requests: &mut mpsc::Receiver<ControlRequest>,
+        answer_requests: bool,
+    ) -> Option<Served> {
+        let until = Instant::now() + self.backoff;
+        loop {
+            self.ping_watchdog_if_due(Instant::now());
+            if Instant::now() >= until {
+                return None;
+            }
+            let wake = match self.watchdog_period {
+                Some(_) => until.min(self.next_watchdog),
+                None => until,
+            };
+            tokio::select! {
+                request = requests.recv(), if answer_requests => match request {
+                    Some(ControlRequest::Shutdown) => return Some(Served::Shutdown),
+                    None => return Some(Served::SignalsLost),
+                    Some(ControlRequest::Reload) => { self.reload(); }
+                },
+                _ = tokio::time::sleep_until(wake) => {}
+            }
+        }
+    }
+
+    fn ping_watchdog_if_due(&mut self, now: Instant) {
+        if let Some(period) = self.watchdog_period {
+            if now >= self.next_watchdog {
+                systemd_notify(&[sd_notify::NotifyState::Watchdog]);
+                self.next_watchdog = now + period;
+            }
         }
     }
 
@@ -328,12 +376,7 @@ impl<O: BusOpener> Daemon<O> {
             self.backoff = REOPEN_BACKOFF_MIN;
         }
         let now = Instant::now();
-        if let Some(period) = self.watchdog_period {
-            if now >= self.next_watchdog {
-                systemd_notify(&[sd_notify::NotifyState::Watchdog]);
-                self.next_watchdog = now + period;
-            }
-        }
+        self.ping_watchdog_if_due(now);
         if now >= self.next_stats_log {
             log_stats(&self.ecu);
             self.next_stats_log = now + self.config.stats_log_period;

@@ -9,6 +9,7 @@
 //! command line wins.
 //!
 //! Exit codes: 0 success; 2 invalid input (arguments, files); 1 other failure.
+#![deny(unsafe_code)] // as the library: no unsafe outside its one named block
 
 mod analyze;
 #[path = "../common/bounds.rs"]
