@@ -113,10 +113,32 @@ pub(crate) fn decode(args: DecodeArgs) -> anyhow::Result<()> {
         }
         return Ok(());
     }
-    for e in &errors {
-        println!("({e})");
+    // Text to stdout, which is often a pager or `head`: a reader that goes
+    // away ends the listing quietly (exit 0), as it does for cat or grep.
+    match print_frames(&db, &frames, &errors) {
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => return Ok(()),
+        other => other?,
     }
-    for f in &frames {
+    if !errors.is_empty() {
+        eprintln!(
+            "damper-lab: {} line(s) were not candump frames",
+            errors.len()
+        );
+    }
+    Ok(())
+}
+
+fn print_frames(
+    db: &damper_ecu::files::dbc::Database,
+    frames: &[damper_ecu::offline::candump::CandumpFrame],
+    errors: &[impl std::fmt::Display],
+) -> std::io::Result<()> {
+    use std::io::Write;
+    let mut out = std::io::BufWriter::new(std::io::stdout().lock());
+    for e in errors {
+        writeln!(out, "({e})")?;
+    }
+    for f in frames {
         let ts = f
             .timestamp_s
             .map(|t| format!("({t:.6})"))
@@ -129,7 +151,7 @@ pub(crate) fn decode(args: DecodeArgs) -> anyhow::Result<()> {
             } else {
                 "extended id"
             };
-            println!("{ts} {:X} ({what}, not in the bus contract)", f.id);
+            writeln!(out, "{ts} {:X} ({what}, not in the bus contract)", f.id)?;
             continue;
         }
         match db.decode_frame(f.id, &f.data) {
@@ -151,23 +173,18 @@ pub(crate) fn decode(args: DecodeArgs) -> anyhow::Result<()> {
                         None => format!("{name}: {v} {unit}"),
                     })
                     .collect();
-                println!(
+                writeln!(
+                    out,
                     "{ts} {:03X} {}(\n    {}\n){note}",
                     f.id,
                     m.name,
                     fields.join(",\n    ")
-                );
+                )?;
             }
-            None => println!("{ts} {:03X} (unknown to the DBC)", f.id),
+            None => writeln!(out, "{ts} {:03X} (unknown to the DBC)", f.id)?,
         }
     }
-    if !errors.is_empty() {
-        eprintln!(
-            "damper-lab: {} line(s) were not candump frames",
-            errors.len()
-        );
-    }
-    Ok(())
+    out.flush()
 }
 
 #[cfg(feature = "plot")]
