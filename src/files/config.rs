@@ -623,7 +623,16 @@ impl LoadedConfig {
             ));
         }
         let mut corners = Vec::with_capacity(file.corner.len());
-        for entry in &file.corner {
+        // 0-based line of each `[[corner]]` header: an entry's keys are
+        // searched for from its own header, as several entries may name the
+        // same message (or, by mistake, the same corner).
+        let corner_headers: Vec<usize> = text
+            .lines()
+            .enumerate()
+            .filter(|(_, l)| l.trim() == "[[corner]]")
+            .map(|(i, _)| i)
+            .collect();
+        for (entry_index, entry) in file.corner.iter().enumerate() {
             let corner_err = |key: &str, reason: String| {
                 let needle = format!(
                     "{key} = \"{}\"",
@@ -633,7 +642,14 @@ impl LoadedConfig {
                         _ => &entry.command_message,
                     }
                 );
-                let line = text.lines().position(|l| l.trim() == needle).map(|i| i + 1);
+                let from = corner_headers.get(entry_index).copied().unwrap_or(0);
+                let line = text
+                    .lines()
+                    .enumerate()
+                    .skip(from)
+                    .find(|(_, l)| l.trim() == needle)
+                    .or_else(|| text.lines().enumerate().find(|(_, l)| l.trim() == needle))
+                    .map(|(i, _)| i + 1);
                 FileError::new(path, line, Some(&format!("corner.{key}")), reason)
             };
             let Some(position) = CORNER_NAMES.iter().position(|n| *n == entry.name) else {
@@ -676,14 +692,15 @@ impl LoadedConfig {
                 &deflection_signal,
                 (!p.derive_rate).then_some(rate_signal.as_str()),
             )
-            .map_err(|e| corner_err("lvdt_message", format!("{e}")))?;
+            // The DBC's kind (a missing message or signal) is kept for callers.
+            .map_err(|e| corner_err("lvdt_message", format!("{e}")).with_kind(e.kind))?;
             let command = CommandLayout::from_dbc(
                 &db,
                 &entry.command_message,
                 &setpoint_signal,
                 &mode_signal,
             )
-            .map_err(|e| corner_err("command_message", format!("{e}")))?;
+            .map_err(|e| corner_err("command_message", format!("{e}")).with_kind(e.kind))?;
             for (key, name) in [
                 ("lvdt_message", &entry.lvdt_message),
                 ("command_message", &entry.command_message),

@@ -125,7 +125,13 @@ impl Database {
                 can_dbc::MessageId::Standard(id) => (*id as u32, false),
                 can_dbc::MessageId::Extended(id) => (*id, true),
             };
-            let id_line = line_of(&format!("BO_ {} ", m.message_id().raw()));
+            // The message's own `BO_` line; its signals are searched for
+            // from there, since every message may have a `Counter` or `CRC`.
+            let message_at = text
+                .find(&format!("BO_ {} {}", m.message_id().raw(), m.message_name()))
+                .or_else(|| text.find(&format!("BO_ {} ", m.message_id().raw())));
+            let id_line = message_at.map(|o| line_of_offset(text, o));
+            let message_at = message_at.unwrap_or(0);
             if (!extended && id > 0x7FF) || (extended && id > 0x1FFF_FFFF) {
                 return Err(FileError::new(
                     path,
@@ -156,7 +162,9 @@ impl Database {
             let mut signals: Vec<SignalDef> = Vec::new();
             let mut occupied = [0u64; 8];
             for s in m.signals() {
-                let sig_line = line_of(&format!("SG_ {} ", s.name()));
+                let sig_line = text[message_at..]
+                    .find(&format!("SG_ {} ", s.name()))
+                    .map(|o| line_of_offset(text, message_at + o));
                 let sig_key = format!("{}.{}", m.message_name(), s.name());
                 if s.signal_size == 0 || s.signal_size > 64 || s.start_bit >= 8 * dlc as u64 {
                     return Err(FileError::new(

@@ -117,7 +117,8 @@ impl FullCarParams {
         self.cg_to_front_axle_m + self.cg_to_rear_axle_m
     }
 
-    /// Every value finite and > 0: `(key, reason)` of the first that is not.
+    /// Every value finite, > 0 and at most 1e8: `(key, reason)` of the first
+    /// that is not.
     pub fn validate(&self) -> Result<(), (&'static str, String)> {
         let values = [
             ("sprung_mass_kg", self.sprung_mass_kg),
@@ -141,9 +142,16 @@ impl FullCarParams {
             ("rear_unsprung_mass_kg", self.rear_unsprung_mass_kg),
             ("coil_resistance_ohm", self.coil_resistance_ohm),
         ];
+        // One generous upper bound for all of them (masses in kg, inertias in
+        // kg·m², lengths in m, stiffnesses in N/m, a resistance in ohm): far
+        // above any road vehicle, so only a typo such as 1e300 meets it.
+        const MAX_VALUE: f64 = 1e8;
         for (key, value) in values {
-            if !value.is_finite() || value <= 0.0 {
-                return Err((key, format!("must be a finite number > 0, got {value}")));
+            if !value.is_finite() || value <= 0.0 || value > MAX_VALUE {
+                return Err((
+                    key,
+                    format!("must be a finite number in (0, {MAX_VALUE:e}], got {value}"),
+                ));
             }
         }
         Ok(())

@@ -8,6 +8,28 @@ use serde::{Deserialize, Serialize};
 /// Standard gravity used for the normalised dynamic tyre load.
 pub const GRAVITY_MPS2: f64 = 9.81;
 
+/// Upper bounds of the vehicle file's numbers (see [`Vehicle::validate`]):
+/// each one well above any road vehicle, so only a typo meets it.
+/// Sprung mass of one corner, kg (a quarter of a 40 t truck is 10 t).
+pub const MAX_SPRUNG_MASS_KG: f64 = 10_000.0;
+/// Unsprung mass of one corner, kg (a truck's twin-tyre axle end is ~500 kg).
+pub const MAX_UNSPRUNG_MASS_KG: f64 = 2_000.0;
+/// Spring or tyre stiffness, N/m (truck tyres are ~1e6 N/m).
+pub const MAX_STIFFNESS_N_PER_M: f64 = 1e8;
+/// Viscous damping, N·s/m (car dampers are ~1e3-1e4 N·s/m).
+pub const MAX_DAMPING_NS_PER_M: f64 = 1e6;
+/// Suspension travel, m (road vehicles have well under 0.5 m).
+pub const MAX_DEFLECTION_M: f64 = 1.0;
+/// Yield force terms a0 and a1 of eq. (1), N or N/A (large MR dampers: ~2e5 N).
+pub const MAX_DAMPER_FORCE_N: f64 = 1e6;
+/// The tanh slope a2 of eq. (1), s/m (the paper's is 4.67).
+pub const MAX_TANH_SLOPE_S_PER_M: f64 = 1e4;
+/// V0/X0 of eq. (1), 1/s (the paper's is 6.05).
+pub const MAX_V0_OVER_X0_PER_S: f64 = 1e4;
+/// Coil current, A: the same bound as any setting of the daemon
+/// ([`crate::files::config::MAX_CURRENT_A`]).
+pub const MAX_COIL_CURRENT_A: f64 = 10.0;
+
 /// Quarter-car parameters (Table 1).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -86,53 +108,39 @@ impl Vehicle {
     }
 
     /// Physical plausibility: `(section, key, reason)` of the first violation.
+    ///
+    /// Every number has a lower and an upper bound. The upper bounds are far
+    /// above any road vehicle (a quarter of a loaded heavy truck, a stiff
+    /// race-car spring, an MR damper of a building's seismic isolator) and
+    /// exist so that a typo such as `1e300` is refused here, at load time,
+    /// instead of overflowing a simulation or a synthesised gain later.
     pub fn validate(&self) -> Result<(), (&'static str, &'static str, String)> {
         let q = &self.quarter_car;
         let d = &self.damper;
-        let positive = [
-            ("quarter_car", "sprung_mass_kg", q.sprung_mass_kg),
-            ("quarter_car", "unsprung_mass_kg", q.unsprung_mass_kg),
-            (
-                "quarter_car",
-                "spring_stiffness_n_per_m",
-                q.spring_stiffness_n_per_m,
-            ),
-            (
-                "quarter_car",
-                "tyre_stiffness_n_per_m",
-                q.tyre_stiffness_n_per_m,
-            ),
-            ("quarter_car", "max_deflection_m", q.max_deflection_m),
-            ("damper", "a2_s_per_m", d.a2_s_per_m),
-            ("damper", "max_current_a", d.max_current_a),
+        // (section, key, value, zero allowed, upper bound)
+        let ranges = [
+            ("quarter_car", "sprung_mass_kg", q.sprung_mass_kg, false, MAX_SPRUNG_MASS_KG),
+            ("quarter_car", "unsprung_mass_kg", q.unsprung_mass_kg, false, MAX_UNSPRUNG_MASS_KG),
+            ("quarter_car", "spring_stiffness_n_per_m", q.spring_stiffness_n_per_m, false, MAX_STIFFNESS_N_PER_M),
+            ("quarter_car", "tyre_stiffness_n_per_m", q.tyre_stiffness_n_per_m, false, MAX_STIFFNESS_N_PER_M),
+            ("quarter_car", "tyre_damping_ns_per_m", q.tyre_damping_ns_per_m, true, MAX_DAMPING_NS_PER_M),
+            ("quarter_car", "max_deflection_m", q.max_deflection_m, false, MAX_DEFLECTION_M),
+            ("damper", "a0_n", d.a0_n, true, MAX_DAMPER_FORCE_N),
+            ("damper", "a1_n_per_a", d.a1_n_per_a, true, MAX_DAMPER_FORCE_N),
+            ("damper", "a2_s_per_m", d.a2_s_per_m, false, MAX_TANH_SLOPE_S_PER_M),
+            ("damper", "a3_ns_per_m", d.a3_ns_per_m, true, MAX_DAMPING_NS_PER_M),
+            ("damper", "v0_over_x0_per_s", d.v0_over_x0_per_s, true, MAX_V0_OVER_X0_PER_S),
+            ("damper", "min_current_a", d.min_current_a, true, MAX_COIL_CURRENT_A),
+            ("damper", "max_current_a", d.max_current_a, false, MAX_COIL_CURRENT_A),
         ];
-        for (section, key, value) in positive {
-            if !value.is_finite() || value <= 0.0 {
+        for (section, key, value, zero, high) in ranges {
+            let low_ok = if zero { value >= 0.0 } else { value > 0.0 };
+            if !value.is_finite() || !low_ok || value > high {
+                let open = if zero { "[" } else { "(" };
                 return Err((
                     section,
                     key,
-                    format!("must be a finite number > 0, got {value}"),
-                ));
-            }
-        }
-        let non_negative = [
-            (
-                "quarter_car",
-                "tyre_damping_ns_per_m",
-                q.tyre_damping_ns_per_m,
-            ),
-            ("damper", "a0_n", d.a0_n),
-            ("damper", "a1_n_per_a", d.a1_n_per_a),
-            ("damper", "a3_ns_per_m", d.a3_ns_per_m),
-            ("damper", "v0_over_x0_per_s", d.v0_over_x0_per_s),
-            ("damper", "min_current_a", d.min_current_a),
-        ];
-        for (section, key, value) in non_negative {
-            if !value.is_finite() || value < 0.0 {
-                return Err((
-                    section,
-                    key,
-                    format!("must be a finite number >= 0, got {value}"),
+                    format!("must be a finite number in {open}0, {high:e}], got {value}"),
                 ));
             }
         }
