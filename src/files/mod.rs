@@ -44,3 +44,61 @@ pub fn read_bounded_text(path: &Path, limit: u64) -> std::io::Result<String> {
         )
     })
 }
+
+/// Longest line of a data file (rig CSV, road profile): a row is a few
+/// numbers, well under 1 KiB.
+pub const MAX_DATA_LINE_BYTES: usize = 64 << 10;
+
+/// [`read_bounded_text`] for line-oriented data files that may be large:
+/// also a line longer than `max_line` bytes is an error, found as the file
+/// is read, so `/dev/zero` or a binary file given by mistake is refused
+/// after `max_line` bytes instead of after `limit` bytes in memory.
+pub fn read_bounded_lines(path: &Path, limit: u64, max_line: usize) -> std::io::Result<String> {
+    let bytes = read_bounded_lines_from(std::fs::File::open(path)?, limit, max_line)?;
+    String::from_utf8(bytes).map_err(|e| {
+        std::io::Error::new(
+            std::io::ErrorKind::InvalidData,
+            format!("not UTF-8 text (byte {})", e.utf8_error().valid_up_to()),
+        )
+    })
+}
+
+/// The bytes of [`read_bounded_lines`] from any reader (a file, standard
+/// input): at most `limit` bytes, no line longer than `max_line`.
+pub fn read_bounded_lines_from(
+    mut reader: impl Read,
+    limit: u64,
+    max_line: usize,
+) -> std::io::Result<Vec<u8>> {
+    let mut bytes = Vec::new();
+    let mut chunk = vec![0u8; 64 << 10];
+    // Where the current (unfinished) line starts in `bytes`.
+    let mut line_start = 0;
+    loop {
+        let n = match reader.read(&mut chunk) {
+            Ok(0) => break,
+            Ok(n) => n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+            Err(e) => return Err(e),
+        };
+        let offset = bytes.len();
+        bytes.extend_from_slice(&chunk[..n]);
+        if let Some(last) = chunk[..n].iter().rposition(|&b| b == b'\n') {
+            line_start = offset + last + 1;
+        }
+        if bytes.len() - line_start > max_line {
+            let line = bytes[..line_start].iter().filter(|&&b| b == b'\n').count() + 1;
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::InvalidData,
+                format!("line {line} is longer than {max_line} bytes: not a file of this kind"),
+            ));
+        }
+        if bytes.len() as u64 > limit {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::InvalidData,
+                format!("larger than {limit} bytes: not a file of this kind"),
+            ));
+        }
+    }
+    Ok(bytes)
+}

@@ -113,7 +113,11 @@ impl SampledRoad {
     /// header line is allowed; `#` starts a comment.
     pub fn from_csv(path: &Path) -> Result<Self, RoadError> {
         let name = path.display().to_string();
-        let text = crate::files::read_bounded_text(path, crate::files::MAX_DATA_FILE_BYTES)
+        let text = crate::files::read_bounded_lines(
+            path,
+            crate::files::MAX_DATA_FILE_BYTES,
+            crate::files::MAX_DATA_LINE_BYTES,
+        )
             .map_err(|e| RoadError::Csv {
                 path: name.clone(),
                 line: 0,

@@ -1,6 +1,6 @@
 //! `damper-lab analyze`: poles, damping, H∞ and Bode of a gain.
 
-use crate::{load_vehicle, InvalidInput};
+use crate::load_vehicle;
 use anyhow::bail;
 use damper_ecu::files::gain::GainFile;
 use serde_json::json;
@@ -20,9 +20,8 @@ pub(crate) fn analyze(
         None => GainFile::paper(),
     };
     let td = td.unwrap_or(gain.td_s);
-    if !(td > 0.0 && td.is_finite()) {
-        return Err(InvalidInput(format!("--td must be a time > 0 s, got {td}")).into());
-    }
+    // Td (given or the gain file's) bounded as every option: (0, 1] s.
+    crate::bounds::above("--td", td, 0.0, 1.0)?;
     let check = gain.check_against(&vehicle, td);
     for w in &check.warnings {
         eprintln!("damper-lab analyze: warning: {w}");

@@ -46,29 +46,16 @@ pub(crate) fn budget(args: BudgetArgs) -> anyhow::Result<()> {
     use damper_ecu::offline::budget::{budget, dbc_quantisation, schedule_from_dbc};
     use damper_ecu::offline::synth::TD_RANGE_S;
 
-    let positive = |name: &str, v: f64| {
-        if v > 0.0 && v.is_finite() {
-            Ok(v)
-        } else {
-            Err(InvalidInput(format!(
-                "{name} must be a number > 0, got {v}"
-            )))
-        }
-    };
-    positive("--bitrate", args.bitrate)?;
+    use crate::bounds::{above, within};
+    // The bit rates as the daemon's [bus] table takes them.
+    within("--bitrate", args.bitrate, 10_000.0, 1_000_000.0)?;
     if let Some(d) = args.data_bitrate {
-        positive("--data-bitrate", d)?;
+        within("--data-bitrate", d, args.bitrate, 8_000_000.0)?;
     }
-    positive("--status-period-ms", args.status_period_ms)?;
-    if !(args.max_load > 0.0 && args.max_load <= 1.0) {
-        return Err(InvalidInput(format!(
-            "--max-load must be in (0, 1], got {}",
-            args.max_load
-        ))
-        .into());
-    }
+    above("--status-period-ms", args.status_period_ms, 0.0, 60_000.0)?;
+    above("--max-load", args.max_load, 0.0, 1.0)?;
     for &p in &args.periods_ms {
-        positive("--periods-ms", p)?;
+        above("--periods-ms", p, 0.0, 1000.0)?;
         if p / 1e3 < TD_RANGE_S.0 || p / 1e3 > TD_RANGE_S.1 {
             return Err(InvalidInput(format!(
                 "--periods-ms: {p} ms is outside the synthesis' tested range {}–{} ms",

@@ -38,25 +38,24 @@ pub(crate) fn load_dbc(path: Option<&Path>) -> anyhow::Result<Database> {
     })
 }
 
-/// Reads the whole log, bounded in size.
+/// Longest line read: a candump line is under 200 bytes (a 64-byte CAN FD
+/// payload is 128 hex digits), so a line this long is not a log (`/dev/zero`,
+/// a binary file), and refusing it at once keeps a wrong path from filling
+/// memory up to [`MAX_LOG_BYTES`] first.
+const MAX_LOG_LINE_BYTES: usize = 64 << 10;
+
+/// Reads the whole log, bounded in size and in line length.
 pub(crate) fn read_log(file: Option<&Path>) -> anyhow::Result<Vec<u8>> {
-    let mut bytes = Vec::new();
+    let name = file.map_or("standard input".to_string(), |p| p.display().to_string());
     let reader: Box<dyn Read> = match file {
         Some(p) => Box::new(
             std::fs::File::open(p)
-                .map_err(|e| crate::InvalidInput(format!("{}: cannot read: {e}", p.display())))?,
+                .map_err(|e| crate::InvalidInput(format!("{name}: cannot read: {e}")))?,
         ),
         None => Box::new(std::io::stdin().lock()),
     };
-    reader.take(MAX_LOG_BYTES + 1).read_to_end(&mut bytes)?;
-    if bytes.len() as u64 > MAX_LOG_BYTES {
-        return Err(crate::InvalidInput(format!(
-            "the log is larger than {} bytes: not a candump log",
-            MAX_LOG_BYTES
-        ))
-        .into());
-    }
-    Ok(bytes)
+    damper_ecu::files::read_bounded_lines_from(reader, MAX_LOG_BYTES, MAX_LOG_LINE_BYTES)
+        .map_err(|e| crate::InvalidInput(format!("{name}: not a candump log: {e}")).into())
 }
 
 pub(crate) fn decode(args: DecodeArgs) -> anyhow::Result<()> {

@@ -1,6 +1,6 @@
 //! `damper-lab rig`: synthetic damper test-rig data.
 
-use crate::{load_vehicle, InvalidInput};
+use crate::load_vehicle;
 use anyhow::Context;
 use std::path::Path;
 
@@ -21,16 +21,10 @@ pub(crate) fn rig(
     use damper_ecu::offline::rig::{
         generate, paper_test_matrix, write_csv, BoucWen, RigDamper, RigNoise,
     };
-    for (name, v) in [
-        ("--noise", noise),
-        ("--displacement-noise", displacement_noise),
-    ] {
-        if !(v >= 0.0 && v.is_finite()) {
-            return Err(
-                InvalidInput(format!("{name} must be a standard deviation >= 0, got {v}")).into(),
-            );
-        }
-    }
+    // Standard deviations: of the force, N (the rig's forces are ~1e3 N),
+    // and of the displacement, m (the strokes are ~1e-2 m).
+    crate::bounds::within("--noise", noise, 0.0, 1e5)?;
+    crate::bounds::within("--displacement-noise", displacement_noise, 0.0, 0.1)?;
     let damper = match model {
         RigModel::Proposed => RigDamper::Proposed(load_vehicle(vehicle)?.damper),
         RigModel::BoucWen => RigDamper::BoucWen(BoucWen::spencer_1997()),

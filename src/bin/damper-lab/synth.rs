@@ -45,9 +45,11 @@ pub(crate) fn synth(args: SynthArgs) -> anyhow::Result<()> {
         Some(p) => load_vertices(&vehicle, p)?,
         None => Vec::new(),
     };
-    if !(args.td > 0.0 && args.td.is_finite()) {
-        return Err(InvalidInput(format!("--td must be a time > 0 s, got {}", args.td)).into());
-    }
+    // Beyond the tested range only a warning (below); outside (0, 1] s, or
+    // multipliers outside the search's grid by far, an invalid argument.
+    crate::bounds::above("--td", args.td, 0.0, 1.0)?;
+    crate::bounds::above("--eps1", args.eps1, 0.0, 1e9)?;
+    crate::bounds::above("--eps2", args.eps2, 0.0, 1e9)?;
     if args.td < TD_RANGE_S.0 || args.td > TD_RANGE_S.1 {
         eprintln!(
             "damper-lab synth: warning: Td = {} s is outside the tested range {}–{} s",
