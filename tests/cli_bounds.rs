@@ -22,7 +22,10 @@ fn refused(bin: &str, args: &[&str], option: &str) {
         "{args:?}: exit {:?}, not 2: {stderr}",
         out.status
     );
-    assert!(stderr.contains(option), "{args:?}: {option} not named: {stderr}");
+    assert!(
+        stderr.contains(option),
+        "{args:?}: {option} not named: {stderr}"
+    );
 }
 
 #[test]
@@ -87,22 +90,37 @@ fn the_other_damper_lab_subcommands_refuse_out_of_range_numbers() {
         (&["synth", "--eps2", "1e300"], "--eps2"),
         (&["rig", "--out", csv, "--noise", "nan"], "--noise"),
         (&["rig", "--out", csv, "--noise", "1e300"], "--noise"),
-        (&["rig", "--out", csv, "--displacement-noise", "inf"], "--displacement-noise"),
+        (
+            &["rig", "--out", csv, "--displacement-noise", "inf"],
+            "--displacement-noise",
+        ),
         (&["budget", "--bitrate", "nan"], "--bitrate"),
         (&["budget", "--bitrate", "1e300"], "--bitrate"),
         (&["budget", "--data-bitrate", "inf"], "--data-bitrate"),
         (&["budget", "--max-load", "2"], "--max-load"),
-        (&["budget", "--status-period-ms", "nan"], "--status-period-ms"),
+        (
+            &["budget", "--status-period-ms", "nan"],
+            "--status-period-ms",
+        ),
         (&["budget", "--periods-ms", "1,nan"], "--periods-ms"),
-        (&["fit", "--data", "/dev/null", "--plot-amplitude-mm", "nan"], "--plot-amplitude-mm"),
-        (&["fit", "--data", "/dev/null", "--plot-frequency-hz=-1"], "--plot-frequency-hz"),
+        (
+            &["fit", "--data", "/dev/null", "--plot-amplitude-mm", "nan"],
+            "--plot-amplitude-mm",
+        ),
+        (
+            &["fit", "--data", "/dev/null", "--plot-frequency-hz=-1"],
+            "--plot-frequency-hz",
+        ),
     ];
     for (args, option) in cases {
         refused(LAB, args, option);
     }
     // None of the refused rig runs wrote its output.
     assert!(!dir.path().join("rig.csv").exists());
-    eprintln!("{} damper-lab analyze/synth/rig/budget/fit options refused", cases.len());
+    eprintln!(
+        "{} damper-lab analyze/synth/rig/budget/fit options refused",
+        cases.len()
+    );
 }
 
 /// `/dev/zero` as the log or the rig data: a line longer than any real one

@@ -102,7 +102,11 @@ fn event() -> impl Strategy<Value = Event> {
     // handled (the shipped LVDT timeout is 3 ms).
     (frame(), any::<u32>()).prop_map(|(frame, r)| Event {
         frame,
-        gap_us: if r % 21 == 0 { u64::from(r >> 8) % 20_000 } else { 0 },
+        gap_us: if r % 21 == 0 {
+            u64::from(r >> 8) % 20_000
+        } else {
+            0
+        },
         age_us: ((r >> 5) % 20 == 0).then_some(u64::from(r >> 12) % 10_000),
     })
 }
@@ -164,10 +168,7 @@ fn ten_million_frames_never_leave_the_limits() {
     };
     let tally = FrameTally::default();
     let mut runner = proptest::test_runner::TestRunner::new(config);
-    let strategy = (
-        prop::collection::vec(event(), FRAMES_PER_CASE),
-        1u64..2000,
-    );
+    let strategy = (prop::collection::vec(event(), FRAMES_PER_CASE), 1u64..2000);
     let result = runner.run(&strategy, |(events, dt_us)| {
         frame_case(&settings, &events, dt_us, &tally)
     });
@@ -267,8 +268,12 @@ fn frame_case(
     prop_assert_eq!(ecu.error_frames(), error_frames);
     prop_assert_eq!(data_frames + error_frames, events.len() as u64);
     tally.data_frames.fetch_add(data_frames, Ordering::Relaxed);
-    tally.error_frames.fetch_add(error_frames, Ordering::Relaxed);
-    tally.stale_frames.fetch_add(stale_frames, Ordering::Relaxed);
+    tally
+        .error_frames
+        .fetch_add(error_frames, Ordering::Relaxed);
+    tally
+        .stale_frames
+        .fetch_add(stale_frames, Ordering::Relaxed);
     Ok(())
 }
 
@@ -386,13 +391,10 @@ struct BadValue {
 /// config, set to every bad value.
 fn bad_values(dir: &Path) -> Vec<BadValue> {
     let mut out = Vec::new();
-    let edits = CONFIGS
-        .iter()
-        .map(|c| (*c, *c))
-        .chain([
-            ("damper-ecu-per-corner.toml", "vehicle.toml"),
-            ("damper-ecu-per-corner.toml", "gain.toml"),
-        ]);
+    let edits = CONFIGS.iter().map(|c| (*c, *c)).chain([
+        ("damper-ecu-per-corner.toml", "vehicle.toml"),
+        ("damper-ecu-per-corner.toml", "gain.toml"),
+    ]);
     for (config, file) in edits {
         let text = std::fs::read_to_string(dir.join("config").join(file)).unwrap();
         for line in numeric_lines(&text) {
@@ -401,7 +403,9 @@ fn bad_values(dir: &Path) -> Vec<BadValue> {
                 .chain((0..array_len(l).unwrap_or(0)).map(Some))
                 .collect();
             for element in elements {
-                for (values, must_refuse) in [(&REFUSED_VALUES[..], true), (&EDGE_VALUES[..], false)] {
+                for (values, must_refuse) in
+                    [(&REFUSED_VALUES[..], true), (&EDGE_VALUES[..], false)]
+                {
                     for value in values {
                         out.push(BadValue {
                             config,
@@ -437,11 +441,20 @@ fn every_numeric_key_set_to_nan_inf_or_a_string_is_refused_and_nothing_panics() 
     for case in &cases {
         let path = dir.path().join("config").join(case.file);
         let original = std::fs::read_to_string(&path).unwrap();
-        std::fs::write(&path, with_value(&original, case.line, case.element, case.value))
-            .unwrap();
+        std::fs::write(
+            &path,
+            with_value(&original, case.line, case.element, case.value),
+        )
+        .unwrap();
         let outcome = load_survives(&dir.path().join("config").join(case.config));
         std::fs::write(&path, &original).unwrap();
-        let at = format!("{}:{} [{:?}] = {}", case.file, case.line + 1, case.element, case.value);
+        let at = format!(
+            "{}:{} [{:?}] = {}",
+            case.file,
+            case.line + 1,
+            case.element,
+            case.value
+        );
         match outcome {
             Err(panic) => panic!("{at} panicked: {panic}"),
             Ok(true) if case.must_refuse => panic!("{at} was accepted"),
@@ -466,8 +479,11 @@ fn bad_values_through_the_binary_exit_2_never_101_never_a_hang() {
     for case in &cases {
         let path = dir.path().join("config").join(case.file);
         let original = std::fs::read_to_string(&path).unwrap();
-        std::fs::write(&path, with_value(&original, case.line, case.element, case.value))
-            .unwrap();
+        std::fs::write(
+            &path,
+            with_value(&original, case.line, case.element, case.value),
+        )
+        .unwrap();
         let mut command = std::process::Command::new(env!("CARGO_BIN_EXE_damper-ecu"));
         command
             .args(["--check-config", "--config"])
@@ -476,12 +492,21 @@ fn bad_values_through_the_binary_exit_2_never_101_never_a_hang() {
         std::fs::write(&path, &original).unwrap();
         let code = out.status.code();
         let stderr = String::from_utf8_lossy(&out.stderr);
-        let at = format!("{}:{} [{:?}] = {}", case.file, case.line + 1, case.element, case.value);
+        let at = format!(
+            "{}:{} [{:?}] = {}",
+            case.file,
+            case.line + 1,
+            case.element,
+            case.value
+        );
         if case.must_refuse {
             assert_eq!(code, Some(2), "{at}: exit {code:?}: {stderr}");
             // The refusal points at the edited file and line.
             let location = format!("{}:{}: ", path.display(), case.line + 1);
-            assert!(stderr.contains(&location), "{at}: not at {location}: {stderr}");
+            assert!(
+                stderr.contains(&location),
+                "{at}: not at {location}: {stderr}"
+            );
             refused += 1;
         } else {
             assert!(

@@ -128,7 +128,11 @@ impl Database {
             // The message's own `BO_` line; its signals are searched for
             // from there, since every message may have a `Counter` or `CRC`.
             let message_at = text
-                .find(&format!("BO_ {} {}", m.message_id().raw(), m.message_name()))
+                .find(&format!(
+                    "BO_ {} {}",
+                    m.message_id().raw(),
+                    m.message_name()
+                ))
                 .or_else(|| text.find(&format!("BO_ {} ", m.message_id().raw())));
             let id_line = message_at.map(|o| line_of_offset(text, o));
             let message_at = message_at.unwrap_or(0);

@@ -118,11 +118,11 @@ impl SampledRoad {
             crate::files::MAX_DATA_FILE_BYTES,
             crate::files::MAX_DATA_LINE_BYTES,
         )
-            .map_err(|e| RoadError::Csv {
-                path: name.clone(),
-                line: 0,
-                reason: format!("cannot read: {e}"),
-            })?;
+        .map_err(|e| RoadError::Csv {
+            path: name.clone(),
+            line: 0,
+            reason: format!("cannot read: {e}"),
+        })?;
         let mut times = Vec::new();
         let mut heights = Vec::new();
         for (index, raw) in text.lines().enumerate() {

@@ -43,13 +43,12 @@ pub(crate) fn fit(args: FitArgs) -> anyhow::Result<()> {
     // and a frequency up to 1 kHz (the rig's are 5-30 mm, 0.5-6 Hz).
     crate::bounds::above("--plot-amplitude-mm", args.plot_amplitude_mm, 0.0, 1000.0)?;
     crate::bounds::above("--plot-frequency-hz", args.plot_frequency_hz, 0.0, 1000.0)?;
-    let text =
-        damper_ecu::files::read_bounded_lines(
-            &args.data,
-            damper_ecu::files::MAX_DATA_FILE_BYTES,
-            damper_ecu::files::MAX_DATA_LINE_BYTES,
-        )
-        .map_err(|e| damper_ecu::files::error::FileError::io(&args.data, &e))?;
+    let text = damper_ecu::files::read_bounded_lines(
+        &args.data,
+        damper_ecu::files::MAX_DATA_FILE_BYTES,
+        damper_ecu::files::MAX_DATA_LINE_BYTES,
+    )
+    .map_err(|e| damper_ecu::files::error::FileError::io(&args.data, &e))?;
     let samples = damper_ecu::offline::rig::read_csv(&args.data, &text)?;
     let models: Vec<Model> = match args.model {
         FitModel::Proposed => vec![Model::Proposed],
