@@ -168,7 +168,12 @@ mod tests {
             + 1;
         assert_eq!(err.line, Some(line));
         assert_eq!(err.key.as_deref(), Some("quarter_car.sprung_mass_kg"));
-        assert!(err.to_string().contains("> 0"), "{err}");
+        assert!(err.to_string().contains("in (0, "), "{err}");
+        // And above the upper bound: a typo, not a vehicle.
+        let text = shipped().replace("sprung_mass_kg = 243.2", "sprung_mass_kg = 1e300");
+        let err = Vehicle::parse(Path::new("v.toml"), &text).unwrap_err();
+        assert_eq!(err.line, Some(line));
+        assert!(err.to_string().contains("1e4]"), "{err}");
     }
 
     #[test]
