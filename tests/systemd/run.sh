@@ -202,7 +202,7 @@ feed_start() { printf '%s' "$STREAM" > "$T/stream.log"; canplayer -g 1 -l i -I "
 feed_stop() { kill "$(cat "$T/feed.pid")" 2>/dev/null; wait "$(cat "$T/feed.pid")" 2>/dev/null; }
 # semi4_in LOG: a DAMPER_CMD frame with all four corners semi-active among the
 # last lines of LOG (a cheap poll while candump writes it)
-semi4_in() { tail -n 300 "$1" | awk -v what=first-semi -v need=4 -f "$HERE/frames.awk" >/dev/null; }
+semi4_in() { tail -n "${SEMI_TAIL:-300}" "$1" | awk -v what=first-semi -v need=4 -f "$HERE/frames.awk" >/dev/null; }
 
 echo "== damper-ecu under systemd $(systemctl --version | head -n 1 | cut -d' ' -f2), kernel $(uname -r), $(systemctl is-system-running)"
 ip link show "$IF" >/dev/null 2>&1 || { fail "setup: no $IF in the guest"; echo "$passed passed, $failed failed"; exit 1; }
@@ -449,6 +449,7 @@ systemctl stop "$U"
 systemctl reset-failed "$U"
 systemctl start "$U"
 n0=$(prop NRestarts)
+mark
 s=$(now_ms)
 early=""
 for ((i = 1; i <= burst; i++)); do
@@ -465,9 +466,13 @@ took=$(elapsed "$s")
 res=$(prop Result)
 state=$(systemctl is-active "$U")
 sleep "$restart_sec"; sleep 1
-if [ -n "$burst" ] && [ -z "$early" ] && [ "$state" = failed ] && [ "$res" = start-limit-hit ] \
-    && [ "$(systemctl is-active "$U")" = failed ] && awk -v a="${took}" -v b="$interval" 'BEGIN { exit(a < b ? 0 : 1) }'; then
-  pass "$burst crashes (SIGSEGV) in $took s: restarted after each of the first $((burst - 1)) (NRestarts $n0 -> $(prop NRestarts)), then failed with Result=start-limit-hit and not started again (StartLimitBurst=$burst, StartLimitIntervalSec=${interval} s, RestartSec=${restart_sec} s)"
+# systemd 252 (the guest's) logs "Start request repeated too quickly" and
+# keeps the last crash's Result (signal) when the limit stops an automatic
+# restart; newer ones report start-limit-hit: either, with that journal line.
+limit_line=$(since -u "$U" | grep -m1 -o 'Start request repeated too quickly')
+if [ -n "$burst" ] && [ -z "$early" ] && [ "$state" = failed ] && { [ "$res" = start-limit-hit ] || [ "$res" = signal ]; } \
+    && [ -n "$limit_line" ] && [ "$(systemctl is-active "$U")" = failed ] && awk -v a="${took}" -v b="$interval" 'BEGIN { exit(a < b ? 0 : 1) }'; then
+  pass "$burst crashes (SIGSEGV) in $took s: restarted after each of the first $((burst - 1)) (NRestarts $n0 -> $(prop NRestarts)), then failed (Result=$res, journal: $limit_line) and not started again (StartLimitBurst=$burst, StartLimitIntervalSec=${interval} s, RestartSec=${restart_sec} s)"
 else
   fail "repeated crashes: ${early:-all $burst sent} in $took s, then state $state, Result $res (want failed, start-limit-hit within the ${interval:-?} s interval; StartLimitBurst '$burst'), NRestarts $n0 -> $(prop NRestarts); journal: $(journalctl -q --no-pager -o cat -u "$U" -n 6 | tr '\n' ' ')"
 fi
@@ -505,7 +510,8 @@ stop_try() {
   mark
   dump_start stop
   feed_start
-  wait_for 15 semi4_in "$T/stop.log"
+  # stop while the latest command frames are semi-active
+  SEMI_TAIL=6 wait_for 15 semi4_in "$T/stop.log"
   s=$(now_ms)
   systemctl stop "$U"; rc=$?
   stop_s=$(elapsed "$s")
