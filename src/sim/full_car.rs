@@ -1572,7 +1572,7 @@ mod tests {
             + 1;
         assert_eq!(err.line, Some(line), "{err}");
         assert_eq!(err.key.as_deref(), Some("full_car.roll_inertia_kg_m2"));
-        assert!(err.to_string().contains("> 0"), "{err}");
+        assert!(err.to_string().contains("(0, 1e8]"), "{err}");
         let typo = text.replace("rear_track_m", "rear_trak_m");
         let err = Vehicle::parse(Path::new("v.toml"), &typo).unwrap_err();
         assert!(err.reason.contains("unknown field"), "{err}");
