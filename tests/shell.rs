@@ -353,3 +353,68 @@ async fn a_flood_of_valid_frames_starves_neither_the_silent_corner_nor_the_statu
         delivered / 3
     );
 }
+
+/// The watchdog while the CAN interface cannot be opened (here: one that
+/// does not exist): the daemon waits out its back-off (growing to 1 s) and
+/// keeps pinging at half the watchdog interval, so systemd does not kill a
+/// daemon that is alive and only waiting for its interface. The test plays
+/// systemd's notify socket, as `tests/vcan.rs` does under vcan.
+#[test]
+fn the_watchdog_is_fed_while_the_interface_cannot_be_opened() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = env!("CARGO_MANIFEST_DIR");
+    let text = std::fs::read_to_string(format!("{root}/config/damper-ecu-per-corner.toml"))
+        .unwrap()
+        .replace("interface = \"vcan0\"", "interface = \"nocan9\"")
+        .replace("dbc = \"../dbc/", &format!("dbc = \"{root}/dbc/"))
+        .replace(
+            "vehicle = \"vehicle.toml\"",
+            &format!("vehicle = \"{root}/config/vehicle.toml\""),
+        )
+        .replace(
+            "gain = \"gain.toml\"",
+            &format!("gain = \"{root}/config/gain.toml\""),
+        );
+    let cfg = dir.path().join("ecu.toml");
+    std::fs::write(&cfg, text).unwrap();
+    let socket_path = dir.path().join("notify.sock");
+    let socket = std::os::unix::net::UnixDatagram::bind(&socket_path).unwrap();
+    socket
+        .set_read_timeout(Some(Duration::from_secs(10)))
+        .unwrap();
+    let log = dir.path().join("ecu.log");
+    let mut child = std::process::Command::new("sh")
+        .args(["-c", "WATCHDOG_PID=$$ exec \"$0\" --config \"$1\""])
+        .arg(env!("CARGO_BIN_EXE_damper-ecu"))
+        .arg(&cfg)
+        .env("NOTIFY_SOCKET", &socket_path)
+        .env("WATCHDOG_USEC", "400000")
+        .env("RUST_LOG", "info")
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .unwrap();
+    let mut buf = [0u8; 256];
+    let mut pings = Vec::new();
+    let start = std::time::Instant::now();
+    // 3 s: the back-off has grown to its 1 s maximum by then.
+    while start.elapsed() < Duration::from_secs(3) {
+        let n = socket.recv(&mut buf).expect("a watchdog ping");
+        let message = String::from_utf8_lossy(&buf[..n]).to_string();
+        assert!(message.contains("WATCHDOG=1"), "{message}");
+        pings.push(std::time::Instant::now());
+    }
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    let status = child.wait().unwrap();
+    let text = std::fs::read_to_string(&log).unwrap();
+    assert!(status.success(), "{status:?}: {text}");
+    assert!(
+        text.matches("cannot open CAN interface").count() >= 5,
+        "the open kept failing, with back-off: {text}"
+    );
+    let worst = pings.windows(2).map(|w| w[1] - w[0]).max().unwrap();
+    assert!(
+        pings.len() >= 10 && worst < Duration::from_millis(400),
+        "{} pings in 3 s, worst gap {worst:?} (WATCHDOG_USEC 400 ms)",
+        pings.len()
+    );
+}

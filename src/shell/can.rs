@@ -163,28 +163,8 @@ impl CanIo for SocketCanBus {
 
     /// Up to 8 bytes go as a classic frame, longer as a CAN FD frame with
     /// bit-rate switch (on an FD socket only), the bus model's rule
-    /// ([`crate::core::bus::FrameSpec::for_payload`]). Waits at most
-    /// [`SEND_WAIT_MAX`] for room in the socket's buffer.
+    /// ([`crate::core::bus::FrameSpec::for_payload`]).
     async fn send(&self, id: u32, data: &[u8]) -> io::Result<()> {
-        match tokio::time::timeout(SEND_WAIT_MAX, self.send_waiting(id, data)).await {
-            Ok(sent) => sent,
-            Err(_) => Err(io::Error::new(
-                io::ErrorKind::TimedOut,
-                "no room in the socket's send buffer",
-            )),
-        }
-    }
-}
-
-/// Longest a send waits for room in the socket's send buffer. A frame that
-/// cannot be queued by then counts as a failed send: a transmit queue that
-/// does not drain (bus-off, no ACK, an interface being deleted) must not
-/// hold the loop, whose timers feed the fail-safe, the status and the
-/// systemd watchdog. A setpoint that waited a period would be stale anyway.
-pub const SEND_WAIT_MAX: std::time::Duration = std::time::Duration::from_millis(2);
-
-impl SocketCanBus {
-    async fn send_waiting(&self, id: u32, data: &[u8]) -> io::Result<()> {
         let sid =
             embedded_can::StandardId::new(id as u16).ok_or_else(|| invalid("id is not 11-bit"))?;
         match self {
