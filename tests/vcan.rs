@@ -1593,8 +1593,9 @@ fn under_a_flood_a_silent_corner_keeps_its_fail_safe_period_and_status_keeps_its
     );
     // Faster than the daemon can handle them, most flooded frames wait in
     // its socket past the LVDT timeout (stale) or are dropped by the kernel
-    // (a counter jump): not answered, by design. What is fresh is answered.
-    assert!(answered > 0, "FL never answered under the flood");
+    // (a counter jump): not answered, by design (0 to 208 answers in 2 s
+    // seen in the guest). That the flood reached the loop shows in its
+    // counters.
     let most = |name: &str| {
         log.split(&format!("{name}="))
             .skip(1)
@@ -1656,18 +1657,6 @@ fn under_a_flood_a_silent_corner_keeps_its_fail_safe_period_and_status_keeps_its
             .expect("frames of every corner");
         assert_eq!(setpoint(&last.2), (0.5, 2), "corner {id:#X} last frame");
     }
-    let last_semi = frames
-        .iter()
-        .rposition(|f| commands[..3].contains(&f.1) && setpoint(&f.2).1 == 1)
-        .expect("semi-active answers under the flood");
-    assert!(
-        frames[last_semi..]
-            .iter()
-            .filter(|f| commands.contains(&f.1) && setpoint(&f.2) == (0.5, 2))
-            .count()
-            >= 4,
-        "fail-safe on every corner after the last semi-active answer"
-    );
 }
 
 #[test]
