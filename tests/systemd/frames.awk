@@ -15,19 +15,6 @@
 #                                           since the first of them); exit 1 if none
 #   awk -v what=last ...                    per corner: mode and current of the last frame
 #   awk -v what=check ...                   frames=N bad_crc=N bad_length=N counter_gaps=N
-#   awk -v what=stop ...                    the end of a capture across a stop, one line:
-#                                           frames=N semi4=N (frames with all four
-#                                           corners semi-active) prev_semi=N (semi-active
-#                                           corners in the frame before the last)
-#                                           last_step=N (counter step into the last
-#                                           frame) lvdt_after=N (LVDT frames logged after
-#                                           the last command frame) last=MODE/CURRENT x4
-#   awk -v what=first-counter ...           the counter of the first command frame
-#   awk -v what=split -v gap=S -v out=P ... the log cut at the last pause of at least
-#                                           S seconds between two command frames (a
-#                                           process that stopped sending): the lines
-#                                           before it into P.before, the rest into
-#                                           P.after; prints gap_s=G; exit 1 if none
 #   -v need=N: first-semi looks for a frame with at least N semi-active corners (default 1)
 #   -v id=ID: the command id (default 108)
 function hex(s,    i, n) {
@@ -77,14 +64,8 @@ NF >= 3 && index($3, "#") > 0 {
   split($3, p, "#")
   cid = toupper(p[1]); d = p[2]
   ts = substr($1, 2, length($1) - 2) + 0
-  if (what == "split") {
-    nl++; lines[nl] = $0
-    if (cid == id) { if (ncmd && ts - cmd_ts >= gap + 0) { cut = nl; cut_gap = ts - cmd_ts }; ncmd++; cmd_ts = ts }
-    next
-  }
-  if (cid != id) { if (!others) first_ts = ts; others++; other_ts = ts; after_last++; next }
+  if (cid != id) { if (!others) first_ts = ts; others++; other_ts = ts; next }
   nframes++
-  after_last = 0
   if (length(d) != 16) { badlen++; next }
   for (i = 0; i < 8; i++) b[i] = hex(substr(d, 2 * i + 1, 2))
   semi = 0
@@ -109,27 +90,9 @@ NF >= 3 && index($3, "#") > 0 {
     lastcnt = cnt
   }
   if (what == "last") for (c = 0; c < 4; c++) last[c] = line(c)
-  if (what == "stop" || what == "first-counter") {
-    cnt = field(52, 4)
-    if (what == "first-counter" && nframes == 1) { print cnt; exit }
-    if (semi == 4) semi4++
-    prev_semi = last_semi; last_semi = semi
-    last_step = nframes > 1 ? (cnt - lastcnt + 16) % 16 : "none"
-    lastcnt = cnt
-    last_modes = ""
-    for (c = 0; c < 4; c++) last_modes = last_modes (c ? "," : "") names[mode[c]] "/" sprintf("%.3f", cur[c])
-  }
 }
 END {
   if (what == "first-semi") exit(found ? 0 : 1)
-  if (what == "stop") { printf "frames=%d semi4=%d prev_semi=%s last_step=%s lvdt_after=%d last=%s\n", nframes, semi4, (nframes > 1 ? prev_semi : "none"), (nframes ? last_step : "none"), after_last, last_modes; exit }
-  if (what == "first-counter") exit
-  if (what == "split") {
-    if (!cut) exit 1
-    for (i = 1; i <= nl; i++) print lines[i] > (out (i < cut ? ".before" : ".after"))
-    printf "gap_s=%.3f\n", cut_gap
-    exit
-  }
   if (what == "check") { printf "frames=%d bad_crc=%d bad_length=%d counter_gaps=%d\n", nframes, badcrc, badlen, gaps; exit }
   if (what == "last") { if (nframes) for (c = 0; c < 4; c++) print last[c]; exit }
   if (!nframes) exit
