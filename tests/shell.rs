@@ -4,7 +4,7 @@
 
 use damper_ecu::files::config::LoadedConfig;
 use damper_ecu::shell::can::{BusOpener, CanIo, RxFrame};
-use damper_ecu::shell::ecu::{run_ecu, ControlRequest};
+use damper_ecu::shell::ecu::{run_ecu, run_ecu_with_clock, ControlRequest, TokioClock};
 use std::io;
 use std::path::Path;
 use std::sync::Mutex;
@@ -67,7 +67,12 @@ async fn silence_gives_fail_safe_exactly_at_the_timeout_then_shutdown_is_fail_sa
         rx: tokio::sync::Mutex::new(frames_rx),
         sent: sent_tx,
     })));
-    let daemon = tokio::spawn(run_ecu(config.clone(), opener, requests_rx));
+    let daemon = tokio::spawn(run_ecu_with_clock(
+        config.clone(),
+        opener,
+        requests_rx,
+        TokioClock::new(),
+    ));
 
     // Start-up: fail-safe at the nominal period before any LVDT data.
     tokio::time::sleep(Duration::from_millis(10)).await;
@@ -136,9 +141,8 @@ async fn silence_gives_fail_safe_exactly_at_the_timeout_then_shutdown_is_fail_sa
     assert_eq!(command.decode(last_frame).unwrap().1, 2);
 }
 
-#[tokio::test(start_paused = true)]
-async fn a_bad_reload_is_refused_and_the_loop_keeps_running() {
-    let dir = tempfile::tempdir().unwrap();
+/// The per-corner shipped config with absolute paths, written to `dir`.
+fn per_corner_config(dir: &Path) -> (std::path::PathBuf, String) {
     let root = env!("CARGO_MANIFEST_DIR");
     let text = std::fs::read_to_string(format!("{root}/config/damper-ecu-per-corner.toml"))
         .unwrap()
@@ -154,9 +158,17 @@ async fn a_bad_reload_is_refused_and_the_loop_keeps_running() {
             "gain = \"gain.toml\"",
             &format!("gain = \"{root}/config/gain.toml\""),
         );
-    let path = dir.path().join("ecu.toml");
+    let path = dir.join("ecu.toml");
     std::fs::write(&path, &text).unwrap();
+    (path, text)
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_bad_reload_is_refused_and_the_loop_keeps_running() {
+    let dir = tempfile::tempdir().unwrap();
+    let (path, text) = per_corner_config(dir.path());
     let config = LoadedConfig::load(&path).unwrap();
+    let status_period = config.settings.status_period;
     let (_frames_tx, frames_rx) = mpsc::unbounded_channel();
     let (sent_tx, mut sent_rx) = mpsc::unbounded_channel();
     let (requests_tx, requests_rx) = mpsc::channel(4);
@@ -164,7 +176,12 @@ async fn a_bad_reload_is_refused_and_the_loop_keeps_running() {
         rx: tokio::sync::Mutex::new(frames_rx),
         sent: sent_tx,
     })));
-    let daemon = tokio::spawn(run_ecu(config, opener, requests_rx));
+    let daemon = tokio::spawn(run_ecu_with_clock(
+        config,
+        opener,
+        requests_rx,
+        TokioClock::new(),
+    ));
     tokio::time::sleep(Duration::from_millis(5)).await;
     std::fs::write(
         &path,
@@ -178,20 +195,83 @@ async fn a_bad_reload_is_refused_and_the_loop_keeps_running() {
         text.replace("fail_safe_current_a = 0.5", "fail_safe_current_a = 0.7"),
     )
     .unwrap();
+    let asked = Instant::now();
     requests_tx.send(ControlRequest::Reload).await.unwrap();
-    tokio::time::sleep(Duration::from_millis(5)).await;
-    while sent_rx.try_recv().is_ok() {}
-    tokio::time::sleep(Duration::from_millis(2)).await;
-    let (_, id, data) = sent_rx.recv().await.unwrap();
-    assert_eq!(id, 0x120);
-    assert_eq!(
-        data[0..2],
-        700u16.to_le_bytes(),
-        "the good reload took effect: fail-safe now 0.7 A"
+    // One reload per status period: the second waits for the end of the
+    // period that the first (refused) one began, then takes effect.
+    tokio::time::sleep(status_period + Duration::from_millis(5)).await;
+    let mut switched_at = None;
+    while let Ok((at, id, data)) = sent_rx.try_recv() {
+        if id == 0x120 && data[0..2] == 700u16.to_le_bytes() && switched_at.is_none() {
+            switched_at = Some(at);
+        }
+        if switched_at.is_none() && id == 0x120 {
+            assert_eq!(data[0..2], 500u16.to_le_bytes(), "fail-safe 0.5 A until the reload");
+        }
+    }
+    let switched_at = switched_at.expect("the good reload took effect: fail-safe now 0.7 A");
+    let waited = switched_at.duration_since(asked);
+    assert!(
+        waited + Duration::from_millis(5) >= status_period && waited <= status_period,
+        "applied {waited:?} after it was asked, within one status period ({status_period:?}) of the first"
     );
     requests_tx.send(ControlRequest::Shutdown).await.unwrap();
     let summary = daemon.await.unwrap().unwrap();
     assert_eq!((summary.reloads, summary.refused_reloads), (1, 1));
+}
+
+/// A storm of SIGHUPs, one per millisecond for a second with the file
+/// unchanged: at most one reload per status period is read, and neither
+/// the status frame nor the fail-safe repeats lose their cadence.
+#[tokio::test(start_paused = true)]
+async fn a_reload_storm_costs_one_reload_per_status_period_and_no_cadence() {
+    let dir = tempfile::tempdir().unwrap();
+    let (path, _) = per_corner_config(dir.path());
+    let config = LoadedConfig::load(&path).unwrap();
+    let period = config.settings.period;
+    let status_period = config.settings.status_period;
+    let (_frames_tx, frames_rx) = mpsc::unbounded_channel();
+    let (sent_tx, mut sent_rx) = mpsc::unbounded_channel();
+    let (requests_tx, requests_rx) = mpsc::channel(4);
+    let opener = OnceOpener(Mutex::new(Some(ChannelBus {
+        rx: tokio::sync::Mutex::new(frames_rx),
+        sent: sent_tx,
+    })));
+    let daemon = tokio::spawn(run_ecu_with_clock(
+        config,
+        opener,
+        requests_rx,
+        TokioClock::new(),
+    ));
+    let start = Instant::now();
+    for _ in 0..1000 {
+        requests_tx.send(ControlRequest::Reload).await.unwrap();
+        tokio::time::sleep(Duration::from_millis(1)).await;
+    }
+    let end = Instant::now();
+    requests_tx.send(ControlRequest::Shutdown).await.unwrap();
+    let summary = daemon.await.unwrap().unwrap();
+    let mut sent = Vec::new();
+    while let Ok(f) = sent_rx.try_recv() {
+        if f.0 >= start && f.0 < end {
+            sent.push(f);
+        }
+    }
+    let seconds = end.duration_since(start).as_secs_f64();
+    let most = (seconds / status_period.as_secs_f64()).ceil() as u64 + 1;
+    assert!(
+        summary.reloads <= most && summary.reloads >= most - 2,
+        "{} reloads in {seconds} s ({} coalesced)",
+        summary.reloads,
+        summary.coalesced_reloads
+    );
+    let (statuses, status_gap) = cadence(&sent, 0x130);
+    assert!(
+        status_gap <= status_period + status_period / 10,
+        "worst ECU_STATUS gap {status_gap:?} under the storm ({statuses} frames)"
+    );
+    let (fail_safe, fail_safe_gap) = cadence(&sent, 0x120);
+    assert_eq!(fail_safe_gap, period, "{fail_safe} fail-safe frames of FL");
 }
 
 /// A bus that always has a frame ready: valid LVDT frames of the `flooded`

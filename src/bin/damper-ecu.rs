@@ -1,12 +1,12 @@
 //! damper-ecu: the semi-active suspension controller daemon.
 //!
 //! Exit codes: 0 stopped on SIGTERM/SIGINT (fail-safe sent) or config valid
-//! with --check-config; 2 invalid configuration; 1 any other failure (after
-//! fail-safe was sent). A panic on any thread sends fail-safe from the panic
+//! with --check-config; 2 invalid configuration (also an interface name the
+//! kernel refuses when opened); 1 any other failure (after fail-safe was
+//! sent), or an answer of --check-config that cannot be written. A panic on any thread sends fail-safe from the panic
 //! hook and aborts (SIGABRT), which systemd restarts.
 #![deny(unsafe_code)] // as the library: no unsafe outside its one named block
 
-use anyhow::Context;
 use clap::Parser;
 use damper_ecu::files::config::LoadedConfig;
 use damper_ecu::shell::can::SocketCanOpener;
@@ -60,6 +60,27 @@ fn main() -> ExitCode {
     if args.check_config {
         return check_config(&args);
     }
+    // One thread: the loop is I/O bound and a single thread keeps the
+    // latency free of cross-thread wake-ups.
+    let runtime = match tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+    {
+        Ok(r) => r,
+        Err(e) => {
+            say(format_args!("damper-ecu: cannot start the runtime: {e}"));
+            return ExitCode::from(1);
+        }
+    };
+    // Signal handlers first: a SIGHUP or SIGTERM while the configuration is
+    // read waits for the loop instead of killing the process.
+    let requests = match runtime.block_on(async { forward_signals() }) {
+        Ok(r) => r,
+        Err(e) => {
+            say(format_args!("damper-ecu: installing signal handlers: {e}"));
+            return ExitCode::from(1);
+        }
+    };
     let config = match LoadedConfig::load(&args.config) {
         Ok(c) => c,
         Err(e) => {
@@ -81,8 +102,12 @@ fn main() -> ExitCode {
     for w in &config.warnings {
         tracing::warn!("{w}");
     }
-    match run(config) {
-        Ok(()) => ExitCode::SUCCESS,
+    match runtime.block_on(run_ecu(config, SocketCanOpener, requests)) {
+        Ok(_) => ExitCode::SUCCESS,
+        Err(e) if e.is_configuration() => {
+            say(format_args!("damper-ecu: invalid configuration: {e}"));
+            ExitCode::from(2)
+        }
         Err(e) => {
             say(format_args!("damper-ecu: {e:#}"));
             ExitCode::from(1)
@@ -90,23 +115,25 @@ fn main() -> ExitCode {
     }
 }
 
-fn run(config: LoadedConfig) -> anyhow::Result<()> {
-    // One thread: the loop is I/O bound and a single thread keeps the
-    // latency free of cross-thread wake-ups.
-    let runtime = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()?;
-    runtime.block_on(async {
-        let requests = forward_signals().context("installing signal handlers")?;
-        run_ecu(config, SocketCanOpener, requests).await?;
-        Ok(())
-    })
+/// `--check-config`: everything start-up checks, and the bus budget printed
+/// whether or not it fits (exit 2 when anything, the budget included, fails;
+/// 1 when the answer cannot be written). With `--json`, stdout is one JSON
+/// document, warnings included; every human line goes to stderr.
+fn check_config(args: &Args) -> ExitCode {
+    let (code, stdout) = check_config_report(args);
+    let mut out = std::io::stdout().lock();
+    if let Err(e) = out.write_all(stdout.as_bytes()).and_then(|()| out.flush()) {
+        say(format_args!("damper-ecu: cannot write the answer: {e}"));
+        return ExitCode::from(1);
+    }
+    ExitCode::from(code)
 }
 
-/// `--check-config`: everything start-up checks, and the bus budget printed
-/// whether or not it fits (exit 2 when anything, the budget included, fails).
-fn check_config(args: &Args) -> ExitCode {
-    let mut out = std::io::stdout();
+/// The exit code and what goes to stdout; human lines meant for stderr are
+/// written there as they come.
+fn check_config_report(args: &Args) -> (u8, String) {
+    use std::fmt::Write as _;
+    let mut out = String::new();
     let config = match LoadedConfig::load_without_bus_check(&args.config) {
         Ok(c) => c,
         Err(e) => {
@@ -115,94 +142,32 @@ fn check_config(args: &Args) -> ExitCode {
                 let _ = writeln!(
                     out,
                     "{}",
-                    serde_json::json!({"valid": false, "error": e.to_string(), "bus": null})
+                    serde_json::json!({"valid": false, "error": e.to_string(), "warnings": [], "bus": null})
                 );
             }
-            return ExitCode::from(2);
+            return (2, out);
         }
     };
-    for w in &config.warnings {
+    let mut warnings = config.warnings.clone();
+    if config.bus.is_none() {
+        warnings.push("no [bus] table: the schedule's bus load is not checked".to_string());
+    }
+    for w in &warnings {
         say(format_args!("damper-ecu: warning: {w}"));
     }
     let fits = config.bus.as_ref().is_none_or(|b| b.fits());
-    if args.json {
-        let _ = writeln!(
-            out,
-            "{}",
-            serde_json::json!({"valid": fits, "bus": config.bus, "corners": config.settings.corners.len(), "interface": config.file.interface})
-        );
-    } else {
-        match &config.bus {
-            Some(bus) => {
-                let kind = match bus.data_bitrate {
-                    Some(d) => format!(
-                        "CAN FD, data phase {d} bit/s (frames over 8 bytes with bit-rate switch)"
-                    ),
-                    None => "Classical CAN".to_string(),
-                };
-                let _ = writeln!(
-                    out,
-                    "bus budget: {} bit/s {kind}, worst-case stuffing, max_load {:.0} %",
-                    bus.bitrate,
-                    100.0 * bus.max_load
-                );
-                let _ = writeln!(
-                    out,
-                    "  {:<16} {:>10} {:>6} {:>9} {:>9}",
-                    "message", "frames/s", "bits", "time", "load"
-                );
-                for m in &bus.messages {
-                    let _ = writeln!(
-                        out,
-                        "  {:<16} {:>10.1} {:>6} {:>6.1} µs {:>8.2} %",
-                        m.name,
-                        m.frames_per_s,
-                        m.bits,
-                        m.tx_time_us,
-                        100.0 * m.load
-                    );
-                }
-                let _ = writeln!(
-                    out,
-                    "  {:<16} {:>10} {:>6} {:>9} {:>8.2} %",
-                    "total",
-                    "",
-                    "",
-                    "",
-                    100.0 * bus.load
-                );
-                if let Some(p) = bus.shortest_period_ms {
-                    let _ = writeln!(
-                        out,
-                        "  shortest period that fits at this bit rate: {p:.3} ms"
-                    );
-                }
-                match (bus.bitrate_needed, bus.data_bitrate_needed) {
-                    (Some(b), Some(d)) => {
-                        let _ = writeln!(out, "  bit rates this period needs (same data/nominal ratio): {b:.0} / {d:.0} bit/s");
-                    }
-                    (Some(b), None) => {
-                        let _ = writeln!(out, "  bit rate this period needs: {b:.0} bit/s");
-                    }
-                    _ => {}
-                }
-            }
-            None => say(format_args!(
-                "damper-ecu: warning: no [bus] table: the schedule's bus load is not checked"
-            )),
-        }
-    }
-    if !fits {
+    let refusal = (!fits).then(|| {
         let reason = config.bus.as_ref().map(|b| b.refusal()).unwrap_or_default();
-        say(format_args!(
-            "damper-ecu: invalid configuration: {}: bus.max_load: {reason}",
+        format!(
+            "{}: bus.max_load: {reason}",
             args.config.display()
-        ));
-        return ExitCode::from(2);
+        )
+    });
+    if let Some(r) = &refusal {
+        say(format_args!("damper-ecu: invalid configuration: {r}"));
     }
     let k = config.gain.k;
-    let _ = writeln!(
-        out,
+    let summary = format!(
         "{}: ok ({} corner(s) on {}, K = [{}, {}], current {}..{} A, fail-safe {} A)",
         args.config.display(),
         config.settings.corners.len(),
@@ -213,5 +178,85 @@ fn check_config(args: &Args) -> ExitCode {
         config.settings.max_current_a,
         config.settings.fail_safe_current_a
     );
-    ExitCode::SUCCESS
+    if args.json {
+        let _ = writeln!(
+            out,
+            "{}",
+            serde_json::json!({
+                "valid": fits,
+                "error": refusal,
+                "warnings": warnings,
+                "bus": config.bus,
+                "corners": config.settings.corners.len(),
+                "interface": config.file.interface,
+            })
+        );
+        if fits {
+            say(format_args!("{summary}"));
+        }
+        return (if fits { 0 } else { 2 }, out);
+    }
+    if let Some(bus) = &config.bus {
+        write_bus_budget(&mut out, bus);
+    }
+    if !fits {
+        return (2, out);
+    }
+    let _ = writeln!(out, "{summary}");
+    (0, out)
+}
+
+/// The bus budget as a table.
+fn write_bus_budget(out: &mut String, bus: &damper_ecu::files::config::BusReport) {
+    use std::fmt::Write as _;
+    let kind = match bus.data_bitrate {
+        Some(d) => format!("CAN FD, data phase {d} bit/s (frames over 8 bytes with bit-rate switch)"),
+        None => "Classical CAN".to_string(),
+    };
+    let _ = writeln!(
+        out,
+        "bus budget: {} bit/s {kind}, worst-case stuffing, max_load {:.0} %",
+        bus.bitrate,
+        100.0 * bus.max_load
+    );
+    let _ = writeln!(
+        out,
+        "  {:<16} {:>10} {:>6} {:>9} {:>9}",
+        "message", "frames/s", "bits", "time", "load"
+    );
+    for m in &bus.messages {
+        let _ = writeln!(
+            out,
+            "  {:<16} {:>10.1} {:>6} {:>6.1} µs {:>8.2} %",
+            m.name,
+            m.frames_per_s,
+            m.bits,
+            m.tx_time_us,
+            100.0 * m.load
+        );
+    }
+    let _ = writeln!(
+        out,
+        "  {:<16} {:>10} {:>6} {:>9} {:>8.2} %",
+        "total",
+        "",
+        "",
+        "",
+        100.0 * bus.load
+    );
+    if let Some(p) = bus.shortest_period_ms {
+        let _ = writeln!(out, "  shortest period that fits at this bit rate: {p:.3} ms");
+    }
+    match (bus.bitrate_needed, bus.data_bitrate_needed) {
+        (Some(b), Some(d)) => {
+            let _ = writeln!(
+                out,
+                "  bit rates this period needs (same data/nominal ratio): {b:.0} / {d:.0} bit/s"
+            );
+        }
+        (Some(b), None) => {
+            let _ = writeln!(out, "  bit rate this period needs: {b:.0} bit/s");
+        }
+        _ => {}
+    }
 }

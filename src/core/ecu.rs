@@ -118,7 +118,9 @@ impl LatencyHistogram {
         self.max_us = self.max_us.max(us);
     }
 
-    /// Upper edge (µs) of the bucket holding quantile `q`.
+    /// Upper edge (µs) of the bucket holding quantile `q`, never above the
+    /// largest sample: a quantile is a bound on what was seen, and the
+    /// bucket's edge alone would report more than the maximum.
     pub fn quantile_us(&self, q: f64) -> u64 {
         if self.count == 0 {
             return 0;
@@ -128,7 +130,8 @@ impl LatencyHistogram {
         for (i, n) in self.buckets.iter().enumerate() {
             seen += n;
             if seen >= target.max(1) {
-                return if i == 0 { 0 } else { (1u64 << i) - 1 };
+                let edge = if i == 0 { 0 } else { (1u64 << i) - 1 };
+                return edge.min(self.max_us);
             }
         }
         self.max_us
@@ -436,8 +439,15 @@ pub struct Ecu {
     status_counter: u8,
     window: StatusWindow,
     bus_state: BusState,
-    /// Receive-to-send latency of handled frames.
+    /// Receive-to-send latency of handled frames since start.
     pub latency: LatencyHistogram,
+    /// The same since the last [`Ecu::take_latency_window`]: one outlier
+    /// (a stall, a clock step) marks one stats period, not the process's life.
+    latency_window: LatencyHistogram,
+    /// Periodic deadlines (fail-safe repeats, status) handled more than a
+    /// period late: restarted from the time they were handled, not sent in
+    /// a burst to catch up.
+    pub missed_deadlines: u64,
     /// Error frames per kind.
     pub bus_errors: BusErrorCounts,
     /// Sends that failed.
@@ -512,6 +522,8 @@ impl Ecu {
             window: StatusWindow::default(),
             bus_state: BusState::ErrorActive,
             latency: LatencyHistogram::default(),
+            latency_window: LatencyHistogram::default(),
+            missed_deadlines: 0,
             bus_errors: BusErrorCounts::default(),
             tx_errors: 0,
             unknown_frames: 0,
@@ -531,8 +543,30 @@ impl Ecu {
     /// Replaces the settings (SIGHUP reload) keeping counters, the state of
     /// corners that still exist and the counters of messages that still
     /// exist: an already-validated config cannot fail here.
-    pub fn reconfigure(&mut self, settings: EcuSettings, now: Duration) {
+    ///
+    /// Where the timing is unchanged the running deadlines stay (the status
+    /// frame and each corner's fail-safe repeat keep their cadence, however
+    /// often the daemon is reloaded). Returns the frames to send on the bus
+    /// the old settings used, before the new ones take over: fail-safe, once,
+    /// on every command message the new settings no longer send, so that no
+    /// damper driver is left with a semi-active setpoint as the last word.
+    #[must_use = "the fail-safe frames on the command messages left behind must be sent"]
+    pub fn reconfigure(&mut self, settings: EcuSettings, now: Duration) -> Outgoing {
+        let mut out = Outgoing::default();
+        let mut leaving = self.clone();
+        for index in 0..leaving.command_messages.len() {
+            let id = leaving.command_messages[index].id;
+            if settings.corners.iter().all(|c| c.command.id != id) {
+                for c in leaving.command_messages[index].carried.iter() {
+                    leaving.corners[c].runtime.state = CornerState::FailSafe;
+                }
+                leaving.send_command(index, None, &mut out);
+            }
+        }
         let controller_changed = settings.controller != self.settings.controller;
+        let period_kept = settings.period == self.settings.period;
+        let status_kept = settings.status_period == self.settings.status_period
+            && settings.status.map(|s| s.id) == self.settings.status.map(|s| s.id);
         let mut fresh = Ecu::new(settings, now);
         fresh.started_at = self.started_at;
         for new in fresh.corners.iter_mut() {
@@ -545,6 +579,12 @@ impl Ecu {
                 new.stats = old.stats;
                 new.state = old.state;
                 new.last_valid_at = old.last_valid_at;
+                new.last_deflection_m = old.last_deflection_m;
+                new.valid_in_row = old.valid_in_row;
+                new.rate = old.rate;
+                if period_kept {
+                    new.next_fail_safe_at = old.next_fail_safe_at;
+                }
                 // A setpoint of another control law is not repeated as
                 // this one's: the corner is held at fail-safe until fresh.
                 if !controller_changed {
@@ -562,12 +602,20 @@ impl Ecu {
                 new.tx_counter = old.tx_counter;
             }
         }
+        if status_kept {
+            fresh.next_status_at = self.next_status_at;
+            fresh.status_counter = self.status_counter;
+            fresh.window = self.window;
+        }
         fresh.latency = self.latency;
+        fresh.latency_window = self.latency_window;
+        fresh.missed_deadlines = self.missed_deadlines;
         fresh.bus_errors = self.bus_errors;
         fresh.bus_state = self.bus_state;
         fresh.tx_errors = self.tx_errors;
         fresh.unknown_frames = self.unknown_frames;
         *self = fresh;
+        out
     }
 
     /// The ids the kernel filter should let through: each LVDT message once.
@@ -662,7 +710,14 @@ impl Ecu {
     /// Receive-to-send latency of one handled frame, µs.
     pub fn record_latency(&mut self, us: u64) {
         self.latency.record(us);
+        self.latency_window.record(us);
         self.window.worst_latency_us = self.window.worst_latency_us.max(us);
+    }
+
+    /// The latency histogram since the previous call, which starts a new
+    /// one (the stats log reports each period's own figures).
+    pub fn take_latency_window(&mut self) -> LatencyHistogram {
+        std::mem::take(&mut self.latency_window)
     }
 
     /// The earliest time at which [`Ecu::on_timer`] has something to do.
@@ -978,11 +1033,17 @@ impl Ecu {
                 self.window.faults |= fault::TIMEOUT;
             }
             if rt.state != CornerState::Ok && now >= rt.next_fail_safe_at {
-                // Keep a steady cadence; after a long stall, restart from now.
-                rt.next_fail_safe_at = rt.next_fail_safe_at.saturating_add(period).max(now);
-                if rt.next_fail_safe_at <= now {
-                    rt.next_fail_safe_at = now.saturating_add(period);
-                }
+                // Keep a steady cadence (the next repeat is the last plus the
+                // period, never now plus the period); a repeat handled a
+                // whole period late restarts from now and is counted,
+                // rather than sent again at once to catch up.
+                let next = rt.next_fail_safe_at.saturating_add(period);
+                rt.next_fail_safe_at = if next <= now {
+                    self.missed_deadlines += 1;
+                    now.saturating_add(period)
+                } else {
+                    next
+                };
                 // A recovering corner whose data stopped again is back to plain fail-safe.
                 if rt.state == CornerState::Recovering
                     && rt
@@ -1018,6 +1079,7 @@ impl Ecu {
                 .next_status_at
                 .saturating_add(self.settings.status_period);
             if self.next_status_at <= now {
+                self.missed_deadlines += 1;
                 self.next_status_at = now.saturating_add(self.settings.status_period);
             }
             if let Some(frame) = self.status_frame() {

@@ -9,3 +9,4 @@ pub mod codec;
 pub mod contract;
 pub mod control;
 pub mod ecu;
+pub mod rx_clock;

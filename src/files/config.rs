@@ -83,6 +83,45 @@ pub struct Limits {
     pub max_current_a: f64,
     /// Current commanded without trusted LVDT data and on shutdown, A.
     pub fail_safe_current_a: f64,
+    /// How far the setpoint signal may put the limits and the fail-safe
+    /// current from their configured values, A (default 0.001: 1 mA; at
+    /// most [`MAX_SETPOINT_RESOLUTION_A`]). The encoded maximum never
+    /// exceeds `max_current_a`, whatever this says.
+    #[serde(default = "default_setpoint_resolution")]
+    pub setpoint_resolution_a: f64,
+}
+
+fn default_setpoint_resolution() -> f64 {
+    0.001
+}
+
+/// Coarsest setpoint resolution a config may accept, A.
+pub const MAX_SETPOINT_RESOLUTION_A: f64 = 0.01;
+
+/// Checks a network interface name as the kernel does (`dev_valid_name`):
+/// 1 to 15 bytes, not `.` or `..`, no `/`, `:`, whitespace or NUL.
+pub fn validate_interface_name(name: &str) -> Result<(), String> {
+    if name.is_empty() || name.len() > 15 {
+        return Err(format!(
+            "`{}` must be a network interface name of 1 to 15 bytes (got {})",
+            name.escape_debug(),
+            name.len()
+        ));
+    }
+    if name == "." || name == ".." {
+        return Err(format!("`{name}` is not a network interface name"));
+    }
+    if let Some(bad) = name
+        .chars()
+        .find(|c| *c == '/' || *c == ':' || *c == '\0' || c.is_whitespace())
+    {
+        return Err(format!(
+            "`{}` is not a network interface name: it contains {:?} (no /, :, whitespace or NUL)",
+            name.escape_debug(),
+            bad
+        ));
+    }
+    Ok(())
 }
 
 /// `[timing]`: the control loop's periods and timeouts.
@@ -529,13 +568,15 @@ impl LoadedConfig {
             "A",
         )?;
         validate_log_level(&file.log_level).map_err(|reason| at("", "log_level", reason))?;
-        if file.interface.is_empty() || file.interface.len() > 15 {
-            return Err(at(
-                "",
-                "interface",
-                "must be a network interface name (1-15 characters)".into(),
-            ));
-        }
+        validate_interface_name(&file.interface).map_err(|reason| at("", "interface", reason))?;
+        range(
+            "limits",
+            "setpoint_resolution_a",
+            l.setpoint_resolution_a,
+            1e-6,
+            MAX_SETPOINT_RESOLUTION_A,
+            "A",
+        )?;
 
         let vehicle = Vehicle::load(&resolve(&file.vehicle))?;
         if l.max_current_a > vehicle.damper.max_current_a {
@@ -632,6 +673,8 @@ impl LoadedConfig {
             .filter(|(_, l)| l.trim() == "[[corner]]")
             .map(|(i, _)| i)
             .collect();
+        // (message, signal, role, corner) of every command signal a corner owns.
+        let mut owned_command_signals: Vec<(String, String, &str, &str)> = Vec::new();
         for (entry_index, entry) in file.corner.iter().enumerate() {
             let corner_err = |key: &str, reason: String| {
                 let needle = format!(
@@ -748,23 +791,13 @@ impl LoadedConfig {
                 ));
             }
             // Every current the daemon may send must come back from the
-            // frame as itself (within the signal's resolution): a setpoint
-            // signal too short, too coarse or offset cannot carry the limits.
-            for (what, current) in [
-                ("min_current_a", l.min_current_a),
-                ("max_current_a", l.max_current_a),
-                ("fail_safe_current_a", l.fail_safe_current_a),
-            ] {
-                let (data, fits) =
-                    command.encode(current, crate::core::contract::Mode::FailSafe, 0);
-                let back = command.decode(data.payload()).map(|(i, _, _)| i);
-                let tolerance = command.current_setpoint.resolution() / 2.0 + 1e-9;
-                if !fits || back.is_none_or(|b| (b - current).abs() > tolerance) {
-                    return Err(corner_err(
-                        "command_message",
-                        format!("{}.CurrentSetpoint cannot carry {what} = {current} A (decodes as {back:?})", entry.command_message),
-                    ));
-                }
+            // frame as itself within the setpoint resolution, and the
+            // largest never above the limit: a setpoint signal too short,
+            // too coarse or offset cannot carry the limits.
+            check_setpoint_signal(&command, l)
+                .map_err(|reason| corner_err("command_message", format!("{}.{setpoint_signal}: {reason}", entry.command_message)))?;
+            for (role, signal) in [("setpoint", &setpoint_signal), ("mode", &mode_signal)] {
+                owned_command_signals.push((entry.command_message.clone(), signal.clone(), role, name));
             }
             corners.push(CornerConfig {
                 name,
@@ -843,6 +876,20 @@ impl LoadedConfig {
                 }
             }
         }
+        // Every signal of a command message the daemon sends is written by
+        // a corner it controls: a slot left to the zeroed payload would be a
+        // valid 0 A `passive` setpoint for a damper nobody controls, and its
+        // driver would never fall back to its own safe current.
+        check_command_slots_owned(&db, &owned_command_signals).map_err(|(message, reason)| {
+            let line = text
+                .lines()
+                .position(|l| {
+                    let l = l.trim();
+                    l.starts_with("command_message") && l.contains(&format!("\"{message}\""))
+                })
+                .map(|i| i + 1);
+            FileError::new(path, line, Some("corner.command_message"), reason)
+        })?;
         let status = match &file.status_message {
             Some(name) => {
                 if db.message(name).is_some_and(|m| m.extended) {
@@ -960,6 +1007,85 @@ impl LoadedConfig {
 
 /// The worst-case budget of the schedule `settings` puts on the bus: each
 /// corner's LVDT frame and setpoint per period, `ECU_STATUS` per status period.
+/// The setpoint signal of `command` carries `limits`: the minimum, the
+/// maximum and the fail-safe current encode within the setpoint resolution,
+/// and the maximum never above itself (rounding to the signal's steps is
+/// monotonic, so no current within the limits encodes above the maximum).
+pub fn check_setpoint_signal(command: &CommandLayout, limits: &Limits) -> Result<(), String> {
+    let tolerance = limits.setpoint_resolution_a;
+    let encoded = |current: f64| {
+        let (data, fits) = command.encode(current, crate::core::contract::Mode::FailSafe, 0);
+        (fits, command.decode(data.payload()).map(|s| s.0))
+    };
+    for (what, current) in [
+        ("min_current_a", limits.min_current_a),
+        ("max_current_a", limits.max_current_a),
+        ("fail_safe_current_a", limits.fail_safe_current_a),
+    ] {
+        let (fits, back) = encoded(current);
+        match back {
+            Some(b) if fits && (b - current).abs() <= tolerance + 1e-12 => {}
+            _ => {
+                return Err(format!(
+                    "cannot carry {what} = {current} A within {tolerance} A (setpoint_resolution_a): it encodes as {} (the signal's step is {} A)",
+                    back.map_or("nothing".to_string(), |b| format!("{b} A")),
+                    command.current_setpoint.resolution()
+                ))
+            }
+        }
+    }
+    let (_, top) = encoded(limits.max_current_a);
+    if top.is_some_and(|t| t > limits.max_current_a + 1e-12) {
+        return Err(format!(
+            "max_current_a = {} A encodes as {} A, above the limit",
+            limits.max_current_a,
+            top.unwrap_or_default()
+        ));
+    }
+    Ok(())
+}
+
+/// Every signal of each command message in `owned` (message, signal, role,
+/// corner) is owned by a corner, or is the message's counter or CRC.
+/// Refused: the message and the signals nobody writes.
+fn check_command_slots_owned(
+    db: &Database,
+    owned: &[(String, String, &str, &str)],
+) -> Result<(), (String, String)> {
+    let mut messages: Vec<&str> = owned.iter().map(|o| o.0.as_str()).collect();
+    messages.dedup();
+    messages.sort();
+    messages.dedup();
+    for message in messages {
+        let Some(def) = db.message(message) else {
+            continue;
+        };
+        let unowned: Vec<&str> = def
+            .signals
+            .iter()
+            .map(|s| s.name.as_str())
+            .filter(|name| *name != "Counter" && *name != "CRC")
+            .filter(|name| !owned.iter().any(|o| o.0 == message && o.1 == *name))
+            .collect();
+        if !unowned.is_empty() {
+            let corners: Vec<&str> = owned
+                .iter()
+                .filter(|o| o.0 == message && o.2 == "setpoint")
+                .map(|o| o.3)
+                .collect();
+            return Err((
+                message.to_string(),
+                format!(
+                    "{message} carries {} that no configured corner writes (corners {}): every slot of a command message the daemon sends must belong to a corner it controls, or a damper driver would take the zeroed payload as a valid 0 A passive setpoint; configure those corners or use a DBC whose command message carries only the configured ones",
+                    unowned.join(", "),
+                    corners.join(", ")
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
 fn bus_report(table: &BusTable, settings: &EcuSettings, db: &Database) -> BusReport {
     use crate::core::bus::{
         bus_budget, required_bitrates, schedule_at_period, shortest_control_period_s, BusBitrates,

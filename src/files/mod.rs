@@ -22,17 +22,38 @@ pub const MAX_DATA_FILE_BYTES: u64 = 256 << 20;
 
 /// Reads at most `limit` bytes of `path`; a longer file is an error, not a
 /// truncated read. The one way the project reads a file it parses.
+///
+/// A file whose size or modification time changes while it is read is an
+/// error too: a writer is still at it, and what was read may be any prefix
+/// of the file it will be (a config cut before its last corner, say). The
+/// way to replace a file that the daemon may read at any moment is to write
+/// the new one beside it and rename it into place.
 pub fn read_bounded(path: &Path, limit: u64) -> std::io::Result<Vec<u8>> {
-    let file = std::fs::File::open(path)?;
+    let mut file = std::fs::File::open(path)?;
+    let before = file.metadata()?;
     let mut bytes = Vec::new();
-    file.take(limit + 1).read_to_end(&mut bytes)?;
+    (&mut file).take(limit + 1).read_to_end(&mut bytes)?;
     if bytes.len() as u64 > limit {
         return Err(std::io::Error::new(
             std::io::ErrorKind::InvalidData,
             format!("larger than {limit} bytes: not a file of this kind"),
         ));
     }
+    let after = file.metadata()?;
+    if before.is_file() && !unchanged(&before, &after, bytes.len()) {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidData,
+            "changed while it was read (a write in progress): write the new file beside it and rename it into place",
+        ));
+    }
     Ok(bytes)
+}
+
+/// Whether a regular file read as `read` bytes stayed as it was.
+fn unchanged(before: &std::fs::Metadata, after: &std::fs::Metadata, read: usize) -> bool {
+    before.len() == after.len()
+        && after.len() == read as u64
+        && before.modified().ok() == after.modified().ok()
 }
 
 /// [`read_bounded`] as UTF-8 text.

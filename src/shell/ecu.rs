@@ -1,17 +1,24 @@
 //! The daemon's shell: the run loop that moves frames and time into the
 //! sans-I/O [`Ecu`] and its outputs back onto the bus, plus signals, reloads
 //! and the systemd notify protocol.
+//!
+//! Time comes from a [`LoopClock`]: in the daemon the kernel's monotonic
+//! clock with deadlines on a timerfd ([`KernelClock`]), so a 1 ms period is
+//! kept to the microsecond rather than rounded up to tokio's 1 ms tick; in
+//! the tests tokio's clock ([`TokioClock`]), which they can pause.
 
 use crate::core::contract::Frame;
 use crate::core::ecu::{BusAction, Ecu, Outgoing};
+use crate::core::rx_clock::ReceiveClock;
 use crate::files::config::LoadedConfig;
 use crate::shell::can::{BusOpener, CanIo, RxFrame};
+use crate::shell::deadline::{DeadlineTimer, Monotonic};
+use std::future::Future;
 use std::io::{self, Write};
 use std::path::PathBuf;
 use std::sync::Mutex;
 use std::time::{Duration, SystemTime};
 use tokio::sync::mpsc;
-use tokio::time::Instant;
 use tracing::{debug, info, warn};
 
 /// Back-off before reopening the interface: starts here, doubles per failed
@@ -24,6 +31,10 @@ pub const MAX_CONSECUTIVE_TX_FAILURES: u32 = 100;
 /// Sends failing without a success for this long reopen the interface too,
 /// whatever the send rate (a status-only daemon sends ten frames a second).
 pub const TX_FAILING_REOPEN_AFTER: Duration = Duration::from_millis(500);
+/// Two readings of the monotonic clock further apart than this around the
+/// wall-clock reading (the thread was preempted between them) make no
+/// offset sample: the offset would be off by the gap.
+const CLOCK_SAMPLE_MAX_GAP: Duration = Duration::from_micros(50);
 
 /// What the binary's signal handlers tell the loop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -42,6 +53,117 @@ pub enum ShellError {
     /// stops, with fail-safe sent.
     #[error("the signal handler task ended; stopping with fail-safe sent")]
     SignalsLost,
+    /// The interface cannot be opened for a reason no wait can cure (an
+    /// invalid name): a configuration error, not an interface that is
+    /// late to come up.
+    #[error("cannot open CAN interface `{interface}`: {source} (no retry can cure this)")]
+    InterfaceUnusable {
+        /// The configured interface.
+        interface: String,
+        /// What the kernel said.
+        source: io::Error,
+    },
+    /// The loop's timer could not be created.
+    #[error("cannot create the loop's timer: {0}")]
+    Timer(io::Error),
+}
+
+impl ShellError {
+    /// Whether the configuration is at fault (the binary exits 2).
+    pub fn is_configuration(&self) -> bool {
+        matches!(self, ShellError::InterfaceUnusable { .. })
+    }
+}
+
+/// Whether an open failed for a reason that no wait cures: an invalid
+/// argument (a name the kernel refuses), as opposed to an interface that
+/// does not exist yet (ENODEV: a USB adapter, a link up late at boot) or is down.
+fn open_error_is_final(e: &io::Error) -> bool {
+    e.kind() == io::ErrorKind::InvalidInput || e.raw_os_error() == Some(libc::EINVAL)
+}
+
+/// The loop's time: `now` on one clock, and a timer that sleeps until an
+/// absolute deadline on it.
+pub trait LoopClock: Copy {
+    /// The timer of this clock.
+    type Timer: LoopTimer;
+    /// Now, on this clock.
+    fn now(&self) -> Duration;
+    /// A timer on this clock (created once per run).
+    fn timer(&self) -> io::Result<Self::Timer>;
+    /// Whether `now` is the kernel's `CLOCK_MONOTONIC`, the clock the
+    /// receive stamps are mapped onto.
+    fn is_monotonic(&self) -> bool;
+}
+
+/// Sleeps until absolute deadlines of its [`LoopClock`].
+pub trait LoopTimer {
+    /// Returns at `deadline` (at once if past); cancel-safe.
+    fn sleep_until(&mut self, deadline: Duration) -> impl Future<Output = ()>;
+}
+
+/// The daemon's clock: `CLOCK_MONOTONIC`, deadlines on a timerfd.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct KernelClock;
+
+impl LoopClock for KernelClock {
+    type Timer = DeadlineTimer;
+    fn now(&self) -> Duration {
+        Monotonic::now()
+    }
+    fn timer(&self) -> io::Result<DeadlineTimer> {
+        DeadlineTimer::new()
+    }
+    fn is_monotonic(&self) -> bool {
+        true
+    }
+}
+
+impl LoopTimer for DeadlineTimer {
+    fn sleep_until(&mut self, deadline: Duration) -> impl Future<Output = ()> {
+        DeadlineTimer::sleep_until(self, deadline)
+    }
+}
+
+/// tokio's clock, from the instant the clock was made: paused and advanced
+/// by the tests, so that they check the loop's timing exactly.
+#[derive(Debug, Clone, Copy)]
+pub struct TokioClock {
+    epoch: tokio::time::Instant,
+}
+
+impl TokioClock {
+    /// A clock reading zero now.
+    pub fn new() -> Self {
+        TokioClock {
+            epoch: tokio::time::Instant::now(),
+        }
+    }
+}
+
+impl Default for TokioClock {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl LoopClock for TokioClock {
+    type Timer = TokioClock;
+    fn now(&self) -> Duration {
+        tokio::time::Instant::now().duration_since(self.epoch)
+    }
+    fn timer(&self) -> io::Result<TokioClock> {
+        Ok(*self)
+    }
+    fn is_monotonic(&self) -> bool {
+        false
+    }
+}
+
+impl LoopTimer for TokioClock {
+    fn sleep_until(&mut self, deadline: Duration) -> impl Future<Output = ()> {
+        tokio::time::sleep_until(self.epoch + deadline)
+    }
 }
 
 fn systemd_notify(state: &[sd_notify::NotifyState]) {
@@ -54,10 +176,18 @@ fn systemd_notify(state: &[sd_notify::NotifyState]) {
 pub struct RunSummary {
     /// Times the interface was reopened after a failure.
     pub reopened: u64,
+    /// Times a reload moved the loop to a new socket (opened before the old
+    /// one closed).
+    pub switched: u64,
     /// Reloads applied.
     pub reloads: u64,
     /// Reloads refused (the running configuration stayed).
     pub refused_reloads: u64,
+    /// Reload requests folded into a later reload (at most one reload per
+    /// status period).
+    pub coalesced_reloads: u64,
+    /// Steps of the wall clock seen.
+    pub clock_steps: u64,
 }
 
 /// Fail-safe frames kept ready for a process that is about to die: the panic
@@ -118,55 +248,75 @@ pub fn install_fail_safe_on_panic() {
 }
 
 /// The daemon: the configuration, the core, and the shell's own state
-/// (back-off, watchdog, stats cadence). One method per event; the loop in
-/// [`Daemon::run`] only chooses which event comes next, time first.
-pub struct Daemon<O: BusOpener> {
+/// (back-off, watchdog, stats cadence, reload pacing). One method per event;
+/// the loop in [`Daemon::run`] only chooses which event comes next, time
+/// first. All times are on the clock `C`.
+pub struct Daemon<O: BusOpener, C: LoopClock = KernelClock> {
     config: LoadedConfig,
     opener: O,
+    clock: C,
     ecu: Ecu,
-    epoch: Instant,
     summary: RunSummary,
     backoff: Duration,
     watchdog_period: Option<Duration>,
-    next_watchdog: Instant,
-    next_stats_log: Instant,
+    next_watchdog: Duration,
+    next_stats_log: Duration,
     ready_sent: bool,
     consecutive_tx_failures: u32,
-    tx_failing_since: Option<Instant>,
+    tx_failing_since: Option<Duration>,
+    /// The receive stamps of the open socket, mapped onto the loop's clock.
+    rx_clock: ReceiveClock,
+    /// When the latest reload was read, applied or not.
+    last_reload_at: Option<Duration>,
+    /// A reload was asked for within one status period of the last: it is
+    /// applied when that period is over.
+    reload_pending: bool,
     #[cfg(feature = "fault-injection")]
     panic_after_frames: Option<u64>,
 }
 
 /// How serving one socket ended.
-enum Served {
+enum Served<B> {
     Shutdown,
     Reopen,
+    /// A reload needs another socket, already open: serve it at once.
+    Switch(B),
     SignalsLost,
 }
 
-impl<O: BusOpener> Daemon<O> {
-    /// A daemon for a validated configuration.
+impl<O: BusOpener> Daemon<O, KernelClock> {
+    /// A daemon for a validated configuration, on the kernel's clock.
     pub fn new(config: LoadedConfig, opener: O) -> Self {
-        let epoch = Instant::now();
-        let ecu = Ecu::new(config.settings.clone(), Duration::ZERO);
+        Daemon::with_clock(config, opener, KernelClock)
+    }
+}
+
+impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
+    /// A daemon for a validated configuration on `clock`.
+    pub fn with_clock(config: LoadedConfig, opener: O, clock: C) -> Self {
+        let now = clock.now();
+        let ecu = Ecu::new(config.settings.clone(), now);
         let mut watchdog_usec = 0u64;
         // systemd expects a ping within WATCHDOG_USEC: ping at half of it.
         let watchdog_period = sd_notify::watchdog_enabled(false, &mut watchdog_usec)
             .then(|| Duration::from_micros(watchdog_usec / 2));
         arm_fail_safe(&config.file.interface, &ecu);
         Daemon {
-            next_stats_log: epoch + config.stats_log_period,
+            next_stats_log: now + config.stats_log_period,
             config,
             opener,
+            clock,
             ecu,
-            epoch,
             summary: RunSummary::default(),
             backoff: REOPEN_BACKOFF_MIN,
             watchdog_period,
-            next_watchdog: epoch,
+            next_watchdog: now,
             ready_sent: false,
             consecutive_tx_failures: 0,
             tx_failing_since: None,
+            rx_clock: ReceiveClock::new(now),
+            last_reload_at: None,
+            reload_pending: false,
             #[cfg(feature = "fault-injection")]
             panic_after_frames: std::env::var("DAMPER_ECU_PANIC_AFTER_FRAMES")
                 .ok()
@@ -175,16 +325,35 @@ impl<O: BusOpener> Daemon<O> {
     }
 
     fn now(&self) -> Duration {
-        Instant::now().duration_since(self.epoch)
+        self.clock.now()
     }
 
-    /// The earliest of the core's deadline, the watchdog ping and the stats line.
-    fn next_deadline(&self) -> Instant {
-        let mut at = self.epoch + self.ecu.next_deadline();
+    /// When a pending reload may be applied: one status period after the last.
+    fn reload_due_at(&self) -> Option<Duration> {
+        match (self.reload_pending, self.last_reload_at) {
+            (true, Some(at)) => Some(at + self.config.settings.status_period),
+            (true, None) => Some(self.now()),
+            _ => None,
+        }
+    }
+
+    /// The earliest of the core's deadline, the watchdog ping, the stats
+    /// line and a pending reload.
+    fn next_deadline(&self) -> Duration {
+        let mut at = self.ecu.next_deadline();
         if self.watchdog_period.is_some() {
             at = at.min(self.next_watchdog);
         }
+        if let Some(reload) = self.reload_due_at() {
+            at = at.min(reload);
+        }
         at.min(self.next_stats_log)
+    }
+
+    fn open_bus(&self) -> io::Result<O::Bus> {
+        let rx_ids: Vec<u32> = self.ecu.rx_ids().collect();
+        self.opener
+            .open(&self.config.file.interface, &rx_ids, self.config.uses_fd())
     }
 
     /// Runs until a [`ControlRequest::Shutdown`], with fail-safe sent on
@@ -193,28 +362,35 @@ impl<O: BusOpener> Daemon<O> {
         mut self,
         mut requests: mpsc::Receiver<ControlRequest>,
     ) -> Result<RunSummary, ShellError> {
+        let mut timer = self.clock.timer().map_err(ShellError::Timer)?;
+        let mut next_bus: Option<O::Bus> = None;
         loop {
-            let rx_ids: Vec<u32> = self.ecu.rx_ids().collect();
-            let bus = match self.opener.open(
-                &self.config.file.interface,
-                &rx_ids,
-                self.config.uses_fd(),
-            ) {
-                Ok(bus) => bus,
-                Err(e) => {
-                    warn!(interface = %self.config.file.interface, error = %e, retry_ms = self.backoff.as_millis() as u64, "cannot open CAN interface");
-                    // No socket: nothing can be sent, so a shutdown ends here.
-                    match self.wait_to_reopen(&mut requests, true).await {
-                        Some(Served::Shutdown) => return Ok(self.stopped()),
-                        Some(Served::SignalsLost) => return Err(ShellError::SignalsLost),
-                        Some(Served::Reopen) | None => {}
+            let switched = next_bus.is_some();
+            let bus = match next_bus.take() {
+                Some(bus) => bus,
+                None => match self.open_bus() {
+                    Ok(bus) => bus,
+                    Err(e) if open_error_is_final(&e) => {
+                        return Err(ShellError::InterfaceUnusable {
+                            interface: self.config.file.interface.clone(),
+                            source: e,
+                        });
                     }
-                    self.backoff = (self.backoff * 2).min(REOPEN_BACKOFF_MAX);
-                    continue;
-                }
+                    Err(e) => {
+                        warn!(interface = %self.config.file.interface, error = %e, retry_ms = self.backoff.as_millis() as u64, "cannot open CAN interface");
+                        // No socket: nothing can be sent, so a shutdown ends here.
+                        match self.wait_to_reopen(&mut timer, &mut requests, true).await {
+                            Some(Served::Shutdown) => return Ok(self.stopped()),
+                            Some(Served::SignalsLost) => return Err(ShellError::SignalsLost),
+                            Some(Served::Reopen | Served::Switch(_)) | None => {}
+                        }
+                        self.backoff = (self.backoff * 2).min(REOPEN_BACKOFF_MAX);
+                        continue;
+                    }
+                },
             };
-            self.on_bus_opened();
-            match self.serve(&bus, &mut requests).await {
+            self.on_bus_opened(switched);
+            match self.serve(&bus, &mut timer, &mut requests).await {
                 Served::Shutdown => {
                     self.shutdown(&bus).await;
                     return Ok(self.stopped());
@@ -223,12 +399,19 @@ impl<O: BusOpener> Daemon<O> {
                     self.shutdown(&bus).await;
                     return Err(ShellError::SignalsLost);
                 }
+                Served::Switch(new) => {
+                    // The new socket is open: the old one closes with no
+                    // wait, so no period goes without the loop's timers.
+                    drop(bus);
+                    next_bus = Some(new);
+                    continue;
+                }
                 Served::Reopen => {}
             }
             drop(bus);
             // Requests wait for the next socket: a shutdown then still
             // sends fail-safe on it.
-            self.wait_to_reopen(&mut requests, false).await;
+            self.wait_to_reopen(&mut timer, &mut requests, false).await;
         }
     }
 
@@ -239,13 +422,14 @@ impl<O: BusOpener> Daemon<O> {
     /// applied and the wait goes on).
     async fn wait_to_reopen(
         &mut self,
+        timer: &mut C::Timer,
         requests: &mut mpsc::Receiver<ControlRequest>,
         answer_requests: bool,
-    ) -> Option<Served> {
-        let until = Instant::now() + self.backoff;
+    ) -> Option<Served<O::Bus>> {
+        let until = self.now() + self.backoff;
         loop {
-            self.ping_watchdog_if_due(Instant::now());
-            if Instant::now() >= until {
+            self.ping_watchdog_if_due(self.now());
+            if self.now() >= until {
                 return None;
             }
             let wake = match self.watchdog_period {
@@ -256,14 +440,16 @@ impl<O: BusOpener> Daemon<O> {
                 request = requests.recv(), if answer_requests => match request {
                     Some(ControlRequest::Shutdown) => return Some(Served::Shutdown),
                     None => return Some(Served::SignalsLost),
-                    Some(ControlRequest::Reload) => { self.reload(); }
+                    // No socket to switch: the next attempt opens the
+                    // interface the new configuration names.
+                    Some(ControlRequest::Reload) => { self.reload(None).await; }
                 },
-                _ = tokio::time::sleep_until(wake) => {}
+                _ = timer.sleep_until(wake) => {}
             }
         }
     }
 
-    fn ping_watchdog_if_due(&mut self, now: Instant) {
+    fn ping_watchdog_if_due(&mut self, now: Duration) {
         if let Some(period) = self.watchdog_period {
             if now >= self.next_watchdog {
                 systemd_notify(&[sd_notify::NotifyState::Watchdog]);
@@ -272,7 +458,7 @@ impl<O: BusOpener> Daemon<O> {
         }
     }
 
-    fn on_bus_opened(&mut self) {
+    fn on_bus_opened(&mut self, switched: bool) {
         // The back-off is reset only once the new socket has carried a frame:
         // an interface that is down still opens, and would otherwise be
         // reopened every few milliseconds for as long as it stays down.
@@ -280,10 +466,14 @@ impl<O: BusOpener> Daemon<O> {
             info!(interface = %self.config.file.interface, corners = self.ecu.settings().corners.len(), "damper-ecu running");
             systemd_notify(&[sd_notify::NotifyState::Ready]);
             self.ready_sent = true;
+        } else if switched {
+            self.summary.switched += 1;
+            info!(interface = %self.config.file.interface, "moved to the socket of the new configuration");
         } else {
             self.summary.reopened += 1;
             info!(interface = %self.config.file.interface, "CAN interface reopened");
         }
+        self.rx_clock.socket_opened(self.now());
         self.consecutive_tx_failures = 0;
         self.tx_failing_since = None;
     }
@@ -295,15 +485,18 @@ impl<O: BusOpener> Daemon<O> {
     async fn serve(
         &mut self,
         bus: &O::Bus,
+        timer: &mut C::Timer,
         requests: &mut mpsc::Receiver<ControlRequest>,
-    ) -> Served {
+    ) -> Served<O::Bus> {
         loop {
-            if Instant::now() >= self.next_deadline() {
-                self.on_timer(bus).await;
+            if self.now() >= self.next_deadline() {
+                if let Some(served) = self.on_timer(bus).await {
+                    return served;
+                }
             }
             let failing_too_long = self
                 .tx_failing_since
-                .is_some_and(|since| since.elapsed() >= TX_FAILING_REOPEN_AFTER);
+                .is_some_and(|since| self.now().saturating_sub(since) >= TX_FAILING_REOPEN_AFTER);
             if self.consecutive_tx_failures > MAX_CONSECUTIVE_TX_FAILURES || failing_too_long {
                 warn!("sends keep failing; reopening the interface");
                 return Served::Reopen;
@@ -313,14 +506,18 @@ impl<O: BusOpener> Daemon<O> {
                 biased;
                 request = requests.recv() => match request {
                     Some(ControlRequest::Reload) => {
-                        if self.reload() {
-                            return Served::Reopen;
+                        if let Some(served) = self.on_reload_request(bus).await {
+                            return served;
                         }
                     }
                     Some(ControlRequest::Shutdown) => return Served::Shutdown,
                     None => return Served::SignalsLost,
                 },
-                _ = tokio::time::sleep_until(deadline) => self.on_timer(bus).await,
+                _ = timer.sleep_until(deadline) => {
+                    if let Some(served) = self.on_timer(bus).await {
+                        return served;
+                    }
+                }
                 received = bus.recv() => match received {
                     Ok(frame) if frame.error => {
                         let now = self.now();
@@ -339,6 +536,24 @@ impl<O: BusOpener> Daemon<O> {
         }
     }
 
+    /// Reads both clocks and feeds the offset between them to the receive
+    /// clock; returns the monotonic reading (the loop's `now`).
+    fn sample_clocks(&mut self) -> Duration {
+        let before = self.now();
+        let wall = SystemTime::now();
+        let after = self.now();
+        if after.saturating_sub(before) <= CLOCK_SAMPLE_MAX_GAP {
+            if let Some(step) = self.rx_clock.sample(unix_ns(wall), after) {
+                self.summary.clock_steps += 1;
+                warn!(
+                    step_s = step.by_ns as f64 * 1e-9,
+                    "the wall clock stepped: frames stamped before the step are judged on the clock before it"
+                );
+            }
+        }
+        after
+    }
+
     async fn on_frame(&mut self, bus: &O::Bus, frame: &RxFrame) {
         #[cfg(feature = "fault-injection")]
         if let Some(n) = self.panic_after_frames.as_mut() {
@@ -348,38 +563,118 @@ impl<O: BusOpener> Daemon<O> {
             }
         }
         self.backoff = REOPEN_BACKOFF_MIN;
-        let now = self.now();
-        // The frame's age from the kernel's receive timestamp: a frame that
-        // waited in the socket through a stall is judged by when it arrived.
-        let age = frame
-            .rx_time
-            .and_then(|rx| SystemTime::now().duration_since(rx).ok())
-            .unwrap_or(Duration::ZERO);
-        let out =
-            self.ecu
-                .on_frame_received(now, now.saturating_sub(age), frame.id(), frame.payload());
+        // The frame's age from the kernel's receive stamp, mapped onto the
+        // monotonic clock: a frame that waited in the socket through a stall
+        // is judged by when it arrived, whatever the wall clock did since.
+        let (now, received_at) = match frame.rx_time {
+            Some(stamp) if self.clock.is_monotonic() => {
+                let now = self.sample_clocks();
+                let at = self.rx_clock.map(unix_ns(stamp), now).unwrap_or(now);
+                (now, at)
+            }
+            _ => {
+                let now = self.now();
+                (now, now)
+            }
+        };
+        let out = self
+            .ecu
+            .on_frame_received(now, received_at, frame.id(), frame.payload());
         if !out.is_empty() {
             self.send(bus, &out).await;
-            if let Some(rx) = frame.rx_time {
-                if let Ok(latency) = SystemTime::now().duration_since(rx) {
-                    self.ecu
-                        .record_latency(latency.as_micros().min(u64::MAX as u128) as u64);
-                }
-            }
+            let latency = self.now().saturating_sub(received_at);
+            self.ecu
+                .record_latency(latency.as_micros().min(u64::MAX as u128) as u64);
         }
     }
 
-    async fn on_timer(&mut self, bus: &O::Bus) {
+    /// The core's timers, the watchdog, the stats line and a pending reload.
+    async fn on_timer(&mut self, bus: &O::Bus) -> Option<Served<O::Bus>> {
         let out = self.ecu.on_timer(self.now());
         let failures = self.send(bus, &out).await;
         if failures == 0 && !out.is_empty() {
             self.backoff = REOPEN_BACKOFF_MIN;
         }
-        let now = Instant::now();
+        let now = self.now();
         self.ping_watchdog_if_due(now);
         if now >= self.next_stats_log {
-            log_stats(&self.ecu);
+            log_stats(&mut self.ecu, &self.summary);
             self.next_stats_log = now + self.config.stats_log_period;
+        }
+        if self.reload_due_at().is_some_and(|at| now >= at) {
+            return self.reload_and_switch(bus).await;
+        }
+        None
+    }
+
+    /// SIGHUP: applied at once, or folded into one reload at the end of the
+    /// status period that began with the last one, so that a storm of
+    /// signals costs one reload per status period and never starves the
+    /// status frame, the fail-safe repeats or the frames.
+    async fn on_reload_request(&mut self, bus: &O::Bus) -> Option<Served<O::Bus>> {
+        if self.reload_pending {
+            self.summary.coalesced_reloads += 1;
+            return None;
+        }
+        self.reload_pending = true;
+        if self.reload_due_at().is_some_and(|at| self.now() >= at) {
+            return self.reload_and_switch(bus).await;
+        }
+        None
+    }
+
+    /// Applies a reload on `bus`; a new configuration that needs another
+    /// socket gets it opened before the old one is left.
+    async fn reload_and_switch(&mut self, bus: &O::Bus) -> Option<Served<O::Bus>> {
+        if !self.reload(Some(bus)).await {
+            return None;
+        }
+        match self.open_bus() {
+            Ok(new) => Some(Served::Switch(new)),
+            Err(e) => {
+                warn!(interface = %self.config.file.interface, error = %e, "cannot open the socket of the new configuration; reopening");
+                Some(Served::Reopen)
+            }
+        }
+    }
+
+    /// Reads and validates the whole configuration again; applied only if
+    /// all of it is valid. Fail-safe goes on the command messages the new
+    /// configuration leaves, on `bus` (when there is one), before anything
+    /// else. Returns whether the new configuration needs another socket
+    /// (another interface, CAN FD or not, or other LVDT ids for the kernel
+    /// filter).
+    async fn reload(&mut self, bus: Option<&O::Bus>) -> bool {
+        self.reload_pending = false;
+        self.last_reload_at = Some(self.now());
+        match LoadedConfig::load(&self.config.path) {
+            Ok(new) => {
+                let old_rx_ids: Vec<u32> = self.ecu.rx_ids().collect();
+                for w in &new.warnings {
+                    warn!("{w}");
+                }
+                let now = self.now();
+                let new_socket = new.file.interface != self.config.file.interface
+                    || new.uses_fd() != self.config.uses_fd();
+                let leaving = self.ecu.reconfigure(new.settings.clone(), now);
+                if let Some(bus) = bus {
+                    self.send(bus, &leaving).await;
+                }
+                let new_socket = new_socket || self.ecu.rx_ids().ne(old_rx_ids);
+                if new.stats_log_period != self.config.stats_log_period {
+                    self.next_stats_log = now + new.stats_log_period;
+                }
+                self.config = new;
+                arm_fail_safe(&self.config.file.interface, &self.ecu);
+                self.summary.reloads += 1;
+                info!("configuration reloaded");
+                new_socket
+            }
+            Err(e) => {
+                self.summary.refused_reloads += 1;
+                warn!(error = %e, "reload refused; the running configuration stays");
+                false
+            }
         }
     }
 
@@ -401,43 +696,14 @@ impl<O: BusOpener> Daemon<O> {
         if !out.is_empty() {
             if failures > 0 {
                 self.consecutive_tx_failures += 1;
-                self.tx_failing_since.get_or_insert_with(Instant::now);
+                let now = self.now();
+                self.tx_failing_since.get_or_insert(now);
             } else {
                 self.consecutive_tx_failures = 0;
                 self.tx_failing_since = None;
             }
         }
         failures
-    }
-
-    /// SIGHUP: the whole configuration is read and validated again; applied
-    /// only if all of it is valid. Returns whether the socket must be reopened
-    /// (another interface or other LVDT ids for the kernel filter).
-    fn reload(&mut self) -> bool {
-        match LoadedConfig::load(&self.config.path) {
-            Ok(new) => {
-                let old_rx_ids: Vec<u32> = self.ecu.rx_ids().collect();
-                for w in &new.warnings {
-                    warn!("{w}");
-                }
-                let now = self.now();
-                let reopen = new.file.interface != self.config.file.interface
-                    || new.uses_fd() != self.config.uses_fd();
-                self.ecu.reconfigure(new.settings.clone(), now);
-                let reopen = reopen || self.ecu.rx_ids().ne(old_rx_ids);
-                self.next_stats_log = Instant::now() + new.stats_log_period;
-                self.config = new;
-                arm_fail_safe(&self.config.file.interface, &self.ecu);
-                self.summary.reloads += 1;
-                info!("configuration reloaded");
-                reopen
-            }
-            Err(e) => {
-                self.summary.refused_reloads += 1;
-                warn!(error = %e, "reload refused; the running configuration stays");
-                false
-            }
-        }
     }
 
     async fn shutdown(&mut self, bus: &O::Bus) {
@@ -449,7 +715,7 @@ impl<O: BusOpener> Daemon<O> {
             reloads = self.summary.reloads,
             "fail-safe sent on every corner; stopping"
         );
-        log_stats(&self.ecu);
+        log_stats(&mut self.ecu, &self.summary);
     }
 
     fn stopped(&self) -> RunSummary {
@@ -458,8 +724,16 @@ impl<O: BusOpener> Daemon<O> {
     }
 }
 
-/// The daemon's event loop (see [`Daemon`]). Returns after a
-/// [`ControlRequest::Shutdown`] with fail-safe sent on every corner.
+/// Nanoseconds since the Unix epoch (negative before it).
+fn unix_ns(t: SystemTime) -> i128 {
+    match t.duration_since(SystemTime::UNIX_EPOCH) {
+        Ok(d) => d.as_nanos() as i128,
+        Err(e) => -(e.duration().as_nanos() as i128),
+    }
+}
+
+/// The daemon's event loop (see [`Daemon`]) on the kernel's clock. Returns
+/// after a [`ControlRequest::Shutdown`] with fail-safe sent on every corner.
 pub async fn run_ecu<O: BusOpener>(
     config: LoadedConfig,
     opener: O,
@@ -468,7 +742,17 @@ pub async fn run_ecu<O: BusOpener>(
     Daemon::new(config, opener).run(requests).await
 }
 
-fn log_stats(ecu: &Ecu) {
+/// [`run_ecu`] on another clock (the tests' paused tokio clock).
+pub async fn run_ecu_with_clock<O: BusOpener, C: LoopClock>(
+    config: LoadedConfig,
+    opener: O,
+    requests: mpsc::Receiver<ControlRequest>,
+    clock: C,
+) -> Result<RunSummary, ShellError> {
+    Daemon::with_clock(config, opener, clock).run(requests).await
+}
+
+fn log_stats(ecu: &mut Ecu, summary: &RunSummary) {
     for (name, state, s) in ecu.corner_stats() {
         info!(
             corner = name,
@@ -487,10 +771,19 @@ fn log_stats(ecu: &Ecu) {
             "corner counters"
         );
     }
+    // The quantiles and maximum of this stats period, and the maximum since
+    // start beside them: one outlier marks one period, not every line after.
+    let window = ecu.take_latency_window();
     info!(
-        p50_us = ecu.latency.quantile_us(0.5),
-        p99_us = ecu.latency.quantile_us(0.99),
-        max_us = ecu.latency.max_us,
+        frames = window.count,
+        p50_us = window.quantile_us(0.5),
+        p99_us = window.quantile_us(0.99),
+        max_us = window.max_us,
+        max_since_start_us = ecu.latency.max_us,
+        missed_deadlines = ecu.missed_deadlines,
+        clock_steps = summary.clock_steps,
+        reloads = summary.reloads,
+        coalesced_reloads = summary.coalesced_reloads,
         error_frames = ecu.bus_errors.error_frames,
         bus_off = ecu.bus_errors.bus_off,
         error_passive = ecu.bus_errors.error_passive,
@@ -504,7 +797,13 @@ fn log_stats(ecu: &Ecu) {
     );
 }
 
-/// Installs SIGTERM, SIGINT and SIGHUP handlers that feed `run_ecu`.
+/// Installs SIGTERM, SIGINT and SIGHUP handlers that feed `run_ecu`. Call
+/// it first thing in the runtime, before the configuration is read: from
+/// then on a SIGHUP waits for the loop (where it reloads) and a SIGTERM
+/// ends it cleanly, instead of the default action killing the process.
+///
+/// A reload asked for while another is still queued is dropped (the queued
+/// one reads the file as it then is); a shutdown always gets through.
 pub fn forward_signals() -> io::Result<mpsc::Receiver<ControlRequest>> {
     use tokio::signal::unix::{signal, SignalKind};
     let (tx, rx) = mpsc::channel(8);
@@ -518,7 +817,14 @@ pub fn forward_signals() -> io::Result<mpsc::Receiver<ControlRequest>> {
                 _ = int.recv() => ControlRequest::Shutdown,
                 _ = hup.recv() => ControlRequest::Reload,
             };
-            if tx.send(request).await.is_err() || request == ControlRequest::Shutdown {
+            let delivered = match request {
+                ControlRequest::Reload => !matches!(
+                    tx.try_send(request),
+                    Err(mpsc::error::TrySendError::Closed(_))
+                ),
+                ControlRequest::Shutdown => tx.send(request).await.is_ok(),
+            };
+            if !delivered || request == ControlRequest::Shutdown {
                 break;
             }
         }
