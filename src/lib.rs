@@ -70,6 +70,9 @@
 //! assert_eq!(setpoint(&out), Some((0.5, 2)));
 //! # Ok::<(), damper_ecu::files::error::FileError>(())
 //! ```
+// `unsafe` only in small functions that allow it by name, each with its
+// reason: OpenBLAS's thread count (offline::synth), the timerfd's
+// registration with tokio (shell::deadline).
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
 // `if !(x > 0.0)` is how this crate rejects NaN together with out-of-range

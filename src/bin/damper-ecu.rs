@@ -4,7 +4,7 @@
 //! with --check-config; 2 invalid configuration; 1 any other failure (after
 //! fail-safe was sent). A panic on any thread sends fail-safe from the panic
 //! hook and aborts (SIGABRT), which systemd restarts.
-#![deny(unsafe_code)] // as the library: no unsafe outside its one named block
+#![deny(unsafe_code)] // as the library: no unsafe outside its named blocks
 
 use anyhow::Context;
 use clap::Parser;

@@ -5,7 +5,7 @@
 //! daemon's current setpoints, with fault injection.
 //!
 //! Exit codes: 0 run complete; 2 invalid arguments or configuration; 1 bus failure.
-#![deny(unsafe_code)] // as the library: no unsafe outside its one named block
+#![deny(unsafe_code)] // as the library: no unsafe outside its named blocks
 
 use anyhow::Context;
 use clap::Parser;

@@ -6,7 +6,7 @@
 //! `paced` sends every corner's frame each period, as LVDTs do, and times
 //! the answers. Frames are made through the same DBC and config the daemon
 //! reads.
-#![deny(unsafe_code)] // as the library: no unsafe outside its one named block
+#![deny(unsafe_code)] // as the library: no unsafe outside its named blocks
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};

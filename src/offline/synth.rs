@@ -274,7 +274,7 @@ impl Synthesis {
 /// OpenBLAS's worker threads spin on matrices this small (16×16): one
 /// thread is faster and leaves the machine alone.
 ///
-/// The one `unsafe` of the crate (an FFI call), allowed here by name.
+/// One of the crate's `unsafe` blocks (an FFI call), allowed here by name.
 #[allow(unsafe_code)]
 fn single_threaded_blas() {
     extern "C" {

@@ -2,6 +2,8 @@
 //! project is in this folder, each run loop feeding a sans-I/O core.
 
 pub mod can;
+#[cfg(feature = "can")]
+pub mod deadline;
 #[cfg(feature = "daemon")]
 pub mod ecu;
 #[cfg(feature = "plant")]

@@ -10,7 +10,7 @@
 //! any directory; a file given on the command line wins.
 //!
 //! Exit codes: 0 success; 2 invalid input (arguments, files); 1 other failure.
-#![deny(unsafe_code)] // as the library: no unsafe outside its one named block
+#![deny(unsafe_code)] // as the library: no unsafe outside its named blocks
 
 mod analyze;
 #[path = "../common/bounds.rs"]
