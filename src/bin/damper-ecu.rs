@@ -5,7 +5,7 @@
 //! kernel refuses when opened); 1 any other failure (after fail-safe was
 //! sent), or an answer of --check-config that cannot be written. A panic on any thread sends fail-safe from the panic
 //! hook and aborts (SIGABRT), which systemd restarts.
-#![deny(unsafe_code)] // as the library: no unsafe outside its one named block
+#![deny(unsafe_code)] // as the library: no unsafe outside its named blocks
 
 use clap::Parser;
 use damper_ecu::files::config::LoadedConfig;
