@@ -1351,9 +1351,13 @@ fn a_panic_leaves_fail_safe_on_every_corner_and_a_non_zero_exit() {
 /// Frames recorded by a listener of the test's own: kernel receive
 /// timestamps, an 8 MiB receive buffer and a kernel filter passing only
 /// `ids` (candump drops frames when the machine is loaded).
+/// A frame as [`listen`] got it: kernel stamp (wall clock, s), the
+/// listener's monotonic instant when it read it, id, payload.
+type Heard = (f64, Instant, u32, Vec<u8>);
+
 struct Listener {
     stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
-    thread: Option<std::thread::JoinHandle<Vec<(f64, u32, Vec<u8>)>>>,
+    thread: Option<std::thread::JoinHandle<Vec<Heard>>>,
 }
 
 fn listen(ids: &[u32]) -> Listener {
@@ -1396,13 +1400,18 @@ fn listen(ids: &[u32]) -> Listener {
             while !stopping.load(Ordering::Relaxed) {
                 let next = tokio::time::timeout(Duration::from_millis(20), bus.recv()).await;
                 if let Ok(Ok(frame)) = next {
-                    let at = frame
+                    let read_at = Instant::now();
+                    // A stamp before the epoch only after a wall-clock step
+                    // far back: kept, as a negative time.
+                    let at = match frame
                         .rx_time
                         .expect("kernel timestamp")
                         .duration_since(std::time::UNIX_EPOCH)
-                        .unwrap()
-                        .as_secs_f64();
-                    frames.push((at, frame.id(), frame.payload().to_vec()));
+                    {
+                        Ok(d) => d.as_secs_f64(),
+                        Err(e) => -e.duration().as_secs_f64(),
+                    };
+                    frames.push((at, read_at, frame.id(), frame.payload().to_vec()));
                 }
             }
             frames
@@ -1416,7 +1425,17 @@ fn listen(ids: &[u32]) -> Listener {
 }
 
 impl Listener {
-    fn finish(mut self) -> Vec<(f64, u32, Vec<u8>)> {
+    /// Kernel stamp, id and payload of every frame heard.
+    fn finish(self) -> Vec<(f64, u32, Vec<u8>)> {
+        self.finish_heard()
+            .into_iter()
+            .map(|(at, _, id, data)| (at, id, data))
+            .collect()
+    }
+
+    /// Every frame heard with the monotonic instant it was read at (for
+    /// tests that step the wall clock).
+    fn finish_heard(mut self) -> Vec<Heard> {
         std::thread::sleep(Duration::from_millis(200));
         self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
         self.thread.take().unwrap().join().unwrap()
@@ -2042,4 +2061,364 @@ fn fd_layout_runs_end_to_end_through_fd_sockets() {
         ],
     );
     assert_within_1_percent("FD @ 500 k / 2 M", &can, &offline);
+}
+
+/// The shipped packed config (four corners, one DAMPER_CMD) with absolute
+/// paths and `edits`, written to `dir`.
+fn packed_config(dir: &Path, edits: &[(&str, &str)]) -> PathBuf {
+    let path = dir.join("ecu.toml");
+    std::fs::write(&path, shipped_config_text("damper-ecu.toml", edits)).unwrap();
+    path
+}
+
+/// The times of frames `id` heard in `[from, to)` (kernel stamps, s).
+fn times_of(frames: &[(f64, u32, Vec<u8>)], id: u32, from: f64, to: f64) -> Vec<f64> {
+    frames
+        .iter()
+        .filter(|f| f.1 == id && f.0 >= from && f.0 < to)
+        .map(|f| f.0)
+        .collect()
+}
+
+fn median_interval(times: &[f64]) -> f64 {
+    let mut gaps: Vec<f64> = times.windows(2).map(|w| w[1] - w[0]).collect();
+    gaps.sort_by(f64::total_cmp);
+    gaps[gaps.len() / 2]
+}
+
+/// With no LVDT frame at all, the fail-safe command goes at the period
+/// (the deadline timer wakes at the period, not at tokio's 1 ms tick) and
+/// ECU_STATUS at its own, measured from the kernel's receive stamps.
+#[test]
+#[ignore = "needs vcan0: run through scripts/vcan-run (scripts/test does)"]
+fn fail_safe_and_status_keep_their_period_at_1_2_and_5_ms() {
+    require_vcan();
+    let mut report = Vec::new();
+    for period_ms in [1.0, 2.0, 5.0] {
+        let dir = tempfile::tempdir().unwrap();
+        let period = format!("period_ms = {period_ms:.1}");
+        let cfg = packed_config(dir.path(), &[("period_ms = 1.0", &period)]);
+        let listener = listen(&[0x108, 0x130]);
+        let daemon = Daemon::start(&cfg, dir.path());
+        std::thread::sleep(Duration::from_secs(3));
+        let (status, log) = daemon.stop();
+        let frames = listener.finish();
+        assert!(status.success(), "{status:?}: {log}");
+        let first = frames.iter().find(|f| f.1 == 0x108).expect("fail-safe frames").0;
+        let (from, to) = (first + 0.5, first + 2.5);
+        let commands = times_of(&frames, 0x108, from, to);
+        let statuses = times_of(&frames, 0x130, from, to);
+        let rate = commands.len() as f64 / (to - from);
+        let expected = 1000.0 / period_ms;
+        let p50 = median_interval(&commands);
+        report.push(format!(
+            "{period_ms} ms: {rate:.1} DAMPER_CMD/s, interval p50 {:.1} µs, {} ECU_STATUS in 2 s",
+            p50 * 1e6,
+            statuses.len()
+        ));
+        assert!(
+            (rate - expected).abs() <= 0.02 * expected,
+            "{period_ms} ms: {rate:.1} fail-safe frames per second, {expected} expected"
+        );
+        assert!(
+            (p50 - period_ms * 1e-3).abs() <= 100e-6,
+            "{period_ms} ms: interval p50 {:.1} µs",
+            p50 * 1e6
+        );
+        assert!(
+            (19..=21).contains(&statuses.len()),
+            "{period_ms} ms: {} ECU_STATUS in 2 s",
+            statuses.len()
+        );
+        assert!(
+            frames.iter().filter(|f| f.1 == 0x108).all(|f| f.2[5] >> 4 == 0b1010),
+            "every command fail-safe (modes FL..RR = 2)"
+        );
+    }
+    eprintln!("{}", report.join("\n"));
+}
+
+/// A thousand SIGHUPs with the file unchanged: one reload per status period
+/// is read, ECU_STATUS and the fail-safe commands keep their cadence.
+#[test]
+#[ignore = "needs vcan0: run through scripts/vcan-run (scripts/test does)"]
+fn a_storm_of_sighups_costs_one_reload_per_status_period_and_no_cadence() {
+    require_vcan();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = packed_config(dir.path(), &[("period_ms = 1.0", "period_ms = 10.0")]);
+    let listener = listen(&[0x108, 0x130]);
+    let daemon = Daemon::start(&cfg, dir.path());
+    std::thread::sleep(Duration::from_millis(300));
+    let started = wall_s();
+    for _ in 0..1000 {
+        signal(&daemon, libc::SIGHUP);
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let ended = wall_s();
+    std::thread::sleep(Duration::from_millis(300));
+    let (status, log) = daemon.stop();
+    let frames = listener.finish();
+    assert!(status.success(), "{status:?}: {log}");
+    let seconds = ended - started;
+    let statuses = times_of(&frames, 0x130, started, ended);
+    let commands = times_of(&frames, 0x108, started, ended);
+    let worst_status_gap = statuses.windows(2).map(|w| w[1] - w[0]).fold(0.0, f64::max);
+    let expected_status = seconds / 0.1;
+    eprintln!(
+        "{seconds:.2} s of SIGHUPs: {} ECU_STATUS (worst gap {:.1} ms), {} DAMPER_CMD",
+        statuses.len(),
+        worst_status_gap * 1e3,
+        commands.len()
+    );
+    assert!(
+        (statuses.len() as f64 - expected_status).abs() <= 0.1 * expected_status + 1.0,
+        "{} ECU_STATUS in {seconds:.2} s",
+        statuses.len()
+    );
+    assert!(worst_status_gap < 0.2, "worst ECU_STATUS gap {worst_status_gap} s");
+    let expected_commands = seconds / 0.01;
+    assert!(
+        commands.len() as f64 >= 0.9 * expected_commands,
+        "{} DAMPER_CMD in {seconds:.2} s",
+        commands.len()
+    );
+    let reloads = last_log_counter(&log, "reloads");
+    assert!(
+        reloads as f64 <= seconds / 0.1 + 3.0 && reloads >= 5,
+        "{reloads} reloads read in {seconds:.2} s: {log}"
+    );
+}
+
+/// A reload that drops a corner whose command message goes with it: the
+/// last frame on that id is fail-safe, never the semi-active setpoint it
+/// last carried; the new socket comes with no reopen back-off.
+#[test]
+#[ignore = "needs vcan0: run through scripts/vcan-run (scripts/test does)"]
+fn a_reload_that_drops_a_corner_leaves_fail_safe_as_its_last_command() {
+    require_vcan();
+    let dir = tempfile::tempdir().unwrap();
+    let slow = [("period_ms = 1.0", "period_ms = 10.0")];
+    let cfg = config(dir.path(), &slow, 2);
+    let daemon = Daemon::start(&cfg, dir.path());
+    let listener = listen(&[0x120, 0x121, 0x130]);
+    std::thread::sleep(Duration::from_millis(100));
+    // FR (0x111 -> 0x121) semi-active.
+    for counter in 0..12u8 {
+        cansend(&lvdt_frame("111", 0.01, 0.2, counter));
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    // One corner: FR and its command message leave.
+    let next = dir.path().join("next");
+    std::fs::create_dir(&next).unwrap();
+    std::fs::rename(config(&next, &slow, 1), &cfg).unwrap();
+    signal(&daemon, libc::SIGHUP);
+    std::thread::sleep(Duration::from_millis(300));
+    let (status, log) = daemon.stop();
+    let frames = listener.finish();
+    assert!(status.success(), "{status:?}: {log}");
+    let fr: Vec<(f64, u8)> = frames
+        .iter()
+        .filter(|f| f.1 == 0x121)
+        .map(|f| setpoint(&f.2))
+        .collect();
+    assert!(fr.iter().any(|s| s.1 == 1), "FR was semi-active: {fr:?}");
+    assert_eq!(fr.last(), Some(&(0.5, 2)), "FR's last command: {fr:?}");
+    assert!(log.contains("moved to the socket of the new configuration"), "{log}");
+    assert!(!log.contains("CAN interface reopened"), "{log}");
+    // FL went on at its period through the switch.
+    let fl = times_of(&frames, 0x120, f64::MIN, f64::MAX);
+    let worst = fl.windows(2).map(|w| w[1] - w[0]).fold(0.0, f64::max);
+    assert!(worst < 0.03, "worst FL gap {worst} s");
+}
+
+/// A config replaced in place, not by rename: the daemon reads the file cut
+/// before its rear corners. Refused (the rear slots of DAMPER_CMD would
+/// have no owner): no command ever carries a rear corner at a valid 0 A
+/// passive, and the complete file is applied on the next reload.
+#[test]
+#[ignore = "needs vcan0: run through scripts/vcan-run (scripts/test does)"]
+fn a_reload_of_a_file_cut_before_its_rear_corners_is_refused() {
+    require_vcan();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = packed_config(dir.path(), &[("period_ms = 1.0", "period_ms = 10.0")]);
+    let full = std::fs::read_to_string(&cfg).unwrap();
+    let cut = &full[..full.find("[[corner]]\nname = \"RL\"").unwrap()];
+    let listener = listen(&[0x108]);
+    let daemon = Daemon::start(&cfg, dir.path());
+    std::thread::sleep(Duration::from_millis(200));
+    std::fs::write(&cfg, cut).unwrap();
+    signal(&daemon, libc::SIGHUP);
+    std::thread::sleep(Duration::from_millis(300));
+    std::fs::write(&cfg, full.replace("fail_safe_current_a = 0.5", "fail_safe_current_a = 0.6")).unwrap();
+    signal(&daemon, libc::SIGHUP);
+    std::thread::sleep(Duration::from_millis(300));
+    let (status, log) = daemon.stop();
+    let frames = listener.finish();
+    assert!(status.success(), "{status:?}: {log}");
+    assert!(log.contains("reload refused"), "{log}");
+    assert!(log.contains("no configured corner writes"), "{log}");
+    let settings = LoadedConfig::load(&cfg).unwrap().settings;
+    let command = settings.corners[2].command;
+    for f in frames.iter().filter(|f| f.1 == 0x108) {
+        for corner in &settings.corners {
+            let (current, mode, _) = corner.command.decode(&f.2).expect("valid CRC");
+            assert_eq!(mode, 2, "{} not fail-safe: {:?}", corner.name, f.2);
+            assert!(
+                (current - 0.5).abs() < 1e-9 || (current - 0.6).abs() < 1e-9,
+                "{}: {current} A",
+                corner.name
+            );
+        }
+    }
+    let last = &frames.iter().rfind(|f| f.1 == 0x108).unwrap().2;
+    assert!((command.decode(last).unwrap().0 - 0.6).abs() < 1e-9, "the complete file applied");
+}
+
+/// Both LVDT messages of the packed layout at 1 kHz from a thread of the
+/// test, with the values of `phase` (0: A, 1: B, 2: stop).
+fn feed_axles(
+    config: &LoadedConfig,
+    values: [(f64, f64); 2],
+    phase: std::sync::Arc<std::sync::atomic::AtomicU8>,
+) -> std::thread::JoinHandle<u64> {
+    use embedded_can::{Frame as _, StandardId};
+    use socketcan::{CanFrame, Socket};
+    use std::sync::atomic::Ordering;
+    let front = config.settings.corners[0].lvdt;
+    let rear = config.settings.corners[2].lvdt;
+    let (fr, rr) = (config.settings.corners[1].lvdt, config.settings.corners[3].lvdt);
+    std::thread::spawn(move || {
+        let socket = socketcan::CanSocket::open("vcan0").unwrap();
+        let mut counter = 0u8;
+        let mut sent = 0;
+        let start = Instant::now();
+        let mut next = start;
+        loop {
+            let p = phase.load(Ordering::Relaxed);
+            if p == 2 {
+                return sent;
+            }
+            let (deflection, rate) = values[p as usize];
+            for (a, b) in [(front, fr), (rear, rr)] {
+                let mut data = [0u8; 8];
+                a.write_signals(deflection, rate, &mut data);
+                b.write_signals(deflection, rate, &mut data);
+                a.seal(counter, &mut data);
+                let frame = CanFrame::new(StandardId::new(a.id as u16).unwrap(), &data[..8]).unwrap();
+                if socket.write_frame(&frame).is_ok() {
+                    sent += 1;
+                }
+            }
+            counter = (counter + 1) & 0xF;
+            next += Duration::from_millis(1);
+            let now = Instant::now();
+            if next > now {
+                std::thread::sleep(next - now);
+            }
+        }
+    })
+}
+
+/// The current the shipped controller commands for one LVDT reading.
+fn commanded(config: &LoadedConfig, deflection: f64, rate: f64) -> f64 {
+    let mut ecu = damper_ecu::core::ecu::Ecu::new(config.settings.clone(), Duration::ZERO);
+    let lvdt = config.settings.corners[0].lvdt;
+    let mut data = [0u8; 8];
+    lvdt.write_signals(deflection, rate, &mut data);
+    config.settings.corners[1].lvdt.write_signals(deflection, rate, &mut data);
+    lvdt.seal(0, &mut data);
+    let out = ecu.on_frame_received(Duration::from_millis(1), Duration::from_millis(1), lvdt.id, &data);
+    let command = config.settings.corners[0].command;
+    let frame = out.frames().first().copied();
+    match frame {
+        Some(f) => command.decode(f.payload()).unwrap().0,
+        // The packed command waits for the rear axle: read it off the hold-off.
+        None => {
+            let out = ecu.on_timer(Duration::from_millis(2));
+            command.decode(out.frames()[0].payload()).unwrap().0
+        }
+    }
+}
+
+fn set_wall_clock_by(seconds: i64) {
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_secs() as i64;
+    let status = Command::new("date")
+        .args(["-s", &format!("@{}", now + seconds)])
+        .stdout(Stdio::null())
+        .status()
+        .unwrap();
+    assert!(status.success(), "date -s");
+}
+
+/// Steps of the wall clock while four corners are fed at 1 kHz: an hour
+/// back across a 1 s SIGSTOP, then an hour forward. No frame older than the
+/// LVDT timeout by the sender's clock is ever answered, and fresh frames
+/// are answered again within a timeout (plus recovery) of the step.
+#[test]
+#[ignore = "needs vcan0: run through scripts/vcan-run (scripts/test does)"]
+fn wall_clock_steps_neither_freshen_stale_frames_nor_stale_fresh_ones() {
+    use std::sync::atomic::{AtomicU8, Ordering};
+    require_vcan();
+    // It sets the machine's clock: inside scripts/vcan-run's guest (whose
+    // clock is its own), or where the caller says so.
+    if std::env::var_os("VCAN_RUN_GUEST").is_none()
+        && std::env::var_os("DAMPER_ECU_TEST_MAY_STEP_CLOCK").is_none()
+    {
+        panic!("this test steps the wall clock: run it in scripts/vcan-run's guest, or set DAMPER_ECU_TEST_MAY_STEP_CLOCK=1");
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = packed_config(dir.path(), &[]);
+    let config = LoadedConfig::load(&cfg).unwrap();
+    let a = (0.01, 0.2);
+    let b = (-0.01, -0.3);
+    let (current_a, current_b) = (commanded(&config, a.0, a.1), commanded(&config, b.0, b.1));
+    assert!((current_a - current_b).abs() > 0.01, "{current_a} vs {current_b}");
+    let listener = listen(&[0x108]);
+    let daemon = Daemon::start(&cfg, dir.path());
+    let phase = std::sync::Arc::new(AtomicU8::new(0));
+    let feeder = feed_axles(&config, [a, b], phase.clone());
+    std::thread::sleep(Duration::from_millis(500));
+    // Back an hour across a stop: the frames queued meanwhile are stale.
+    signal(&daemon, libc::SIGSTOP);
+    std::thread::sleep(Duration::from_millis(500));
+    set_wall_clock_by(-3600);
+    std::thread::sleep(Duration::from_millis(500));
+    phase.store(1, Ordering::Relaxed);
+    // The last A frame is 20 ms old before the daemon can read it.
+    std::thread::sleep(Duration::from_millis(20));
+    let continued = Instant::now();
+    signal(&daemon, libc::SIGCONT);
+    std::thread::sleep(Duration::from_millis(500));
+    // Forward an hour, running: fresh frames stay fresh.
+    let stepped_forward = Instant::now();
+    set_wall_clock_by(3600);
+    std::thread::sleep(Duration::from_millis(500));
+    phase.store(2, Ordering::Relaxed);
+    let sent = feeder.join().unwrap();
+    let (status, log) = daemon.stop();
+    let heard = listener.finish_heard();
+    assert!(status.success(), "{status:?}: {log}");
+    let fl = config.settings.corners[0].command;
+    let semi_active = |from: Instant, to: Instant, current: f64| {
+        heard
+            .iter()
+            .filter(|f| f.1 >= from && f.1 < to)
+            .filter_map(|f| fl.decode(&f.3))
+            .filter(|s| s.1 == 1 && (s.0 - current).abs() < 0.0015)
+            .count()
+    };
+    let end = Instant::now();
+    let stale_answered = semi_active(continued, end, current_a);
+    let after_continue = semi_active(continued, stepped_forward, current_b);
+    let after_forward = semi_active(stepped_forward, end, current_b);
+    eprintln!(
+        "{sent} LVDT frames; after SIGCONT across the backward step: {stale_answered} answers to stale A frames, {after_continue} to fresh B frames; after the forward step: {after_forward}"
+    );
+    assert_eq!(stale_answered, 0, "stale frames answered after the backward step");
+    assert!(after_continue >= 200, "{after_continue} fresh frames answered in the 0.5 s after SIGCONT");
+    assert!(after_forward >= 200, "{after_forward} fresh frames answered in the 0.5 s after the forward step");
+    assert!(log.contains("the wall clock stepped"), "{log}");
 }

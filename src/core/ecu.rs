@@ -1197,6 +1197,96 @@ mod tests {
     }
 
     #[test]
+    fn a_reload_keeps_the_status_and_fail_safe_cadence() {
+        let s = settings();
+        let mut ecu = Ecu::new(s.clone(), Duration::ZERO);
+        let mut statuses = Vec::new();
+        let mut fail_safe_at = Vec::new();
+        let status_id = s.status.unwrap().id;
+        let fl = s.corners[0].command.id;
+        // Every 1 ms for 350 ms, with a reload of the same settings every
+        // 7.5 ms, each half-way between two repeats.
+        for step in 0..=700u64 {
+            let now = Duration::from_micros(500 * step);
+            if step % 15 == 7 {
+                let left = ecu.reconfigure(s.clone(), now);
+                assert!(left.is_empty(), "no command message was left");
+            }
+            for (id, _) in ecu.on_timer(now).iter() {
+                if id == status_id {
+                    statuses.push(now);
+                }
+                if id == fl {
+                    fail_safe_at.push(now);
+                }
+            }
+        }
+        assert_eq!(
+            statuses,
+            [100, 200, 300].map(|ms| Duration::from_millis(ms)).to_vec(),
+            "ECU_STATUS at its period, whatever the reloads"
+        );
+        let gaps: Vec<Duration> = fail_safe_at.windows(2).map(|w| w[1] - w[0]).collect();
+        assert!(gaps.iter().all(|g| *g == MS), "fail-safe gaps {gaps:?}");
+        assert_eq!(ecu.missed_deadlines, 0);
+    }
+
+    #[test]
+    fn a_reload_that_leaves_a_command_message_sends_fail_safe_on_it_first() {
+        let s = settings();
+        let mut ecu = Ecu::new(s.clone(), Duration::ZERO);
+        // RR semi-active: its last frame on the bus is a semi-active setpoint.
+        let rr = s.corners[3];
+        for k in 0..3u8 {
+            let frame = rr.lvdt.encode(0.01, 0.3, k);
+            let out = ecu.on_frame(MS * (k as u32 + 1), rr.lvdt.id, frame.payload());
+            assert_eq!(rr.command.decode(out.frames()[0].payload()).unwrap().1, Mode::SemiActive as u8);
+        }
+        let mut fewer = s.clone();
+        fewer.corners.truncate(3);
+        let left = ecu.reconfigure(fewer, MS * 4);
+        let frames: Vec<_> = left.iter().collect();
+        assert_eq!(frames.len(), 1, "one frame on the command id left behind");
+        assert_eq!(frames[0].0, rr.command.id);
+        let (current, mode, _) = rr.command.decode(frames[0].1).expect("valid CRC");
+        assert_eq!((current, mode), (s.fail_safe_current_a, Mode::FailSafe as u8));
+        assert!(ecu.rx_ids().all(|id| id != rr.lvdt.id));
+    }
+
+    #[test]
+    fn a_deadline_handled_a_period_late_is_counted_not_sent_twice() {
+        let s = one_corner();
+        let mut ecu = Ecu::new(s.clone(), Duration::ZERO);
+        assert_eq!(commands(&s, &ecu.on_timer(Duration::ZERO)).len(), 1);
+        // A stall of 5.5 periods: one repeat, the cadence restarted from
+        // then, one missed deadline counted.
+        let late = Duration::from_micros(5_500);
+        assert_eq!(commands(&s, &ecu.on_timer(late)).len(), 1);
+        assert_eq!(ecu.missed_deadlines, 1);
+        assert_eq!(ecu.next_deadline(), late + MS);
+    }
+
+    #[test]
+    fn latency_quantiles_never_exceed_the_largest_sample() {
+        let mut h = LatencyHistogram::default();
+        for us in [40_000u64, 50_000, 63_953] {
+            h.record(us);
+        }
+        assert_eq!(h.max_us, 63_953);
+        assert!(h.quantile_us(0.5) <= h.max_us && h.quantile_us(0.99) <= h.max_us);
+        assert_eq!(h.quantile_us(0.99), 63_953);
+        // The window starts again; the all-time figures stay.
+        let mut ecu = Ecu::new(one_corner(), Duration::ZERO);
+        ecu.record_latency(3_598_902_991);
+        ecu.record_latency(120);
+        assert_eq!(ecu.take_latency_window().count, 2);
+        ecu.record_latency(150);
+        let window = ecu.take_latency_window();
+        assert_eq!((window.count, window.max_us), (1, 150));
+        assert_eq!(ecu.latency.max_us, 3_598_902_991);
+    }
+
+    #[test]
     fn valid_frame_gives_eq13_setpoint_at_once() {
         let s = one_corner();
         let mut ecu = Ecu::new(s.clone(), Duration::ZERO);

@@ -1391,6 +1391,124 @@ mod bus_budget {
     }
 
     #[test]
+    fn a_command_message_with_slots_no_corner_owns_is_refused() {
+        // The packed layout with the front axle only: DAMPER_CMD would carry
+        // RL and RR at a zeroed 0 A "passive" with a valid CRC.
+        let (_dir, path) = shipped("damper-ecu.toml", |t| {
+            let cut = t.find("[[corner]]\nname = \"RL\"").unwrap();
+            t[..cut].to_string()
+        });
+        let err = LoadedConfig::load(&path).unwrap_err();
+        let text = err.to_string();
+        assert_eq!(err.key.as_deref(), Some("corner.command_message"), "{text}");
+        for signal in ["DAMPER_CMD", "CurrentSetpoint_RL", "Mode_RL", "CurrentSetpoint_RR", "Mode_RR"] {
+            assert!(text.contains(signal), "{signal} named: {text}");
+        }
+        assert!(err.line.is_some(), "{text}");
+    }
+
+    /// Every shipped configuration's setpoint signals carry every current
+    /// within the limits to within half their step and never above the
+    /// maximum, and the limits and fail-safe current within 1 mA.
+    #[test]
+    fn every_shipped_setpoint_signal_carries_the_limits() {
+        for name in ["damper-ecu.toml", "damper-ecu-per-corner.toml", "damper-ecu-fd.toml"] {
+            let (_dir, path) = shipped(name, |t| t);
+            let config = LoadedConfig::load(&path).unwrap();
+            let s = &config.settings;
+            for corner in &s.corners {
+                let command = corner.command;
+                let step = command.current_setpoint.resolution();
+                let mut current = s.min_current_a;
+                while current <= s.max_current_a {
+                    let (frame, fits) = command.encode(current, Mode::SemiActive, 0);
+                    let back = command.decode(frame.payload()).unwrap().0;
+                    assert!(fits, "{name} {}: {current} A", corner.name);
+                    assert!(back <= s.max_current_a + 1e-12, "{name} {}: {current} A encodes as {back}", corner.name);
+                    assert!((back - current).abs() <= step / 2.0 + 1e-9, "{name} {}: {current} A as {back}", corner.name);
+                    current += 1e-4;
+                }
+                for limit in [s.min_current_a, s.max_current_a, s.fail_safe_current_a] {
+                    let (frame, _) = command.encode(limit, Mode::FailSafe, 0);
+                    let back = command.decode(frame.payload()).unwrap().0;
+                    assert!((back - limit).abs() <= 0.001, "{name} {}: {limit} A as {back}", corner.name);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_setpoint_signal_too_coarse_for_the_limits_is_refused() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let dbc = std::fs::read_to_string(root.join("dbc/damper-packed.dbc")).unwrap();
+        for factor in ["1", "4", "1E308", "0.007"] {
+            let dir = tempfile::tempdir().unwrap();
+            let coarse = dbc.replace(
+                "SG_ CurrentSetpoint_FL : 0|11@1+ (0.001,0)",
+                &format!("SG_ CurrentSetpoint_FL : 0|11@1+ ({factor},0)"),
+            );
+            assert_ne!(coarse, dbc);
+            std::fs::write(dir.path().join("coarse.dbc"), coarse).unwrap();
+            let (_cfg_dir, path) = shipped("damper-ecu.toml", |t| {
+                t.replace(
+                    "dbc = \"../dbc/damper-packed.dbc\"",
+                    &format!("dbc = \"{}\"", dir.path().join("coarse.dbc").display()),
+                )
+            });
+            let err = LoadedConfig::load(&path).unwrap_err();
+            let text = err.to_string();
+            assert_eq!(err.key.as_deref(), Some("corner.command_message"), "factor {factor}: {text}");
+            assert!(text.contains("CurrentSetpoint_FL"), "factor {factor}: {text}");
+        }
+    }
+
+    #[test]
+    fn a_coarser_setpoint_resolution_can_be_accepted_by_name() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let dbc = std::fs::read_to_string(root.join("dbc/damper-packed.dbc")).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(
+            dir.path().join("coarse.dbc"),
+            dbc.replace("(0.001,0) [0|2.047] \"A\"", "(0.007,0) [0|14.329] \"A\""),
+        )
+        .unwrap();
+        // 7 mA steps put the 0.5 A fail-safe current at 0.497 A: refused at
+        // the default 1 mA, accepted when the config says 5 mA will do.
+        let config = |resolution: &str| {
+            shipped("damper-ecu.toml", |t| {
+                t.replace(
+                    "dbc = \"../dbc/damper-packed.dbc\"",
+                    &format!("dbc = \"{}\"", dir.path().join("coarse.dbc").display()),
+                )
+                .replace(
+                    "fail_safe_current_a = 0.5",
+                    &format!("fail_safe_current_a = 0.5\n{resolution}"),
+                )
+            })
+        };
+        let (_d1, strict) = config("");
+        let err = LoadedConfig::load(&strict).unwrap_err();
+        assert!(err.to_string().contains("0.497"), "{err}");
+        let (_d2, relaxed) = config("setpoint_resolution_a = 0.005");
+        LoadedConfig::load(&relaxed).unwrap();
+    }
+
+    #[test]
+    fn interface_names_are_checked_as_the_kernel_does() {
+        for bad in ["", "vcan0\u{0}x", "a/b", "vc an", ".", "..", "vcan0:1", "tab\tname", "sixteen_chars_xx"] {
+            assert!(validate_interface_name(bad).is_err(), "{bad:?} accepted");
+            let (_dir, path) = shipped("damper-ecu.toml", |t| {
+                t.replace("interface = \"vcan0\"", &format!("interface = {}", toml::Value::from(bad)))
+            });
+            let err = LoadedConfig::load(&path).unwrap_err();
+            assert_eq!(err.key.as_deref(), Some("interface"), "{bad:?}: {err}");
+        }
+        for good in ["vcan0", "can1", "can-fd_2", "fifteen_chars_x"] {
+            assert_eq!(validate_interface_name(good), Ok(()), "{good:?}");
+        }
+    }
+
+    #[test]
     fn the_holdoff_is_at_most_one_period() {
         let (_dir, path) = shipped("damper-ecu.toml", |t| {
             t.replace(

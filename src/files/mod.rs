@@ -123,3 +123,24 @@ pub fn read_bounded_lines_from(
     }
     Ok(bytes)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_file_that_changes_while_read_is_told_apart() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("ecu.toml");
+        std::fs::write(&path, "a = 1\n").unwrap();
+        let before = std::fs::metadata(&path).unwrap();
+        assert!(unchanged(&before, &before, 6));
+        // Bytes appended by a writer still at it: another length.
+        std::fs::write(&path, "a = 1\nb = 2\n").unwrap();
+        let after = std::fs::metadata(&path).unwrap();
+        assert!(!unchanged(&before, &after, 6));
+        // Fewer bytes read than the file has.
+        assert!(!unchanged(&after, &after, 6));
+        assert_eq!(read_bounded_text(&path, 1024).unwrap(), "a = 1\nb = 2\n");
+    }
+}

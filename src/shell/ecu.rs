@@ -783,7 +783,7 @@ fn log_stats(ecu: &mut Ecu, summary: &RunSummary) {
         missed_deadlines = ecu.missed_deadlines,
         clock_steps = summary.clock_steps,
         reloads = summary.reloads,
-        coalesced_reloads = summary.coalesced_reloads,
+        reload_requests_coalesced = summary.coalesced_reloads,
         error_frames = ecu.bus_errors.error_frames,
         bus_off = ecu.bus_errors.bus_off,
         error_passive = ecu.bus_errors.error_passive,
