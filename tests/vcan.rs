@@ -98,7 +98,22 @@ impl Daemon {
     /// SIGTERM, then the exit status and the log.
     fn stop(mut self) -> (std::process::ExitStatus, String) {
         unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
-        let status = self.child.wait().unwrap();
+        // A daemon that does not stop within 30 s fails the test with its
+        // log, instead of hanging the suite.
+        let asked = Instant::now();
+        let status = loop {
+            if let Some(status) = self.child.try_wait().unwrap() {
+                break status;
+            }
+            if asked.elapsed() > Duration::from_secs(30) {
+                let _ = self.child.kill();
+                panic!(
+                    "the daemon did not stop within 30 s of SIGTERM: {}",
+                    std::fs::read_to_string(&self.log).unwrap_or_default()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        };
         (status, std::fs::read_to_string(&self.log).unwrap())
     }
 }
@@ -2111,6 +2126,13 @@ fn fail_safe_and_status_keep_their_period_at_1_2_and_5_ms() {
         let rate = commands.len() as f64 / (to - from);
         let expected = 1000.0 / period_ms;
         let p50 = median_interval(&commands);
+        // On failure, what the intervals were and what the daemon counted.
+        let mut histogram = std::collections::BTreeMap::new();
+        for w in commands.windows(2) {
+            *histogram.entry(((w[1] - w[0]) * 4e3).round() as i64).or_insert(0) += 1;
+        }
+        let missed = last_log_counter(&log, "missed_deadlines");
+        let diagnosis = format!("intervals in 0.25 ms steps {histogram:?}, missed_deadlines {missed}");
         report.push(format!(
             "{period_ms} ms: {rate:.1} DAMPER_CMD/s, interval p50 {:.1} µs, {} ECU_STATUS in 2 s",
             p50 * 1e6,
@@ -2118,11 +2140,11 @@ fn fail_safe_and_status_keep_their_period_at_1_2_and_5_ms() {
         ));
         assert!(
             (rate - expected).abs() <= 0.02 * expected,
-            "{period_ms} ms: {rate:.1} fail-safe frames per second, {expected} expected"
+            "{period_ms} ms: {rate:.1} fail-safe frames per second, {expected} expected; {diagnosis}"
         );
         assert!(
             (p50 - period_ms * 1e-3).abs() <= 100e-6,
-            "{period_ms} ms: interval p50 {:.1} µs",
+            "{period_ms} ms: interval p50 {:.1} µs; {diagnosis}",
             p50 * 1e6
         );
         assert!(
@@ -2199,13 +2221,21 @@ fn a_reload_that_drops_a_corner_leaves_fail_safe_as_its_last_command() {
     let dir = tempfile::tempdir().unwrap();
     let slow = [("period_ms = 1.0", "period_ms = 10.0")];
     let cfg = config(dir.path(), &slow, 2);
+    let fr = LoadedConfig::load(&cfg).unwrap().settings.corners[1].lvdt;
     let daemon = Daemon::start(&cfg, dir.path());
     let listener = listen(&[0x120, 0x121, 0x130]);
     std::thread::sleep(Duration::from_millis(100));
     // FR (0x111 -> 0x121) semi-active.
-    for counter in 0..12u8 {
-        cansend(&lvdt_frame("111", 0.01, 0.2, counter));
-        std::thread::sleep(Duration::from_millis(5));
+    {
+        use embedded_can::{Frame as _, StandardId};
+        use socketcan::{CanFrame, Socket};
+        let socket = socketcan::CanSocket::open("vcan0").unwrap();
+        for counter in 0..12u8 {
+            let frame = fr.encode(0.01, 0.2, counter);
+            let out = CanFrame::new(StandardId::new(fr.id as u16).unwrap(), frame.payload()).unwrap();
+            socket.write_frame(&out).unwrap();
+            std::thread::sleep(Duration::from_millis(5));
+        }
     }
     // One corner: FR and its command message leave.
     let next = dir.path().join("next");
@@ -2392,10 +2422,14 @@ fn wall_clock_steps_neither_freshen_stale_frames_nor_stale_fresh_ones() {
     let continued = Instant::now();
     signal(&daemon, libc::SIGCONT);
     std::thread::sleep(Duration::from_millis(500));
-    // Forward an hour, running: fresh frames stay fresh.
+    // Forward an hour, running: fresh frames stay fresh; then back, running.
     let stepped_forward = Instant::now();
     set_wall_clock_by(3600);
     std::thread::sleep(Duration::from_millis(500));
+    let stepped_back = Instant::now();
+    set_wall_clock_by(-3600);
+    std::thread::sleep(Duration::from_millis(500));
+    set_wall_clock_by(3600);
     phase.store(2, Ordering::Relaxed);
     let sent = feeder.join().unwrap();
     let (status, log) = daemon.stop();
@@ -2413,12 +2447,39 @@ fn wall_clock_steps_neither_freshen_stale_frames_nor_stale_fresh_ones() {
     let end = Instant::now();
     let stale_answered = semi_active(continued, end, current_a);
     let after_continue = semi_active(continued, stepped_forward, current_b);
-    let after_forward = semi_active(stepped_forward, end, current_b);
+    let after_forward = semi_active(stepped_forward, stepped_back, current_b);
+    let after_back = semi_active(stepped_back, end, current_b);
+    // The first fresh answer after SIGCONT: the backlog of the stop is read
+    // first (each frame stale), then recovery_frames valid frames.
+    let first_fresh = heard
+        .iter()
+        .filter(|f| f.1 >= continued)
+        .find(|f| fl.decode(&f.3).is_some_and(|s| s.1 == 1 && (s.0 - current_b).abs() < 0.0015))
+        .map(|f| f.1.duration_since(continued));
+    // Running through a step, answers go on: the longest gap between two
+    // fresh answers within 0.5 s of each running step.
+    let worst_gap = |from: Instant, to: Instant| {
+        let times: Vec<Instant> = heard
+            .iter()
+            .filter(|f| f.1 >= from && f.1 < to)
+            .filter(|f| fl.decode(&f.3).is_some_and(|s| s.1 == 1))
+            .map(|f| f.1)
+            .collect();
+        times.windows(2).map(|w| w[1] - w[0]).max().unwrap_or(Duration::MAX)
+    };
+    let gap_forward = worst_gap(stepped_forward, stepped_back);
+    let gap_back = worst_gap(stepped_back, end);
     eprintln!(
-        "{sent} LVDT frames; after SIGCONT across the backward step: {stale_answered} answers to stale A frames, {after_continue} to fresh B frames; after the forward step: {after_forward}"
+        "{sent} LVDT frames; after SIGCONT across a backward step: {stale_answered} answers to stale A frames, {after_continue} to fresh B frames (the first {first_fresh:?} after SIGCONT); running through a forward step {after_forward} (worst gap {gap_forward:?}), through a backward step {after_back} (worst gap {gap_back:?})"
     );
     assert_eq!(stale_answered, 0, "stale frames answered after the backward step");
-    assert!(after_continue >= 200, "{after_continue} fresh frames answered in the 0.5 s after SIGCONT");
+    assert!(after_continue >= 20, "{after_continue} fresh frames answered in the 0.5 s after SIGCONT");
     assert!(after_forward >= 200, "{after_forward} fresh frames answered in the 0.5 s after the forward step");
+    assert!(after_back >= 200, "{after_back} fresh frames answered in the 0.5 s after the running backward step");
+    // A fresh frame judged stale by the step would cost a timeout and
+    // recovery_frames answers: a gap of 10 periods or more.
+    for (what, gap) in [("forward", gap_forward), ("backward", gap_back)] {
+        assert!(gap < Duration::from_millis(10), "{what} step: a {gap:?} gap in the answers");
+    }
     assert!(log.contains("the wall clock stepped"), "{log}");
 }

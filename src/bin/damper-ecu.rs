@@ -102,7 +102,11 @@ fn main() -> ExitCode {
     for w in &config.warnings {
         tracing::warn!("{w}");
     }
-    match runtime.block_on(run_ecu(config, SocketCanOpener, requests)) {
+    let result = runtime.block_on(run_ecu(config, SocketCanOpener, requests));
+    // A reload still reading a file (a FIFO, a stalled network mount) must
+    // not hold the exit: fail-safe is already on the bus.
+    runtime.shutdown_timeout(std::time::Duration::from_millis(200));
+    match result {
         Ok(_) => ExitCode::SUCCESS,
         Err(e) if e.is_configuration() => {
             say(format_args!("damper-ecu: invalid configuration: {e}"));

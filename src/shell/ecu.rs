@@ -271,6 +271,10 @@ pub struct Daemon<O: BusOpener, C: LoopClock = KernelClock> {
     /// A reload was asked for within one status period of the last: it is
     /// applied when that period is over.
     reload_pending: bool,
+    /// The new configuration being read and checked on a blocking thread:
+    /// the loop keeps its timers and frames meanwhile and applies it, in one
+    /// step, once it is complete.
+    loading: Option<tokio::task::JoinHandle<Result<LoadedConfig, crate::files::error::FileError>>>,
     #[cfg(feature = "fault-injection")]
     panic_after_frames: Option<u64>,
 }
@@ -317,6 +321,7 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
             rx_clock: ReceiveClock::new(now),
             last_reload_at: None,
             reload_pending: false,
+            loading: None,
             #[cfg(feature = "fault-injection")]
             panic_after_frames: std::env::var("DAMPER_ECU_PANIC_AFTER_FRAMES")
                 .ok()
@@ -344,8 +349,12 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
         if self.watchdog_period.is_some() {
             at = at.min(self.next_watchdog);
         }
-        if let Some(reload) = self.reload_due_at() {
+        if let Some(reload) = self.reload_due_at().filter(|_| self.loading.is_none()) {
             at = at.min(reload);
+        }
+        if self.loading.is_some() {
+            // Look for the loaded configuration at least once a period.
+            at = at.min(self.now() + self.config.settings.period);
         }
         at.min(self.next_stats_log)
     }
@@ -601,10 +610,45 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
             log_stats(&mut self.ecu, &self.summary);
             self.next_stats_log = now + self.config.stats_log_period;
         }
-        if self.reload_due_at().is_some_and(|at| now >= at) {
-            return self.reload_and_switch(bus).await;
+        if self.reload_due_at().is_some_and(|at| now >= at) && self.loading.is_none() {
+            self.start_loading();
         }
-        None
+        self.apply_loaded_if_done(bus).await
+    }
+
+    /// Starts reading the configuration again on a blocking thread.
+    fn start_loading(&mut self) {
+        self.reload_pending = false;
+        self.last_reload_at = Some(self.now());
+        let path = self.config.path.clone();
+        self.loading = Some(tokio::task::spawn_blocking(move || LoadedConfig::load(&path)));
+    }
+
+    /// Applies the configuration read on the blocking thread, once it is
+    /// complete; a new configuration that needs another socket gets it
+    /// opened before the old one is left.
+    async fn apply_loaded_if_done(&mut self, bus: &O::Bus) -> Option<Served<O::Bus>> {
+        if !self.loading.as_ref().is_some_and(|h| h.is_finished()) {
+            return None;
+        }
+        let loaded = match self.loading.take()?.await {
+            Ok(result) => result,
+            Err(e) => {
+                self.summary.refused_reloads += 1;
+                warn!(error = %e, "reload failed; the running configuration stays");
+                return None;
+            }
+        };
+        if !self.apply(loaded, Some(bus)).await {
+            return None;
+        }
+        match self.open_bus() {
+            Ok(new) => Some(Served::Switch(new)),
+            Err(e) => {
+                warn!(interface = %self.config.file.interface, error = %e, "cannot open the socket of the new configuration; reopening");
+                Some(Served::Reopen)
+            }
+        }
     }
 
     /// SIGHUP: applied at once, or folded into one reload at the end of the
@@ -617,25 +661,10 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
             return None;
         }
         self.reload_pending = true;
-        if self.reload_due_at().is_some_and(|at| self.now() >= at) {
-            return self.reload_and_switch(bus).await;
+        if self.loading.is_none() && self.reload_due_at().is_some_and(|at| self.now() >= at) {
+            self.start_loading();
         }
-        None
-    }
-
-    /// Applies a reload on `bus`; a new configuration that needs another
-    /// socket gets it opened before the old one is left.
-    async fn reload_and_switch(&mut self, bus: &O::Bus) -> Option<Served<O::Bus>> {
-        if !self.reload(Some(bus)).await {
-            return None;
-        }
-        match self.open_bus() {
-            Ok(new) => Some(Served::Switch(new)),
-            Err(e) => {
-                warn!(interface = %self.config.file.interface, error = %e, "cannot open the socket of the new configuration; reopening");
-                Some(Served::Reopen)
-            }
-        }
+        self.apply_loaded_if_done(bus).await
     }
 
     /// Reads and validates the whole configuration again; applied only if
@@ -647,7 +676,18 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
     async fn reload(&mut self, bus: Option<&O::Bus>) -> bool {
         self.reload_pending = false;
         self.last_reload_at = Some(self.now());
-        match LoadedConfig::load(&self.config.path) {
+        let loaded = LoadedConfig::load(&self.config.path);
+        self.apply(loaded, bus).await
+    }
+
+    /// Applies a configuration read by [`Daemon::reload`] or on the loading
+    /// thread (see there).
+    async fn apply(
+        &mut self,
+        loaded: Result<LoadedConfig, crate::files::error::FileError>,
+        bus: Option<&O::Bus>,
+    ) -> bool {
+        match loaded {
             Ok(new) => {
                 let old_rx_ids: Vec<u32> = self.ecu.rx_ids().collect();
                 for w in &new.warnings {
