@@ -498,3 +498,43 @@ fn the_watchdog_is_fed_while_the_interface_cannot_be_opened() {
         pings.len()
     );
 }
+
+/// An opener that fails every open with `error`.
+struct FailingOpener(fn() -> io::Error);
+
+impl BusOpener for FailingOpener {
+    type Bus = ChannelBus;
+    fn open(&self, _: &str, _: &[u32], _: bool) -> io::Result<ChannelBus> {
+        Err((self.0)())
+    }
+}
+
+/// An interface the kernel refuses as invalid (EINVAL) ends the daemon as a
+/// configuration error, at once; one that does not exist yet (ENODEV) is
+/// waited for, until a shutdown.
+#[tokio::test(start_paused = true)]
+async fn an_invalid_interface_is_a_configuration_error_a_missing_one_is_waited_for() {
+    let config = LoadedConfig::load(Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/config/damper-ecu-per-corner.toml"
+    )))
+    .unwrap();
+    let (_requests_tx, requests_rx) = mpsc::channel(4);
+    let invalid = FailingOpener(|| io::Error::from_raw_os_error(libc::EINVAL));
+    let err = run_ecu_with_clock(config.clone(), invalid, requests_rx, TokioClock::new())
+        .await
+        .unwrap_err();
+    assert!(err.is_configuration(), "{err}");
+    let (requests_tx, requests_rx) = mpsc::channel(4);
+    let missing = FailingOpener(|| io::Error::from_raw_os_error(libc::ENODEV));
+    let daemon = tokio::spawn(run_ecu_with_clock(
+        config,
+        missing,
+        requests_rx,
+        TokioClock::new(),
+    ));
+    tokio::time::sleep(Duration::from_secs(5)).await;
+    assert!(!daemon.is_finished(), "a missing interface is waited for");
+    requests_tx.send(ControlRequest::Shutdown).await.unwrap();
+    daemon.await.unwrap().unwrap();
+}

@@ -27,9 +27,12 @@ use std::time::Duration;
 /// jitter of two clock reads.
 pub const STEP_THRESHOLD: Duration = Duration::from_millis(1);
 
-/// Tolerance of the window checks: the two clocks are read one after the
-/// other, not at one instant.
-const READ_TOLERANCE_NS: i128 = 100_000;
+/// Tolerance of the window checks: the offset is sampled from two clocks
+/// read one after the other, not at one instant, and a stamp may land a
+/// little past `now` or before the frame before it. Up to the step
+/// threshold a stamp is clamped into its window; only beyond it does it fit
+/// no offset.
+const READ_TOLERANCE_NS: i128 = STEP_THRESHOLD.as_nanos() as i128;
 
 /// A step of the realtime clock, as seen by [`ReceiveClock::sample`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -33,8 +33,12 @@ pub const MAX_CONSECUTIVE_TX_FAILURES: u32 = 100;
 pub const TX_FAILING_REOPEN_AFTER: Duration = Duration::from_millis(500);
 /// Two readings of the monotonic clock further apart than this around the
 /// wall-clock reading (the thread was preempted between them) make no
-/// offset sample: the offset would be off by the gap.
-const CLOCK_SAMPLE_MAX_GAP: Duration = Duration::from_micros(50);
+/// offset sample, and the reading is taken again (up to
+/// [`CLOCK_SAMPLE_TRIES`] times): the offset is taken at their midpoint, so
+/// it is off by at most half the gap, well inside the 1 ms step threshold.
+const CLOCK_SAMPLE_MAX_GAP: Duration = Duration::from_micros(250);
+/// Readings per offset sample, at most.
+const CLOCK_SAMPLE_TRIES: usize = 4;
 
 /// What the binary's signal handlers tell the loop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -548,19 +552,23 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
     /// Reads both clocks and feeds the offset between them to the receive
     /// clock; returns the monotonic reading (the loop's `now`).
     fn sample_clocks(&mut self) -> Duration {
-        let before = self.now();
-        let wall = SystemTime::now();
-        let after = self.now();
-        if after.saturating_sub(before) <= CLOCK_SAMPLE_MAX_GAP {
-            if let Some(step) = self.rx_clock.sample(unix_ns(wall), after) {
-                self.summary.clock_steps += 1;
-                warn!(
-                    step_s = step.by_ns as f64 * 1e-9,
-                    "the wall clock stepped: frames stamped before the step are judged on the clock before it"
-                );
+        for _ in 0..CLOCK_SAMPLE_TRIES {
+            let before = self.now();
+            let wall = SystemTime::now();
+            let after = self.now();
+            let gap = after.saturating_sub(before);
+            if gap <= CLOCK_SAMPLE_MAX_GAP {
+                if let Some(step) = self.rx_clock.sample(unix_ns(wall), before + gap / 2) {
+                    self.summary.clock_steps += 1;
+                    warn!(
+                        step_s = step.by_ns as f64 * 1e-9,
+                        "the wall clock stepped: frames stamped before the step are judged on the clock before it"
+                    );
+                }
+                return after;
             }
         }
-        after
+        self.now()
     }
 
     async fn on_frame(&mut self, bus: &O::Bus, frame: &RxFrame) {
