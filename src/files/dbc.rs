@@ -85,8 +85,10 @@ impl Database {
     /// Parses and checks a DBC as strictly as cantools' strict mode: ids
     /// within their format, start bits and lengths as written (never cut to
     /// fit a type) and inside the frame, no two signals of a message on the
-    /// same bit, finite non-zero factors. A DBC that passes here cannot make
-    /// the daemon write one signal over another.
+    /// same bit or with the same name, finite non-zero factors. Sections may
+    /// come in any order, as in cantools. A DBC that passes here cannot make
+    /// the daemon write one signal over another, nor read another signal
+    /// than the one it names.
     pub fn parse(path: &Path, text: &str) -> Result<Self, FileError> {
         // can-dbc wants a final newline; cantools does not, nor do we.
         let owned;
@@ -96,10 +98,15 @@ impl Database {
             owned = format!("{text}\n");
             &owned
         };
-        let dbc = match can_dbc::DBC::try_from(text) {
+        // can-dbc reads the sections in one fixed order; a DBC may write them
+        // in any (cantools reads a `CM_` after the `VAL_` lines, and tools
+        // append what they add): the statements are put in can-dbc's order
+        // first, and a syntax error is reported at its line in the file.
+        let sorted = SectionOrder::of(text);
+        let dbc = match can_dbc::DBC::try_from(sorted.text.as_str()) {
             Ok(dbc) => dbc,
             Err(can_dbc::Error::Incomplete(_, rest)) => {
-                let offset = text.len() - rest.len();
+                let offset = sorted.original_offset(sorted.text.len() - rest.len());
                 let snippet: String = rest.lines().next().unwrap_or("").chars().take(60).collect();
                 return Err(FileError::new(
                     path,
@@ -165,11 +172,31 @@ impl Database {
             }
             let mut signals: Vec<SignalDef> = Vec::new();
             let mut occupied = [0u64; 8];
+            // Signals are searched for in file order, each after the one
+            // before, so a name written twice is found at its second line.
+            let mut signal_at = message_at;
             for s in m.signals() {
-                let sig_line = text[message_at..]
+                let found = text[signal_at..]
                     .find(&format!("SG_ {} ", s.name()))
-                    .map(|o| line_of_offset(text, message_at + o));
+                    .map(|o| signal_at + o);
+                let sig_line = found.map(|o| line_of_offset(text, o));
+                if let Some(o) = found {
+                    signal_at = o + 1;
+                }
                 let sig_key = format!("{}.{}", m.message_name(), s.name());
+                if signals.iter().any(|o| o.name == *s.name()) {
+                    // Lookups by name would take the first and ignore this one.
+                    return Err(FileError::new(
+                        path,
+                        sig_line,
+                        Some(&sig_key),
+                        format!(
+                            "a second signal named {} in message {}: signal names must be unique within a message",
+                            s.name(),
+                            m.message_name()
+                        ),
+                    ));
+                }
                 if s.signal_size == 0 || s.signal_size > 64 || s.start_bit >= 8 * dlc as u64 {
                     return Err(FileError::new(
                         path,
@@ -332,6 +359,107 @@ impl Database {
             })
             .collect();
         Some((m, rows))
+    }
+}
+
+/// The top-level statements of a DBC (`BO_` with its `SG_` lines, `CM_`,
+/// `VAL_`, ...) put in the order in which can-dbc reads the sections,
+/// keeping their order within a section, with the way back to offsets in
+/// the text as written.
+struct SectionOrder {
+    /// The reordered text.
+    text: String,
+    /// (offset in `text`, offset in the original) of each moved piece, in
+    /// the order of `text`.
+    pieces: Vec<(usize, usize)>,
+}
+
+/// The rank of a statement's keyword in can-dbc's section order, `None` for
+/// a word that begins no statement (a `SG_` line belongs to its `BO_`, an
+/// unknown keyword stays with the statement before it).
+fn section_rank(keyword: &str, rest: &str) -> Option<u8> {
+    Some(match keyword {
+        "VERSION" => 0,
+        "NS_" => 1,
+        "BS_" => 2,
+        "BU_" => 3,
+        "VAL_TABLE_" => 4,
+        "BO_" => 5,
+        "BO_TX_BU_" => 6,
+        "EV_" => 7,
+        "ENVVAR_DATA_" => 8,
+        // `SGTYPE_ name : ...` defines a type; `SGTYPE_ id signal type;`
+        // refers a signal to one.
+        "SGTYPE_" if rest.trim_start().starts_with(|c: char| c.is_ascii_digit()) => 15,
+        "SGTYPE_" => 9,
+        "CM_" => 10,
+        "BA_DEF_" => 11,
+        "BA_DEF_DEF_" => 12,
+        "BA_" => 13,
+        "VAL_" => 14,
+        "SIG_GROUP_" => 16,
+        "SIG_VALTYPE_" => 17,
+        "SG_MUL_VAL_" => 18,
+        _ => return None,
+    })
+}
+
+impl SectionOrder {
+    fn of(text: &str) -> Self {
+        // (rank, start, end) of each statement, a statement running from
+        // its first line to the next statement's; text before the first
+        // statement stays first.
+        let mut statements: Vec<(u8, usize, usize)> = Vec::new();
+        let mut in_string = false;
+        let mut in_new_symbols = false;
+        let mut line_start = 0;
+        for line in text.split_inclusive('\n') {
+            let start = line_start;
+            line_start += line.len();
+            let quotes_before = in_string;
+            in_string ^= line.bytes().filter(|&b| b == b'"').count() % 2 == 1;
+            if quotes_before {
+                continue; // inside a string that began on an earlier line
+            }
+            let trimmed = line.trim();
+            let keyword_len = trimmed
+                .find(|c: char| !(c.is_ascii_alphanumeric() || c == '_'))
+                .unwrap_or(trimmed.len());
+            let (keyword, rest) = trimmed.split_at(keyword_len);
+            // `NS_ :` is followed by one symbol per line, keywords among them.
+            if in_new_symbols && (trimmed.is_empty() || rest.is_empty()) {
+                continue;
+            }
+            in_new_symbols = false;
+            let Some(rank) = section_rank(keyword, rest) else {
+                continue;
+            };
+            in_new_symbols = rank == 1;
+            if let Some(last) = statements.last_mut() {
+                last.2 = start;
+            }
+            statements.push((rank, start, text.len()));
+        }
+        let first = statements.first().map_or(text.len(), |s| s.1);
+        statements.sort_by_key(|s| s.0); // stable: file order within a section
+        let mut sorted = String::with_capacity(text.len());
+        let mut pieces = vec![(0, 0)];
+        sorted.push_str(&text[..first]);
+        for (_, start, end) in statements {
+            pieces.push((sorted.len(), start));
+            sorted.push_str(&text[start..end]);
+        }
+        SectionOrder {
+            text: sorted,
+            pieces,
+        }
+    }
+
+    /// The offset in the text as written of `offset` in the reordered text.
+    fn original_offset(&self, offset: usize) -> usize {
+        let i = self.pieces.partition_point(|p| p.0 <= offset).saturating_sub(1);
+        let (sorted_start, original_start) = self.pieces[i];
+        original_start + (offset - sorted_start)
     }
 }
 
@@ -560,5 +688,68 @@ mod tests {
         let text = "VERSION \"\"\n\nNS_ :\n\nBS_:\n\nBU_: A\n\nBO_ 100 M: 2 A\n SG_ S : 8|16@1+ (1,0) [0|1] \"\" A\n\n";
         let err = Database::parse(Path::new("b.dbc"), text).unwrap_err();
         assert_eq!(err.line, Some(10));
+    }
+
+    #[test]
+    fn a_signal_name_twice_in_a_message_is_refused_at_its_second_line() {
+        // Two `Counter` signals on different bits: no overlap, but a lookup
+        // by name would read the first and never the second.
+        let text = "VERSION \"\"\n\nNS_ :\n\nBS_:\n\nBU_: A\n\nBO_ 100 M: 8 A\n SG_ Counter : 0|4@1+ (1,0) [0|15] \"\" A\n SG_ Other : 8|8@1+ (1,0) [0|255] \"\" A\n SG_ Counter : 32|4@1+ (1,0) [0|15] \"\" A\n\nBO_ 101 N: 8 A\n SG_ Counter : 0|4@1+ (1,0) [0|15] \"\" A\n\n";
+        let err = Database::parse(Path::new("dup.dbc"), text).unwrap_err();
+        assert_eq!(err.line, Some(12), "{err}");
+        assert_eq!(err.key.as_deref(), Some("M.Counter"), "{err}");
+        assert!(err.to_string().contains("a second signal named Counter"), "{err}");
+        // The same name in two messages is the convention, not a conflict.
+        let once = text.replace(" SG_ Counter : 32|4@1+ (1,0) [0|15] \"\" A\n", "");
+        let db = Database::parse(Path::new("ok.dbc"), &once).unwrap();
+        assert_eq!(db.message("N").unwrap().signal("Counter").unwrap().codec.start_bit, 0);
+    }
+
+    #[test]
+    fn sections_in_any_order_read_as_in_can_dbc_order() {
+        // The shipped DBC with its network comment moved after the VAL_
+        // lines, a message comment before the messages and a VAL_ line
+        // before them too: cantools reads all three.
+        let shipped_text = std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/dbc/damper.dbc"
+        ))
+        .unwrap();
+        let network = shipped_text
+            .lines()
+            .find(|l| l.starts_with("CM_ \""))
+            .unwrap()
+            .to_string();
+        let val = shipped_text
+            .lines()
+            .find(|l| l.starts_with("VAL_ 304 BusState"))
+            .unwrap()
+            .to_string();
+        let moved = shipped_text
+            .replace(&format!("{network}\n"), "")
+            .replace(&format!("{val}\n"), "")
+            .replace(
+                "BU_: LVDT ECU\n",
+                "BU_: LVDT ECU\n\nCM_ BO_ 304 \"The status,\nover two lines.\";\n",
+            )
+            .replace("BO_ 272 LVDT_FL", &format!("{val}\n\nBO_ 272 LVDT_FL"))
+            + &format!("{network}\n");
+        let db = Database::parse(Path::new("moved.dbc"), &moved).unwrap();
+        let shipped = shipped();
+        assert_eq!(db.messages.len(), shipped.messages.len());
+        for (a, b) in db.messages.iter().zip(&shipped.messages) {
+            assert_eq!(a, b, "{}", a.name);
+        }
+        // A syntax error is still reported at its line in the file as
+        // written, wherever its section was moved.
+        let broken = moved.replace("VAL_ 304 StateFL 0", "VAL_ 304 StateFL zero");
+        let err = Database::parse(Path::new("broken.dbc"), &broken).unwrap_err();
+        let expected = broken
+            .lines()
+            .position(|l| l.starts_with("VAL_ 304 StateFL"))
+            .unwrap()
+            + 1;
+        assert_eq!(err.line, Some(expected), "{err}");
+        assert_eq!(err.kind, FileErrorKind::Syntax, "{err}");
     }
 }
