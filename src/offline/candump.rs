@@ -259,25 +259,69 @@ pub fn parse_line(line_no: usize, line: &str) -> Result<Option<CandumpFrame>, Ca
     }))
 }
 
+/// One line of a log as [`parse_line`] reads it: a frame, a blank line
+/// (`Ok(None)`) or the reason it is not a frame.
+pub type LogLine = Result<Option<CandumpFrame>, CandumpError>;
+
+/// Reads a log from `reader` line by line, calling `each` with every line's
+/// 1-based number and what it is, in order, holding one line at a time.
+/// Bytes that are not UTF-8 make that one line an error. A line longer than
+/// `max_line` bytes ends the reading with an `InvalidData` error naming it
+/// (a file that is not a log: `/dev/zero`, a binary); an error of `each`
+/// ends it too.
+pub fn read_lines(
+    mut reader: impl std::io::BufRead,
+    max_line: usize,
+    mut each: impl FnMut(usize, LogLine) -> std::io::Result<()>,
+) -> std::io::Result<()> {
+    let mut buf = Vec::new();
+    let mut line_no = 0;
+    loop {
+        buf.clear();
+        let limit = (max_line as u64).saturating_add(2);
+        let n = std::io::BufRead::read_until(&mut std::io::Read::take(&mut reader, limit), b'\n', &mut buf)?;
+        if n == 0 && line_no > 0 {
+            return Ok(());
+        }
+        line_no += 1;
+        let ended = buf.last() == Some(&b'\n');
+        if ended {
+            buf.pop();
+        }
+        if buf.len() > max_line {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::InvalidData,
+                format!("line {line_no} is longer than {max_line} bytes: not a file of this kind"),
+            ));
+        }
+        let line = match std::str::from_utf8(&buf) {
+            Err(_) => Err(CandumpError {
+                line: line_no,
+                kind: CandumpErrorKind::NotUtf8,
+            }),
+            Ok(text) => parse_line(line_no, text),
+        };
+        each(line_no, line)?;
+        if !ended {
+            return Ok(());
+        }
+    }
+}
+
 /// Reads a whole log: frames in order, and the lines that were not frames.
 /// Bytes that are not UTF-8 make that one line an error, not the whole log.
 pub fn parse_log(bytes: &[u8]) -> (Vec<CandumpFrame>, Vec<CandumpError>) {
     let mut frames = Vec::new();
     let mut errors = Vec::new();
-    for (index, raw) in bytes.split(|&b| b == b'\n').enumerate() {
-        let line_no = index + 1;
-        match std::str::from_utf8(raw) {
-            Err(_) => errors.push(CandumpError {
-                line: line_no,
-                kind: CandumpErrorKind::NotUtf8,
-            }),
-            Ok(text) => match parse_line(line_no, text) {
-                Ok(Some(frame)) => frames.push(frame),
-                Ok(None) => {}
-                Err(e) => errors.push(e),
-            },
+    read_lines(bytes, usize::MAX, |_, line| {
+        match line {
+            Ok(Some(frame)) => frames.push(frame),
+            Ok(None) => {}
+            Err(e) => errors.push(e),
         }
-    }
+        Ok(())
+    })
+    .expect("a slice reads without an I/O error, and no line is too long");
     (frames, errors)
 }
 

@@ -75,8 +75,18 @@ pub struct CornerSeries {
     pub lvdt_bad: Vec<f64>,
     /// (t s, frames missing) at each LVDT frame that follows a counter gap.
     pub lvdt_gaps: Vec<(f64, u32)>,
+    /// Indices into `lvdt` where the line starts anew: the frame there came
+    /// after a silence of more than [`SILENCE_STEPS`] times the median
+    /// spacing of the corner's LVDT frames, which a plot shows as a gap,
+    /// not as a straight line across it.
+    pub lvdt_breaks: Vec<usize>,
     /// (t s, current setpoint A, mode raw) of good command frames.
     pub command: Vec<(f64, f64, u8)>,
+    /// In series reduced to a plot's width ([`PlotSeries`]): (t s, lowest
+    /// and highest setpoint A, mode raw) of the command frames of one mode
+    /// within one pixel column, which a plot draws as a bar between the
+    /// two, as the points of every frame there would cover it.
+    pub command_ranges: Vec<(f64, f64, f64, u8)>,
     /// Times of command frames with a wrong CRC or length.
     pub command_bad: Vec<f64>,
     /// (t s, frames missing) at each command frame that follows a counter gap.
@@ -224,37 +234,107 @@ fn corner_views<'a>(
     views
 }
 
-/// Decodes `frames` through `db`.
-pub fn decode_log(db: &Database, frames: &[CandumpFrame]) -> DecodedLog {
-    let t0 = frames.iter().find_map(|f| f.timestamp_s).unwrap_or(0.0);
-    let sources = corner_signals(db);
-    let views = corner_views(db, &sources);
-    let mut series: Vec<CornerSeries> = sources
-        .iter()
-        .map(|s| CornerSeries {
-            corner: s.corner.to_string(),
-            ..Default::default()
-        })
-        .collect();
-    let mut seen = vec![false; series.len()];
-    let mut gaps = CounterGaps::default();
-    let mut columns: Vec<String> = Vec::new();
-    let mut rows = Vec::with_capacity(frames.len());
-    for f in frames {
-        let t_s = f.timestamp_s.map_or(0.0, |t| t - t0);
-        let message = (!f.error && !f.remote && !f.extended)
-            .then(|| db.message_by_id(f.id))
-            .flatten();
-        let Some(m) = message else {
-            rows.push(DecodedRow {
+/// What a frame gives one corner's series (times in s from the log's start).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum CornerSample {
+    /// A good LVDT frame: deflection m, rate m/s (NaN: the message has none).
+    Lvdt(f64, f64, f64),
+    /// A good command frame: current setpoint A, mode raw.
+    Command(f64, f64, u8),
+    /// An LVDT frame with a wrong CRC or length.
+    LvdtBad(f64),
+    /// A command frame with a wrong CRC or length.
+    CommandBad(f64),
+    /// A good LVDT frame after this many frames missing by the counter.
+    LvdtGap(f64, u32),
+    /// A good command frame after this many frames missing by the counter.
+    CommandGap(f64, u32),
+}
+
+/// Where [`LogDecoder::decode`] puts the corners' samples: every one kept
+/// ([`FullSeries`]) or reduced to what a plot of a given width shows
+/// ([`PlotSeries`]).
+pub trait CornerSink {
+    /// `sample` of the corner at index `series` of [`LogDecoder::corners`].
+    fn sample(&mut self, series: usize, sample: CornerSample);
+}
+
+/// The verdict on one frame.
+#[derive(Debug, Clone, Copy)]
+pub struct Verdict<'a> {
+    /// Seconds from the first frame of the log (0 without timestamps).
+    pub t_s: f64,
+    /// Its message in the DBC (`None`: unknown id, error, remote or extended frame).
+    pub message: Option<&'a MessageDef>,
+    /// Verdict.
+    pub status: FrameStatus,
+    /// As [`DecodedRow::counter_gap`].
+    pub counter_gap: Option<u32>,
+}
+
+/// Decodes a log one frame at a time, holding only the DBC's layouts and
+/// each message's last counter: what `decode_log` does for a whole log in
+/// memory, for a log of any length streamed through it.
+pub struct LogDecoder<'a> {
+    db: &'a Database,
+    sources: Vec<CornerSignals>,
+    views: HashMap<u32, Vec<CornerView<'a>>>,
+    gaps: CounterGaps,
+}
+
+impl<'a> LogDecoder<'a> {
+    /// A decoder of frames through `db`, its corners found by [`corner_signals`].
+    pub fn new(db: &'a Database) -> Self {
+        let sources = corner_signals(db);
+        let views = corner_views(db, &sources);
+        LogDecoder {
+            db,
+            sources,
+            views,
+            gaps: CounterGaps::default(),
+        }
+    }
+
+    /// The corners of the DBC, in the order of the sinks' `series` index.
+    pub fn corners(&self) -> &[CornerSignals] {
+        &self.sources
+    }
+
+    /// The DBC message of frame `f` (`None` for an unknown id and for
+    /// error, remote and extended frames).
+    pub fn message_of(&self, f: &CandumpFrame) -> Option<&'a MessageDef> {
+        (!f.error && !f.remote && !f.extended)
+            .then(|| self.db.message_by_id(f.id))
+            .flatten()
+    }
+
+    /// The corner series (indices into [`LogDecoder::corners`]) that frame
+    /// `f` feeds, good or bad.
+    pub fn corner_series_of(&self, f: &CandumpFrame) -> impl Iterator<Item = usize> + '_ {
+        self.message_of(f)
+            .and_then(|m| self.views.get(&m.id))
+            .into_iter()
+            .flatten()
+            .map(|v| v.series)
+    }
+
+    /// Judges frame `f` (its time taken from `t0_s`, the log's first
+    /// timestamp), advances the message's counter and gives `sink` the
+    /// corners' samples.
+    pub fn decode(
+        &mut self,
+        f: &CandumpFrame,
+        t0_s: f64,
+        sink: &mut impl CornerSink,
+    ) -> Verdict<'a> {
+        let t_s = f.timestamp_s.map_or(0.0, |t| t - t0_s);
+        let Some(m) = self.message_of(f) else {
+            return Verdict {
                 t_s,
-                id: f.id,
-                message: String::new(),
+                message: None,
                 status: FrameStatus::Unknown,
                 counter_gap: None,
-                values: Vec::new(),
-            });
-            continue;
+            };
         };
         let status = if f.data.len() != m.dlc as usize {
             FrameStatus::BadLength
@@ -267,68 +347,465 @@ pub fn decode_log(db: &Database, frames: &[CandumpFrame]) -> DecodedLog {
         };
         let good = status == FrameStatus::Ok;
         let counter_gap = match m.signal("Counter") {
-            Some(c) if good => gaps.good(f.id, c.codec.raw(&f.data), c.codec.length),
+            Some(c) if good => self.gaps.good(f.id, c.codec.raw(&f.data), c.codec.length),
             Some(_) => {
-                gaps.bad(f.id);
+                self.gaps.bad(f.id);
                 None
             }
             None => None,
         };
-        let mut values = vec![None; columns.len()];
-        for s in &m.signals {
-            let column = format!("{}.{}", m.name, s.name);
-            let index = match columns.iter().position(|c| *c == column) {
-                Some(i) => i,
-                None => {
-                    columns.push(column);
-                    values.push(None);
-                    columns.len() - 1
+        for view in self.views.get(&m.id).into_iter().flatten() {
+            let sample = |lvdt: CornerSample, command: CornerSample| {
+                if view.lvdt {
+                    lvdt
+                } else {
+                    command
                 }
             };
-            values[index] = Some(s.codec.decode(&f.data));
-        }
-        for view in views.get(&m.id).into_iter().flatten() {
-            seen[view.series] = true;
-            let c = &mut series[view.series];
-            let main = view.main.codec.decode(&f.data);
-            let second = view.second.map(|s| s.codec.decode(&f.data));
-            let (bad, gap_marks) = if view.lvdt {
-                (&mut c.lvdt_bad, &mut c.lvdt_gaps)
-            } else {
-                (&mut c.command_bad, &mut c.command_gaps)
-            };
             if !good {
-                bad.push(t_s);
+                sink.sample(
+                    view.series,
+                    sample(CornerSample::LvdtBad(t_s), CornerSample::CommandBad(t_s)),
+                );
                 continue;
             }
             if let Some(missing) = counter_gap.filter(|&n| n > 0) {
-                gap_marks.push((t_s, missing));
+                sink.sample(
+                    view.series,
+                    sample(
+                        CornerSample::LvdtGap(t_s, missing),
+                        CornerSample::CommandGap(t_s, missing),
+                    ),
+                );
             }
-            if view.lvdt {
-                c.lvdt.push((t_s, main, second.unwrap_or(f64::NAN)));
-            } else {
-                c.command.push((t_s, main, second.unwrap_or(0.0) as u8));
+            let main = view.main.codec.decode(&f.data);
+            let second = view.second.map(|s| s.codec.decode(&f.data));
+            sink.sample(
+                view.series,
+                sample(
+                    CornerSample::Lvdt(t_s, main, second.unwrap_or(f64::NAN)),
+                    CornerSample::Command(t_s, main, second.unwrap_or(0.0) as u8),
+                ),
+            );
+        }
+        Verdict {
+            t_s,
+            message: Some(m),
+            status,
+            counter_gap,
+        }
+    }
+}
+
+/// Every sample of every corner, in memory.
+pub struct FullSeries {
+    series: Vec<CornerSeries>,
+    seen: Vec<bool>,
+}
+
+impl FullSeries {
+    /// Empty series for `decoder`'s corners.
+    pub fn new(decoder: &LogDecoder) -> Self {
+        FullSeries {
+            series: decoder
+                .corners()
+                .iter()
+                .map(|s| CornerSeries {
+                    corner: s.corner.to_string(),
+                    ..Default::default()
+                })
+                .collect(),
+            seen: vec![false; decoder.corners().len()],
+        }
+    }
+
+    /// The series of the corners that had a frame, FL to RR.
+    pub fn finish(self) -> Vec<CornerSeries> {
+        self.series
+            .into_iter()
+            .zip(self.seen)
+            .filter_map(|(mut s, seen)| {
+                let mut steps: Vec<f64> = s.lvdt.windows(2).map(|w| w[1].0 - w[0].0).collect();
+                steps.sort_by(f64::total_cmp);
+                let limit = SILENCE_STEPS * steps.get(steps.len() / 2).copied().unwrap_or(f64::INFINITY);
+                s.lvdt_breaks = (1..s.lvdt.len())
+                    .filter(|&i| s.lvdt[i].0 - s.lvdt[i - 1].0 > limit)
+                    .collect();
+                seen.then_some(s)
+            })
+            .collect()
+    }
+}
+
+/// A silence longer than this many median frame spacings breaks a
+/// corner's LVDT line ([`CornerSeries::lvdt_breaks`]).
+pub const SILENCE_STEPS: f64 = 3.0;
+
+/// Spacings of frames, counted in buckets an eighth of an octave wide from
+/// 1 µs up (bucket 0: no time between them): their median within 9 %, in
+/// fixed memory.
+#[derive(Debug, Clone)]
+struct StepHistogram {
+    counts: Vec<u64>,
+}
+
+impl StepHistogram {
+    const BUCKETS: usize = 8 * 40 + 1;
+
+    fn new() -> Self {
+        StepHistogram {
+            counts: vec![0; Self::BUCKETS],
+        }
+    }
+
+    fn bucket(step_s: f64) -> usize {
+        if step_s > 0.0 {
+            let octaves = (step_s / 1e-6).log2();
+            ((8.0 * octaves).floor().max(0.0) as usize + 1).min(Self::BUCKETS - 1)
+        } else {
+            0
+        }
+    }
+
+    fn add(&mut self, step_s: f64) {
+        self.counts[Self::bucket(step_s)] += 1;
+    }
+
+    /// The median spacing (the middle of its bucket), `None` for no spacing.
+    fn median_s(&self) -> Option<f64> {
+        let total: u64 = self.counts.iter().sum();
+        let mut below = 0;
+        for (i, &n) in self.counts.iter().enumerate() {
+            below += n;
+            if n > 0 && 2 * below > total {
+                return Some(if i == 0 {
+                    0.0
+                } else {
+                    1e-6 * 2f64.powf((i as f64 - 0.5) / 8.0)
+                });
+            }
+        }
+        None
+    }
+}
+
+impl CornerSink for FullSeries {
+    fn sample(&mut self, series: usize, sample: CornerSample) {
+        self.seen[series] = true;
+        let c = &mut self.series[series];
+        match sample {
+            CornerSample::Lvdt(t, d, r) => c.lvdt.push((t, d, r)),
+            CornerSample::Command(t, i, m) => c.command.push((t, i, m)),
+            CornerSample::LvdtBad(t) => c.lvdt_bad.push(t),
+            CornerSample::CommandBad(t) => c.command_bad.push(t),
+            CornerSample::LvdtGap(t, n) => c.lvdt_gaps.push((t, n)),
+            CornerSample::CommandGap(t, n) => c.command_gaps.push((t, n)),
+        }
+    }
+}
+
+/// One pixel column of one corner in [`PlotSeries`]: the frames that show
+/// there, each with its place in the log (to keep them in log order).
+#[derive(Debug, Clone, Default)]
+struct PlotColumn {
+    /// First and last LVDT frame, and the lowest and highest deflection and
+    /// rate: the line through them covers what every frame of the column
+    /// would draw.
+    lvdt: [Option<(u64, (f64, f64, f64))>; 6],
+    /// Per mode (0-3), the lowest and highest setpoint.
+    command: [[Option<(u64, (f64, f64, u8))>; 2]; 4],
+    lvdt_bad: Option<f64>,
+    command_bad: Option<f64>,
+    lvdt_gap: Option<(f64, u32)>,
+    command_gap: Option<(f64, u32)>,
+    /// The time from the LVDT frame before to the column's first.
+    lvdt_silence_s: Option<f64>,
+}
+
+/// The corners' samples reduced to what a plot `columns` pixels wide over
+/// `0..t_end_s` shows: per pixel column and series, the first, last,
+/// lowest and highest point (setpoints per mode), and the first mark of a
+/// dropped frame and of a counter gap. Memory is fixed by the width, not
+/// by the log's length; a log with fewer frames than columns keeps every
+/// one.
+pub struct PlotSeries {
+    columns: usize,
+    t_end_s: f64,
+    corners: Vec<String>,
+    bins: Vec<Vec<PlotColumn>>,
+    seen: Vec<bool>,
+    order: u64,
+    /// Per corner, the last LVDT frame's time and the spacings of them all.
+    last_lvdt_s: Vec<Option<f64>>,
+    steps: Vec<StepHistogram>,
+}
+
+impl PlotSeries {
+    /// Empty series for `decoder`'s corners, `columns` (at least 1) over
+    /// `0..t_end_s`.
+    pub fn new(decoder: &LogDecoder, columns: usize, t_end_s: f64) -> Self {
+        let columns = columns.max(1);
+        PlotSeries {
+            columns,
+            t_end_s,
+            corners: decoder.corners().iter().map(|c| c.corner.to_string()).collect(),
+            bins: vec![vec![PlotColumn::default(); columns]; decoder.corners().len()],
+            seen: vec![false; decoder.corners().len()],
+            order: 0,
+            last_lvdt_s: vec![None; decoder.corners().len()],
+            steps: vec![StepHistogram::new(); decoder.corners().len()],
+        }
+    }
+
+    fn column(&self, t_s: f64) -> usize {
+        let x = t_s / self.t_end_s * self.columns as f64;
+        if x.is_finite() && x > 0.0 {
+            (x as usize).min(self.columns - 1)
+        } else {
+            0
+        }
+    }
+
+    /// The series of the corners that had a frame, FL to RR, in log order;
+    /// a line breaks where a silence of more than [`SILENCE_STEPS`] median
+    /// spacings ends at a column's first frame (a shorter one, or one within
+    /// a column, is narrower than a pixel column there).
+    pub fn finish(self) -> Vec<CornerSeries> {
+        let mut out = Vec::new();
+        for (((corner, bins), seen), steps) in self
+            .corners
+            .into_iter()
+            .zip(self.bins)
+            .zip(self.seen)
+            .zip(self.steps)
+        {
+            if !seen {
+                continue;
+            }
+            let limit = SILENCE_STEPS * steps.median_s().unwrap_or(f64::INFINITY);
+            let mut c = CornerSeries {
+                corner,
+                ..Default::default()
+            };
+            for bin in bins {
+                if bin.lvdt_silence_s.is_some_and(|s| s > limit) && !c.lvdt.is_empty() {
+                    c.lvdt_breaks.push(c.lvdt.len());
+                }
+                let mut lvdt: Vec<(u64, (f64, f64, f64))> = bin.lvdt.iter().flatten().copied().collect();
+                lvdt.sort_by_key(|p| p.0);
+                lvdt.dedup_by_key(|p| p.0);
+                c.lvdt.extend(lvdt.into_iter().map(|p| p.1));
+                let mut command: Vec<(u64, (f64, f64, u8))> =
+                    bin.command.iter().flatten().flatten().copied().collect();
+                for [lo, hi] in &bin.command {
+                    if let (Some((_, lo)), Some((_, hi))) = (lo, hi) {
+                        if hi.1 > lo.1 {
+                            c.command_ranges.push((lo.0.min(hi.0), lo.1, hi.1, lo.2));
+                        }
+                    }
+                }
+                command.sort_by_key(|p| p.0);
+                command.dedup_by_key(|p| p.0);
+                c.command.extend(command.into_iter().map(|p| p.1));
+                c.lvdt_bad.extend(bin.lvdt_bad);
+                c.command_bad.extend(bin.command_bad);
+                c.lvdt_gaps.extend(bin.lvdt_gap);
+                c.command_gaps.extend(bin.command_gap);
+            }
+            out.push(c);
+        }
+        out
+    }
+}
+
+/// Keeps `point` in `slot` if `better` says it beats the one there.
+fn keep<T: Copy>(slot: &mut Option<(u64, T)>, order: u64, point: T, better: impl Fn(&T, &T) -> bool) {
+    if slot.as_ref().is_none_or(|(_, old)| better(&point, old)) {
+        *slot = Some((order, point));
+    }
+}
+
+impl CornerSink for PlotSeries {
+    fn sample(&mut self, series: usize, sample: CornerSample) {
+        self.seen[series] = true;
+        self.order += 1;
+        let order = self.order;
+        let t = match sample {
+            CornerSample::Lvdt(t, ..)
+            | CornerSample::Command(t, ..)
+            | CornerSample::LvdtBad(t)
+            | CornerSample::CommandBad(t)
+            | CornerSample::LvdtGap(t, _)
+            | CornerSample::CommandGap(t, _) => t,
+        };
+        let column = self.column(t);
+        let bin = &mut self.bins[series][column];
+        match sample {
+            CornerSample::Lvdt(t, d, r) => {
+                let p = (t, d, r);
+                if let Some(last) = self.last_lvdt_s[series].replace(t) {
+                    self.steps[series].add(t - last);
+                    if bin.lvdt[0].is_none() {
+                        bin.lvdt_silence_s = Some(t - last);
+                    }
+                }
+                let [first, last, d_lo, d_hi, r_lo, r_hi] = &mut bin.lvdt;
+                keep(first, order, p, |_, _| false);
+                keep(last, order, p, |_, _| true);
+                keep(d_lo, order, p, |a, b| a.1 < b.1);
+                keep(d_hi, order, p, |a, b| a.1 > b.1);
+                keep(r_lo, order, p, |a, b| a.2 < b.2);
+                keep(r_hi, order, p, |a, b| a.2 > b.2);
+            }
+            CornerSample::Command(t, i, m) => {
+                let p = (t, i, m);
+                let [lo, hi] = &mut bin.command[usize::from(m.min(3))];
+                keep(lo, order, p, |a, b| a.1 < b.1);
+                keep(hi, order, p, |a, b| a.1 > b.1);
+            }
+            CornerSample::LvdtBad(t) => {
+                bin.lvdt_bad.get_or_insert(t);
+            }
+            CornerSample::CommandBad(t) => {
+                bin.command_bad.get_or_insert(t);
+            }
+            CornerSample::LvdtGap(t, n) => {
+                bin.lvdt_gap.get_or_insert((t, n));
+            }
+            CornerSample::CommandGap(t, n) => {
+                bin.command_gap.get_or_insert((t, n));
+            }
+        }
+    }
+}
+
+/// The CSV columns of a log: `MESSAGE.Signal` for every signal of every
+/// message seen, messages in the order of their first frame.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct CsvColumns {
+    /// The column names.
+    pub names: Vec<String>,
+    /// Per message id, its first column.
+    start: HashMap<u32, usize>,
+}
+
+impl CsvColumns {
+    /// Adds message `m`'s columns if they are not there yet; its first column.
+    pub fn add(&mut self, m: &MessageDef) -> usize {
+        if let Some(&start) = self.start.get(&m.id) {
+            return start;
+        }
+        let start = self.names.len();
+        self.names
+            .extend(m.signals.iter().map(|s| format!("{}.{}", m.name, s.name)));
+        self.start.insert(m.id, start);
+        start
+    }
+
+    /// The header line.
+    pub fn write_header(&self, out: &mut impl Write) -> std::io::Result<()> {
+        write!(out, "t_s,id,message,status,counter_gap")?;
+        for c in &self.names {
+            write!(out, ",{c}")?;
+        }
+        writeln!(out)
+    }
+
+    /// The row of frame `f` (judged `v`): its message's signals in their
+    /// columns (which [`CsvColumns::add`] must have been given), the others
+    /// empty.
+    pub fn write_row(
+        &self,
+        out: &mut impl Write,
+        f: &CandumpFrame,
+        v: &Verdict,
+    ) -> std::io::Result<()> {
+        let (message, values) = match v.message {
+            Some(m) => (m.name.as_str(), Some((self.start[&m.id], m))),
+            None => ("", None),
+        };
+        let mut cells = (0..self.names.len()).map(|i| {
+            values.and_then(|(start, m)| {
+                let s = m.signals.get(i.checked_sub(start)?)?;
+                Some(s.codec.decode(&f.data))
+            })
+        });
+        write_csv_row(out, v.t_s, f.id, message, v.status, v.counter_gap, &mut cells)
+    }
+}
+
+/// One CSV row: `t_s,id,message,status,counter_gap`, then the cells
+/// (empty where `None`).
+fn write_csv_row(
+    out: &mut impl Write,
+    t_s: f64,
+    id: u32,
+    message: &str,
+    status: FrameStatus,
+    counter_gap: Option<u32>,
+    cells: &mut dyn Iterator<Item = Option<f64>>,
+) -> std::io::Result<()> {
+    write!(out, "{t_s:.6},{id:03X},{message},{},", status.name())?;
+    if let Some(n) = counter_gap {
+        write!(out, "{n}")?;
+    }
+    for cell in cells {
+        match cell {
+            Some(v) => write!(out, ",{v}")?,
+            None => write!(out, ",")?,
+        }
+    }
+    writeln!(out)
+}
+
+/// Decodes `frames` through `db`, all in memory (see [`LogDecoder`] for a
+/// log of any length).
+pub fn decode_log(db: &Database, frames: &[CandumpFrame]) -> DecodedLog {
+    let t0 = frames.iter().find_map(|f| f.timestamp_s).unwrap_or(0.0);
+    let mut decoder = LogDecoder::new(db);
+    let mut series = FullSeries::new(&decoder);
+    let mut columns = CsvColumns::default();
+    let mut rows = Vec::with_capacity(frames.len());
+    for f in frames {
+        let v = decoder.decode(f, t0, &mut series);
+        let mut values = Vec::new();
+        if let Some(m) = v.message {
+            let start = columns.add(m);
+            values = vec![None; columns.names.len()];
+            for (i, s) in m.signals.iter().enumerate() {
+                values[start + i] = Some(s.codec.decode(&f.data));
             }
         }
         rows.push(DecodedRow {
-            t_s,
+            t_s: v.t_s,
             id: f.id,
-            message: m.name.clone(),
-            status,
-            counter_gap,
+            message: v.message.map(|m| m.name.clone()).unwrap_or_default(),
+            status: v.status,
+            counter_gap: v.counter_gap,
             values,
         });
     }
-    let corners = series
-        .into_iter()
-        .zip(seen)
-        .filter_map(|(s, seen)| seen.then_some(s))
-        .collect();
     DecodedLog {
-        columns,
+        columns: columns.names,
         rows,
-        corners,
+        corners: series.finish(),
     }
+}
+
+/// The end of the time axis of a plot of `corners`: the latest time of any
+/// of their frames, good or dropped (at least 1 ms).
+pub fn time_end_s(corners: &[CornerSeries]) -> f64 {
+    corners
+        .iter()
+        .flat_map(|c| {
+            c.lvdt
+                .iter()
+                .map(|p| p.0)
+                .chain(c.command.iter().map(|p| p.0))
+                .chain(c.lvdt_bad.iter().copied())
+                .chain(c.command_bad.iter().copied())
+        })
+        .fold(1e-3, f64::max)
 }
 
 impl DecodedLog {
@@ -344,24 +821,16 @@ impl DecodedLog {
         }
         writeln!(out)?;
         for r in &self.rows {
-            write!(
+            let mut cells = (0..self.columns.len()).map(|i| r.values.get(i).copied().flatten());
+            write_csv_row(
                 out,
-                "{:.6},{:03X},{},{},",
                 r.t_s,
                 r.id,
-                r.message,
-                r.status.name()
+                &r.message,
+                r.status,
+                r.counter_gap,
+                &mut cells,
             )?;
-            if let Some(n) = r.counter_gap {
-                write!(out, "{n}")?;
-            }
-            for i in 0..self.columns.len() {
-                match r.values.get(i).copied().flatten() {
-                    Some(v) => write!(out, ",{v}")?,
-                    None => write!(out, ",")?,
-                }
-            }
-            writeln!(out)?;
         }
         Ok(())
     }
@@ -671,5 +1140,112 @@ mod tests {
         assert_eq!((third[3], third[4]), ("ok", "3"));
         let last: Vec<&str> = csv.lines().nth(5).unwrap().split(',').collect();
         assert_eq!((last[3], last[4]), ("crc_error", ""));
+    }
+
+    /// `n` LVDT_FL frames of dbc/damper.dbc 1 ms apart (a 1 s sine of
+    /// deflection), frames `silent` left out, frames `bad` with a wrong CRC.
+    fn lvdt_log(db: &Database, n: usize, silent: std::ops::Range<usize>, bad: &[usize]) -> Vec<CandumpFrame> {
+        let lvdt =
+            LvdtLayout::from_dbc(db, "LVDT_FL", "Deflection", Some("DeflectionRate")).unwrap();
+        (0..n)
+            .filter(|i| !silent.contains(i))
+            .map(|i| {
+                let phase = std::f64::consts::TAU * i as f64 / 1000.0;
+                let mut data = lvdt.encode(0.02 * phase.sin(), 0.1 * phase.cos(), (i % 16) as u8);
+                if bad.contains(&i) {
+                    data[7] ^= 0x5A;
+                }
+                frame(0.001 * i as f64, lvdt.id, &data)
+            })
+            .collect()
+    }
+
+    fn through(db: &Database, frames: &[CandumpFrame], sink: &mut impl CornerSink) {
+        let mut decoder = LogDecoder::new(db);
+        for f in frames {
+            decoder.decode(f, 100.0, sink);
+        }
+    }
+
+    #[test]
+    fn a_plot_keeps_a_few_points_per_pixel_column_with_the_extremes_and_the_marks() {
+        let db = db();
+        // 20 000 frames over 20 s into 100 columns of 0.2 s; a silence from
+        // 12 s to 14.005 s (5 frames missing by the 4-bit counter); three dropped frames in one column, one in another.
+        let frames = lvdt_log(&db, 20_000, 12_000..14_005, &[5_000, 5_010, 5_020, 17_000]);
+        let decoder = LogDecoder::new(&db);
+        let mut plot = PlotSeries::new(&decoder, 100, 20.0);
+        through(&db, &frames, &mut plot);
+        let mut full = FullSeries::new(&decoder);
+        through(&db, &frames, &mut full);
+        let (plot, full) = (plot.finish(), full.finish());
+        assert_eq!((plot.len(), full.len()), (1, 1));
+        let (p, f) = (&plot[0], &full[0]);
+        assert!(f.lvdt.len() > 17_000);
+        assert!(p.lvdt.len() <= 6 * 100, "{} points", p.lvdt.len());
+        let extreme = |points: &[(f64, f64, f64)], get: fn(&(f64, f64, f64)) -> f64| {
+            points.iter().map(get).fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+                (lo.min(v), hi.max(v))
+            })
+        };
+        assert_eq!(extreme(&p.lvdt, |q| q.1), extreme(&f.lvdt, |q| q.1));
+        assert_eq!(extreme(&p.lvdt, |q| q.2), extreme(&f.lvdt, |q| q.2));
+        // In log order, first and last frames kept.
+        assert!(p.lvdt.windows(2).all(|w| w[0].0 <= w[1].0));
+        assert_eq!(p.lvdt.first(), f.lvdt.first());
+        assert_eq!(p.lvdt.last(), f.lvdt.last());
+        // One mark per column that has dropped frames.
+        assert_eq!(f.lvdt_bad.len(), 4);
+        assert_eq!(p.lvdt_bad, [5.0, 17.0]);
+        // The silence breaks the line once, in both.
+        assert_eq!(f.lvdt_breaks.len(), 1);
+        assert!((f.lvdt[f.lvdt_breaks[0]].0 - 14.005).abs() < 1e-9);
+        assert_eq!(p.lvdt_breaks.len(), 1);
+        assert!((p.lvdt[p.lvdt_breaks[0]].0 - 14.005).abs() < 1e-9);
+        // The counter gap of the silence: marked in both.
+        assert_eq!(f.lvdt_gaps.len(), 1);
+        assert!((f.lvdt_gaps[0].0 - 14.005).abs() < 1e-9 && f.lvdt_gaps[0].1 == 5);
+        assert_eq!(p.lvdt_gaps, f.lvdt_gaps);
+    }
+
+    #[test]
+    fn a_plot_of_a_log_shorter_than_its_width_keeps_every_point() {
+        let db = db();
+        let frames = lvdt_log(&db, 300, 100..150, &[20]);
+        let decoder = LogDecoder::new(&db);
+        let mut plot = PlotSeries::new(&decoder, 1500, time_end_s(&decode_log(&db, &frames).corners));
+        through(&db, &frames, &mut plot);
+        let plot = plot.finish();
+        let full = decode_log(&db, &frames).corners;
+        assert_eq!(plot[0].lvdt, full[0].lvdt);
+        assert_eq!(plot[0].lvdt_bad, full[0].lvdt_bad);
+        assert_eq!(plot[0].lvdt_gaps, full[0].lvdt_gaps);
+        assert_eq!(plot[0].lvdt_breaks, full[0].lvdt_breaks);
+        assert_eq!(full[0].lvdt_breaks.len(), 1);
+    }
+
+    #[test]
+    fn setpoints_in_a_pixel_column_are_kept_as_their_range_per_mode() {
+        let db = db();
+        let cmd = CommandLayout::from_dbc(&db, "DAMPER_CMD_FL", "CurrentSetpoint", "Mode").unwrap();
+        let frames: Vec<CandumpFrame> = (0..1000)
+            .map(|i| {
+                let mode = if i % 2 == 0 { Mode::SemiActive } else { Mode::FailSafe };
+                let current = if mode == Mode::FailSafe { 0.5 } else { 0.001 * (i % 100) as f64 };
+                frame(0.001 * i as f64, cmd.id, &cmd.encode(current, mode, (i % 16) as u8).0)
+            })
+            .collect();
+        let decoder = LogDecoder::new(&db);
+        let mut plot = PlotSeries::new(&decoder, 10, 1.0);
+        through(&db, &frames, &mut plot);
+        let c = &plot.finish()[0];
+        // Per column: the semi-active lowest and highest, the fail-safe one.
+        assert!(c.command.len() <= 10 * 3, "{}", c.command.len());
+        assert_eq!(c.command_ranges.len(), 10);
+        for &(_, lo, hi, mode) in &c.command_ranges {
+            assert_eq!(mode, 1);
+            assert!(lo <= 0.0025 && hi >= 0.0965, "{lo} {hi}");
+        }
+        assert!(c.command.iter().any(|p| p.2 == 2 && (p.1 - 0.5).abs() < 1e-9));
     }
 }

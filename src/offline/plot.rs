@@ -1,15 +1,17 @@
 //! The six panels of the paper's Figures 10 and 11: body acceleration, its
 //! PSD, deflection, NDTL, damper force and current, one line per suspension;
 //! the full car's heave, pitch and roll accelerations.
-//! PNG or SVG by the file's extension. PNG text needs a TrueType font: the
-//! first of DejaVu Sans / Liberation Sans found (Debian: fonts-dejavu-core).
+//! PNG or SVG by the file's extension. Both need a TrueType font, PNG to draw
+//! its text and SVG to measure it (the SVG names the family `sans-serif`
+//! and the viewer draws it): the first of DejaVu Sans / Liberation Sans
+//! found (Debian: fonts-dejavu-core).
 
 use crate::sim::full_car::FullCarTrace;
 use crate::sim::metrics::welch_psd;
 use crate::sim::Trace;
 use plotters::prelude::*;
 use std::path::Path;
-use std::sync::Once;
+use std::sync::OnceLock;
 
 const FONTS: [&str; 3] = [
     "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
@@ -17,38 +19,40 @@ const FONTS: [&str; 3] = [
     "/usr/share/fonts/TTF/DejaVuSans.ttf",
 ];
 
+/// Registers the first font of [`FONTS`] found as `sans-serif`, once per
+/// process; every later call gives the first call's outcome.
 fn register_font() -> Result<(), String> {
-    static ONCE: Once = Once::new();
-    let mut result = Ok(());
-    ONCE.call_once(|| {
-        result = FONTS
-            .iter()
-            .find_map(|p| std::fs::read(p).ok())
-            .ok_or_else(|| {
-                "no TrueType font found (apt-get install fonts-dejavu-core), or write .svg"
-                    .to_string()
-            })
-            .and_then(|bytes| {
-                plotters::style::register_font(
-                    "sans-serif",
-                    FontStyle::Normal,
-                    Box::leak(bytes.into_boxed_slice()),
-                )
-                .map_err(|_| "font file is not a valid TrueType font".to_string())
-            });
-    });
-    result
+    static REGISTERED: OnceLock<Result<(), String>> = OnceLock::new();
+    REGISTERED
+        .get_or_init(|| {
+            let bytes = FONTS
+                .iter()
+                .find_map(|p| std::fs::read(p).ok())
+                .ok_or_else(|| {
+                    format!(
+                        "no TrueType font found (looked for {}; Debian: apt-get install fonts-dejavu-core)",
+                        FONTS.join(", ")
+                    )
+                })?;
+            plotters::style::register_font(
+                "sans-serif",
+                FontStyle::Normal,
+                Box::leak(bytes.into_boxed_slice()),
+            )
+            .map_err(|_| "font file is not a valid TrueType font".to_string())
+        })
+        .clone()
 }
 
 /// PNG or SVG by the file's extension, one drawing function for both
-/// backends (PNG text needs the TrueType font registered first).
+/// backends (both lay text out with the TrueType font registered first).
 macro_rules! render {
     ($path:expr, $size:expr, |$root:ident| $draw:expr) => {{
+        register_font()?;
         if $path.extension().is_some_and(|e| e == "svg") {
             let $root = SVGBackend::new($path, $size).into_drawing_area();
             $draw
         } else {
-            register_font()?;
             let $root = BitMapBackend::new($path, $size).into_drawing_area();
             $draw
         }
@@ -507,28 +511,36 @@ where
     Ok(())
 }
 
+/// The width of [`decoded_log`]'s figure, px: a log's series need no more
+/// points than this per panel ([`crate::offline::decoded::PlotSeries`]).
+pub const DECODED_LOG_WIDTH_PX: u32 = 1500;
+
 /// A decoded candump log, one row per corner: deflection, deflection rate,
 /// and current setpoint (points coloured by mode: semi-active blue, passive
 /// grey, fail-safe red), with frames the daemon drops (wrong CRC or length)
 /// as red ticks along the bottom of the panel they belong to, and the frames
 /// that never came (a jump of the message's counter) as orange crosses along
-/// the top.
+/// the top; the time axis runs from 0 to `t_end_s`
+/// ([`crate::offline::decoded::time_end_s`] of the series when they are all
+/// in memory).
 pub fn decoded_log(
     path: &Path,
     title: &str,
     corners: &[crate::offline::decoded::CornerSeries],
+    t_end_s: f64,
 ) -> Result<(), String> {
     if corners.is_empty() {
         return Err("no LVDT or command frames of a corner in the log".into());
     }
-    let size = (1500, 300 * corners.len() as u32 + 40);
-    render!(path, size, |root| draw_decoded(&root, title, corners))
+    let size = (DECODED_LOG_WIDTH_PX, 300 * corners.len() as u32 + 40);
+    render!(path, size, |root| draw_decoded(&root, title, corners, t_end_s))
 }
 
 fn draw_decoded<DB: DrawingBackend>(
     root: &DrawingArea<DB, plotters::coord::Shift>,
     title: &str,
     corners: &[crate::offline::decoded::CornerSeries],
+    t_end_s: f64,
 ) -> Result<(), String>
 where
     DB::ErrorType: 'static,
@@ -537,17 +549,7 @@ where
     root.fill(&WHITE).map_err(e)?;
     let root = root.titled(title, ("sans-serif", 20)).map_err(e)?;
     let panels = root.split_evenly((corners.len(), 3));
-    let t_end = corners
-        .iter()
-        .flat_map(|c| {
-            c.lvdt
-                .iter()
-                .map(|p| p.0)
-                .chain(c.command.iter().map(|p| p.0))
-                .chain(c.lvdt_bad.iter().copied())
-                .chain(c.command_bad.iter().copied())
-        })
-        .fold(1e-3, f64::max);
+    let t_end = t_end_s.max(1e-3);
     let range = |values: &mut dyn Iterator<Item = f64>| {
         let (lo, hi) = values
             .filter(|v| v.is_finite())
@@ -601,27 +603,18 @@ where
             match col {
                 0 | 1 => {
                     // A silence is a gap, not a straight line across it.
-                    let points: Vec<(f64, f64)> = c
-                        .lvdt
-                        .iter()
-                        .map(|p| (p.0, if col == 0 { p.1 * 1000.0 } else { p.2 }))
-                        .filter(|p| p.1.is_finite())
-                        .collect();
-                    let mut steps: Vec<f64> = points.windows(2).map(|w| w[1].0 - w[0].0).collect();
-                    steps.sort_by(f64::total_cmp);
-                    let gap = 3.0 * steps.get(steps.len() / 2).copied().unwrap_or(f64::INFINITY);
-                    let mut start = 0;
-                    for i in 1..=points.len() {
-                        if i == points.len() || points[i].0 - points[i - 1].0 > gap {
-                            let colour = if col == 0 { COLOURS[2] } else { COLOURS[3] };
-                            chart
-                                .draw_series(LineSeries::new(
-                                    points[start..i].iter().copied(),
-                                    colour.stroke_width(1),
-                                ))
-                                .map_err(e)?;
-                            start = i;
-                        }
+                    let colour = if col == 0 { COLOURS[2] } else { COLOURS[3] };
+                    let mut starts = vec![0];
+                    starts.extend(c.lvdt_breaks.iter().copied());
+                    starts.push(c.lvdt.len());
+                    for run in starts.windows(2) {
+                        let points = c.lvdt[run[0]..run[1]]
+                            .iter()
+                            .map(|p| (p.0, if col == 0 { p.1 * 1000.0 } else { p.2 }))
+                            .filter(|p| p.1.is_finite());
+                        chart
+                            .draw_series(LineSeries::new(points, colour.stroke_width(1)))
+                            .map_err(e)?;
                     }
                 }
                 _ => {
@@ -630,6 +623,11 @@ where
                         2 => COLOURS[1],
                         _ => COLOURS[0],
                     };
+                    chart
+                        .draw_series(c.command_ranges.iter().map(|&(t, lo, hi, mode)| {
+                            PathElement::new([(t, lo), (t, hi)], colour(mode).stroke_width(4))
+                        }))
+                        .map_err(e)?;
                     chart
                         .draw_series(
                             c.command
