@@ -5,6 +5,9 @@ use crate::decode::{load_dbc, PER_CORNER_DBC};
 use crate::{load_vehicle, InvalidInput};
 use std::path::PathBuf;
 
+/// Most different periods one `budget` weighs.
+const MAX_PERIODS: usize = 100;
+
 #[derive(clap::Args)]
 pub(crate) struct BudgetArgs {
     /// DBC of the layout (default: the per-corner dbc/damper.dbc, built in).
@@ -26,7 +29,7 @@ pub(crate) struct BudgetArgs {
     #[arg(long, default_value_t = 100.0)]
     status_period_ms: f64,
     /// Candidate control periods, ms, comma separated (the synthesis is
-    /// tested from 0.5 to 10 ms).
+    /// tested from 0.5 to 10 ms); at most 100 different ones, each once.
     #[arg(long, value_delimiter = ',', default_values_t = [1.0, 2.0, 2.5, 4.0, 5.0, 10.0])]
     periods_ms: Vec<f64>,
     /// Every gain from the ε search (as `synth --search-eps`; slower), not
@@ -54,7 +57,23 @@ pub(crate) fn budget(args: BudgetArgs) -> anyhow::Result<()> {
     }
     above("--status-period-ms", args.status_period_ms, 0.0, 60_000.0)?;
     above("--max-load", args.max_load, 0.0, 1.0)?;
-    for &p in &args.periods_ms {
+    // Each period is a synthesis and a simulation (tens of ms, seconds with
+    // --search-eps): a list is bounded, and a period given twice is one row.
+    let mut seen = std::collections::HashSet::new();
+    let periods_ms: Vec<f64> = args
+        .periods_ms
+        .iter()
+        .copied()
+        .filter(|p| seen.insert(p.to_bits()))
+        .collect();
+    if periods_ms.len() > MAX_PERIODS {
+        return Err(InvalidInput(format!(
+            "--periods-ms: {} different periods, at most {MAX_PERIODS} (each is a synthesis and a simulation)",
+            periods_ms.len()
+        ))
+        .into());
+    }
+    for &p in &periods_ms {
         above("--periods-ms", p, 0.0, 1000.0)?;
         if p / 1e3 < TD_RANGE_S.0 || p / 1e3 > TD_RANGE_S.1 {
             return Err(InvalidInput(format!(
@@ -71,7 +90,7 @@ pub(crate) fn budget(args: BudgetArgs) -> anyhow::Result<()> {
     let messages = schedule_from_dbc(&db, args.corners as usize, Some(status_s))
         .map_err(|e| InvalidInput(e.to_string()))?;
     let rates = BusBitrates::new(args.bitrate, args.data_bitrate);
-    let periods: Vec<f64> = args.periods_ms.iter().map(|p| p / 1e3).collect();
+    let periods: Vec<f64> = periods_ms.iter().map(|p| p / 1e3).collect();
     let b = budget(
         &vehicle,
         dbc_quantisation(&db),

@@ -78,6 +78,50 @@ fn quantisation(can: bool) -> Quantisation {
     }
 }
 
+/// Longest run, in control periods: `sim` holds every trace in memory (the
+/// metrics' spectra are of the whole run, the CSV and the plot are of every
+/// sample), about 250 to 450 bytes per period (three suspensions, four
+/// corners with --layout, the full car with --plot), so at most a few
+/// hundred MB. 600 s at the usual 1 ms; shorter at a shorter period.
+pub(crate) const MAX_SIM_PERIODS: f64 = 600_000.0;
+
+/// Refuses (exit 2) a run of `duration_s` at period `td_s` longer than
+/// [`MAX_SIM_PERIODS`], naming what set the duration: `--duration`, or the
+/// road CSV's span when no duration is given.
+fn bounded_run(
+    scenario: &crate::scenario::ScenarioArgs,
+    duration_s: f64,
+    road_span_s: Option<f64>,
+    td_s: f64,
+) -> anyhow::Result<()> {
+    let periods = (duration_s / td_s).round();
+    // NaN and negative durations are the scenario's to refuse.
+    if !(periods > MAX_SIM_PERIODS) {
+        return Ok(());
+    }
+    let longest = MAX_SIM_PERIODS * td_s;
+    let what = match (scenario.duration, road_span_s, &scenario.road_csv) {
+        (None, Some(span), Some(csv)) => format!(
+            "--road-csv {}: the road spans {span} s and no --duration is given",
+            csv.display()
+        ),
+        _ => format!("--duration {duration_s}: {periods} control periods at Td = {td_s} s"),
+    };
+    Err(crate::InvalidInput(format!(
+        "{what}; sim runs at most {MAX_SIM_PERIODS} control periods, {longest} s at Td = {td_s} s \
+         (it holds the whole run in memory): give --duration {longest} or less"
+    ))
+    .into())
+}
+
+/// The span of `road` when it is a sampled one (ISO 8608 or a CSV).
+fn road_span_s(road: &damper_ecu::sim::road::Road) -> Option<f64> {
+    match road {
+        damper_ecu::sim::road::Road::Sampled(r) => Some(r.duration_s()),
+        damper_ecu::sim::road::Road::Bump(_) => None,
+    }
+}
+
 pub(crate) fn sim(args: SimArgs) -> anyhow::Result<()> {
     use crate::bounds::*;
     above("--td", args.td, 1e-4 - 1e-12, 0.1)?;
@@ -92,6 +136,11 @@ pub(crate) fn sim(args: SimArgs) -> anyhow::Result<()> {
     if let Some(layout) = &args.layout {
         return sim_layout(&args, layout);
     }
+    // Before the road is built: an ISO 8608 road is generated for the
+    // whole duration.
+    if let Some(d) = args.scenario.duration {
+        bounded_run(&args.scenario, d, None, args.td)?;
+    }
     if args.full_car.full_car {
         return sim_full_car(&args);
     }
@@ -99,6 +148,7 @@ pub(crate) fn sim(args: SimArgs) -> anyhow::Result<()> {
     let gain = load_gain(args.gain.as_deref(), args.td, &vehicle)?;
     let scenario = args.scenario.scenario();
     let (road, duration) = scenario.build()?;
+    bounded_run(&args.scenario, duration, road_span_s(&road), args.td)?;
     let cfg = SimConfig {
         td_s: args.td,
         substeps: args.substeps,
@@ -238,6 +288,7 @@ fn sim_full_car(args: &SimArgs) -> anyhow::Result<()> {
     let side = road.side;
     let built = scenario.build_full_car(&params, road)?;
     let (tracks, duration, road_name) = (&built.tracks, built.duration_s, built.road);
+    bounded_run(&args.scenario, duration, None, args.td)?;
     let options = FullCarSimOptions {
         substeps: args.substeps,
         actuation_delay_steps: args.delay_steps.max(1),
@@ -367,8 +418,13 @@ fn sim_layout(args: &SimArgs, layout: &Path) -> anyhow::Result<()> {
             config.settings.corners.len()
         );
     }
+    let td_s = td.as_secs_f64();
+    if let Some(d) = args.scenario.duration {
+        bounded_run(&args.scenario, d, None, td_s)?;
+    }
     let scenario = args.scenario.scenario();
     let (road, duration) = scenario.build()?;
+    bounded_run(&args.scenario, duration, road_span_s(&road), td_s)?;
     let mut link = quarter_cars_on_bus(
         &config.vehicle,
         &config.settings,
