@@ -152,21 +152,46 @@ fn endless_logs_and_rig_data_are_refused_at_once() {
 fn sim_runs_are_bounded_in_control_periods() {
     let dir = tempfile::tempdir().unwrap();
     let road = dir.path().join("road.csv");
-    let rows: String = (0..=10).map(|i| format!("{},0.0\n", i as f64 * 1e8)).collect();
+    let rows: String = (0..=10)
+        .map(|i| format!("{},0.0\n", i as f64 * 1e8))
+        .collect();
     std::fs::write(&road, format!("t,zr\n{rows}")).unwrap();
     let road = road.to_str().unwrap();
     let cases: &[(&[&str], &str)] = &[
         (&["sim", "--duration", "3600"], "--duration 3600"),
         (&["sim", "--duration", "601"], "--duration 601"),
-        (&["sim", "--td", "0.0001", "--duration", "61"], "--duration 61"),
-        (&["sim", "--full-car", "--duration", "3600"], "--duration 3600"),
         (
-            &["sim", "--layout", "config/damper-ecu.toml", "--duration", "3600"],
+            &["sim", "--td", "0.0001", "--duration", "61"],
+            "--duration 61",
+        ),
+        (
+            &["sim", "--full-car", "--duration", "3600"],
             "--duration 3600",
         ),
-        (&["sim", "--scenario", "csv", "--road-csv", road], "spans 1000000000 s"),
         (
-            &["sim", "--layout", "config/damper-ecu.toml", "--scenario", "csv", "--road-csv", road],
+            &[
+                "sim",
+                "--layout",
+                "config/damper-ecu.toml",
+                "--duration",
+                "3600",
+            ],
+            "--duration 3600",
+        ),
+        (
+            &["sim", "--scenario", "csv", "--road-csv", road],
+            "spans 1000000000 s",
+        ),
+        (
+            &[
+                "sim",
+                "--layout",
+                "config/damper-ecu.toml",
+                "--scenario",
+                "csv",
+                "--road-csv",
+                road,
+            ],
             "spans 1000000000 s",
         ),
     ];
@@ -178,30 +203,56 @@ fn sim_runs_are_bounded_in_control_periods() {
             String::from_utf8_lossy(&out.stderr).contains("at most 600000 control periods"),
             "{args:?}"
         );
-        assert!(started.elapsed() < std::time::Duration::from_secs(5), "{args:?}");
+        assert!(
+            started.elapsed() < std::time::Duration::from_secs(5),
+            "{args:?}"
+        );
     }
     // The same road runs for a duration within the bound (its first 0.2 s).
     let out = run_within(
         LAB,
-        ["sim", "--scenario", "csv", "--road-csv", road, "--duration", "0.2", "--json"],
+        [
+            "sim",
+            "--scenario",
+            "csv",
+            "--road-csv",
+            road,
+            "--duration",
+            "0.2",
+            "--json",
+        ],
     );
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
 
 /// `budget --periods-ms` weighs each period once and at most 100 of them
 /// (each is a synthesis and a simulation: 2 000 took 80 s).
 #[test]
 fn budget_weighs_each_period_once_and_at_most_100() {
-    let many: Vec<String> = (0..2000).map(|i| format!("{}", 0.5 + i as f64 * 0.001)).collect();
+    let many: Vec<String> = (0..2000)
+        .map(|i| format!("{}", 0.5 + i as f64 * 0.001))
+        .collect();
     let started = std::time::Instant::now();
-    refused(LAB, &["budget", "--periods-ms", &many.join(",")], "--periods-ms");
+    refused(
+        LAB,
+        &["budget", "--periods-ms", &many.join(",")],
+        "--periods-ms",
+    );
     assert!(started.elapsed() < std::time::Duration::from_secs(5));
     let out = run_within(LAB, ["budget", "--periods-ms", &many[..101].join(",")]);
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("101 different periods, at most 100"));
     let twice = vec!["2.5"; 1000].join(",") + ",1,2.5";
     let out = run_within(LAB, ["budget", "--json", "--periods-ms", &twice]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let periods: Vec<f64> = json["rows"]
         .as_array()

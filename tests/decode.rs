@@ -52,8 +52,13 @@ fn packed_dbc() -> Database {
 fn write_log(path: &Path, lines: usize, noise: bool) {
     let db = packed_dbc();
     let lvdt = |m: &str, c: &str| {
-        LvdtLayout::from_dbc(&db, m, &format!("Deflection_{c}"), Some(&format!("DeflectionRate_{c}")))
-            .unwrap()
+        LvdtLayout::from_dbc(
+            &db,
+            m,
+            &format!("Deflection_{c}"),
+            Some(&format!("DeflectionRate_{c}")),
+        )
+        .unwrap()
     };
     let axles = [
         (lvdt("LVDT_FRONT", "FL"), lvdt("LVDT_FRONT", "FR")),
@@ -62,8 +67,13 @@ fn write_log(path: &Path, lines: usize, noise: bool) {
     let commands: Vec<CommandLayout> = ["FL", "FR", "RL", "RR"]
         .iter()
         .map(|c| {
-            CommandLayout::from_dbc(&db, "DAMPER_CMD", &format!("CurrentSetpoint_{c}"), &format!("Mode_{c}"))
-                .unwrap()
+            CommandLayout::from_dbc(
+                &db,
+                "DAMPER_CMD",
+                &format!("CurrentSetpoint_{c}"),
+                &format!("Mode_{c}"),
+            )
+            .unwrap()
         })
         .collect();
     let mut out = std::io::BufWriter::new(std::fs::File::create(path).unwrap());
@@ -84,7 +94,11 @@ fn write_log(path: &Path, lines: usize, noise: bool) {
             }
             let mut data = vec![0u8; 8];
             for (i, c) in commands.iter().enumerate() {
-                let mode = if period % 700 < 50 { Mode::FailSafe } else { Mode::SemiActive };
+                let mode = if period % 700 < 50 {
+                    Mode::FailSafe
+                } else {
+                    Mode::SemiActive
+                };
                 c.write_signals(0.9 + 0.8 * (phase + i as f64).sin(), mode, &mut data);
             }
             commands[0].seal(counter, &mut data);
@@ -113,6 +127,7 @@ fn write_log(path: &Path, lines: usize, noise: bool) {
 
 /// Runs `damper-lab args...` to its end: exit status and its peak resident
 /// memory (kB), as the kernel counts it for that one child (wait4).
+#[allow(clippy::zombie_processes)] // reaped by wait4, not by Child::wait
 fn peak_rss_kb(args: &[&str]) -> (std::process::ExitStatus, i64) {
     use std::os::unix::process::ExitStatusExt;
     let child = Command::new(LAB)
@@ -187,10 +202,18 @@ fn the_streamed_csv_is_the_in_memory_one() {
         .current_dir(env!("CARGO_MANIFEST_DIR"))
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert!(std::fs::read(&csv).unwrap() == expected, "the CSV differs");
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(stderr.matches("not a candump frame").count(), errors.len(), "{stderr}");
+    assert_eq!(
+        stderr.matches("not a candump frame").count(),
+        errors.len(),
+        "{stderr}"
+    );
     let piped = Command::new(LAB)
         .args(["decode", "--csv"])
         .arg(&csv)
@@ -198,13 +221,20 @@ fn the_streamed_csv_is_the_in_memory_one() {
         .output()
         .unwrap();
     assert!(piped.status.success());
-    assert!(std::fs::read(&csv).unwrap() == expected, "the CSV of standard input differs");
+    assert!(
+        std::fs::read(&csv).unwrap() == expected,
+        "the CSV of standard input differs"
+    );
 }
 
 /// Well-formed XML as far as an SVG needs: every element closed in order,
 /// one `<svg>` root.
 fn assert_well_formed_svg(text: &str) {
-    assert!(text.trim_start().starts_with("<svg"), "{}", &text[..text.len().min(200)]);
+    assert!(
+        text.trim_start().starts_with("<svg"),
+        "{}",
+        &text[..text.len().min(200)]
+    );
     let mut open: Vec<&str> = Vec::new();
     let mut rest = text;
     while let Some(at) = rest.find('<') {
@@ -215,7 +245,11 @@ fn assert_well_formed_svg(text: &str) {
             continue;
         }
         if let Some(name) = tag.strip_prefix('/') {
-            assert_eq!(open.pop(), Some(name.trim()), "</{name}> closes another element");
+            assert_eq!(
+                open.pop(),
+                Some(name.trim()),
+                "</{name}> closes another element"
+            );
         } else if !tag.ends_with('/') {
             open.push(tag.split_whitespace().next().unwrap_or(""));
         }
@@ -237,14 +271,26 @@ fn plots_as_svg_are_written_with_their_text() {
     let simulated = dir.path().join("sim.svg");
     for (args, title) in [
         (
-            vec!["decode", "--plot", decoded.to_str().unwrap(), log.to_str().unwrap()],
+            vec![
+                "decode",
+                "--plot",
+                decoded.to_str().unwrap(),
+                log.to_str().unwrap(),
+            ],
             "candump log through the DBC",
         ),
-        (vec!["sim", "--plot", simulated.to_str().unwrap()], "Vertical acceleration"),
+        (
+            vec!["sim", "--plot", simulated.to_str().unwrap()],
+            "Vertical acceleration",
+        ),
     ] {
         let out = Command::new(LAB).args(&args).output().unwrap();
-        assert!(out.status.success(), "{args:?}: {}", String::from_utf8_lossy(&out.stderr));
-        let svg = std::fs::read_to_string(&args[2]).unwrap();
+        assert!(
+            out.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let svg = std::fs::read_to_string(args[2]).unwrap();
         assert_well_formed_svg(&svg);
         assert!(svg.contains("<text"), "{args:?}: no text");
         assert!(svg.contains(title), "{args:?}: no `{title}`");

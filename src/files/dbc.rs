@@ -457,7 +457,10 @@ impl SectionOrder {
 
     /// The offset in the text as written of `offset` in the reordered text.
     fn original_offset(&self, offset: usize) -> usize {
-        let i = self.pieces.partition_point(|p| p.0 <= offset).saturating_sub(1);
+        let i = self
+            .pieces
+            .partition_point(|p| p.0 <= offset)
+            .saturating_sub(1);
         let (sorted_start, original_start) = self.pieces[i];
         original_start + (offset - sorted_start)
     }
@@ -698,11 +701,22 @@ mod tests {
         let err = Database::parse(Path::new("dup.dbc"), text).unwrap_err();
         assert_eq!(err.line, Some(12), "{err}");
         assert_eq!(err.key.as_deref(), Some("M.Counter"), "{err}");
-        assert!(err.to_string().contains("a second signal named Counter"), "{err}");
+        assert!(
+            err.to_string().contains("a second signal named Counter"),
+            "{err}"
+        );
         // The same name in two messages is the convention, not a conflict.
         let once = text.replace(" SG_ Counter : 32|4@1+ (1,0) [0|15] \"\" A\n", "");
         let db = Database::parse(Path::new("ok.dbc"), &once).unwrap();
-        assert_eq!(db.message("N").unwrap().signal("Counter").unwrap().codec.start_bit, 0);
+        assert_eq!(
+            db.message("N")
+                .unwrap()
+                .signal("Counter")
+                .unwrap()
+                .codec
+                .start_bit,
+            0
+        );
     }
 
     #[test]
@@ -710,11 +724,9 @@ mod tests {
         // The shipped DBC with its network comment moved after the VAL_
         // lines, a message comment before the messages and a VAL_ line
         // before them too: cantools reads all three.
-        let shipped_text = std::fs::read_to_string(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/dbc/damper.dbc"
-        ))
-        .unwrap();
+        let shipped_text =
+            std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/dbc/damper.dbc"))
+                .unwrap();
         let network = shipped_text
             .lines()
             .find(|l| l.starts_with("CM_ \""))

@@ -279,7 +279,11 @@ pub fn read_lines(
     loop {
         buf.clear();
         let limit = (max_line as u64).saturating_add(2);
-        let n = std::io::BufRead::read_until(&mut std::io::Read::take(&mut reader, limit), b'\n', &mut buf)?;
+        let n = std::io::BufRead::read_until(
+            &mut std::io::Read::take(&mut reader, limit),
+            b'\n',
+            &mut buf,
+        )?;
         if n == 0 && line_no > 0 {
             return Ok(());
         }

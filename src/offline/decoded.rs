@@ -427,7 +427,8 @@ impl FullSeries {
             .filter_map(|(mut s, seen)| {
                 let mut steps: Vec<f64> = s.lvdt.windows(2).map(|w| w[1].0 - w[0].0).collect();
                 steps.sort_by(f64::total_cmp);
-                let limit = SILENCE_STEPS * steps.get(steps.len() / 2).copied().unwrap_or(f64::INFINITY);
+                let limit =
+                    SILENCE_STEPS * steps.get(steps.len() / 2).copied().unwrap_or(f64::INFINITY);
                 s.lvdt_breaks = (1..s.lvdt.len())
                     .filter(|&i| s.lvdt[i].0 - s.lvdt[i - 1].0 > limit)
                     .collect();
@@ -504,6 +505,11 @@ impl CornerSink for FullSeries {
     }
 }
 
+/// A kept LVDT sample, with its place in the log.
+type LvdtPick = Option<(u64, (f64, f64, f64))>;
+/// A kept command sample, with its place in the log.
+type CommandPick = Option<(u64, (f64, f64, u8))>;
+
 /// One pixel column of one corner in [`PlotSeries`]: the frames that show
 /// there, each with its place in the log (to keep them in log order).
 #[derive(Debug, Clone, Default)]
@@ -511,9 +517,9 @@ struct PlotColumn {
     /// First and last LVDT frame, and the lowest and highest deflection and
     /// rate: the line through them covers what every frame of the column
     /// would draw.
-    lvdt: [Option<(u64, (f64, f64, f64))>; 6],
+    lvdt: [LvdtPick; 6],
     /// Per mode (0-3), the lowest and highest setpoint.
-    command: [[Option<(u64, (f64, f64, u8))>; 2]; 4],
+    command: [[CommandPick; 2]; 4],
     lvdt_bad: Option<f64>,
     command_bad: Option<f64>,
     lvdt_gap: Option<(f64, u32)>,
@@ -548,7 +554,11 @@ impl PlotSeries {
         PlotSeries {
             columns,
             t_end_s,
-            corners: decoder.corners().iter().map(|c| c.corner.to_string()).collect(),
+            corners: decoder
+                .corners()
+                .iter()
+                .map(|c| c.corner.to_string())
+                .collect(),
             bins: vec![vec![PlotColumn::default(); columns]; decoder.corners().len()],
             seen: vec![false; decoder.corners().len()],
             order: 0,
@@ -591,7 +601,8 @@ impl PlotSeries {
                 if bin.lvdt_silence_s.is_some_and(|s| s > limit) && !c.lvdt.is_empty() {
                     c.lvdt_breaks.push(c.lvdt.len());
                 }
-                let mut lvdt: Vec<(u64, (f64, f64, f64))> = bin.lvdt.iter().flatten().copied().collect();
+                let mut lvdt: Vec<(u64, (f64, f64, f64))> =
+                    bin.lvdt.iter().flatten().copied().collect();
                 lvdt.sort_by_key(|p| p.0);
                 lvdt.dedup_by_key(|p| p.0);
                 c.lvdt.extend(lvdt.into_iter().map(|p| p.1));
@@ -619,7 +630,12 @@ impl PlotSeries {
 }
 
 /// Keeps `point` in `slot` if `better` says it beats the one there.
-fn keep<T: Copy>(slot: &mut Option<(u64, T)>, order: u64, point: T, better: impl Fn(&T, &T) -> bool) {
+fn keep<T: Copy>(
+    slot: &mut Option<(u64, T)>,
+    order: u64,
+    point: T,
+    better: impl Fn(&T, &T) -> bool,
+) {
     if slot.as_ref().is_none_or(|(_, old)| better(&point, old)) {
         *slot = Some((order, point));
     }
@@ -730,7 +746,15 @@ impl CsvColumns {
                 Some(s.codec.decode(&f.data))
             })
         });
-        write_csv_row(out, v.t_s, f.id, message, v.status, v.counter_gap, &mut cells)
+        write_csv_row(
+            out,
+            v.t_s,
+            f.id,
+            message,
+            v.status,
+            v.counter_gap,
+            &mut cells,
+        )
     }
 }
 
@@ -1144,7 +1168,12 @@ mod tests {
 
     /// `n` LVDT_FL frames of dbc/damper.dbc 1 ms apart (a 1 s sine of
     /// deflection), frames `silent` left out, frames `bad` with a wrong CRC.
-    fn lvdt_log(db: &Database, n: usize, silent: std::ops::Range<usize>, bad: &[usize]) -> Vec<CandumpFrame> {
+    fn lvdt_log(
+        db: &Database,
+        n: usize,
+        silent: std::ops::Range<usize>,
+        bad: &[usize],
+    ) -> Vec<CandumpFrame> {
         let lvdt =
             LvdtLayout::from_dbc(db, "LVDT_FL", "Deflection", Some("DeflectionRate")).unwrap();
         (0..n)
@@ -1184,9 +1213,12 @@ mod tests {
         assert!(f.lvdt.len() > 17_000);
         assert!(p.lvdt.len() <= 6 * 100, "{} points", p.lvdt.len());
         let extreme = |points: &[(f64, f64, f64)], get: fn(&(f64, f64, f64)) -> f64| {
-            points.iter().map(get).fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
-                (lo.min(v), hi.max(v))
-            })
+            points
+                .iter()
+                .map(get)
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+                    (lo.min(v), hi.max(v))
+                })
         };
         assert_eq!(extreme(&p.lvdt, |q| q.1), extreme(&f.lvdt, |q| q.1));
         assert_eq!(extreme(&p.lvdt, |q| q.2), extreme(&f.lvdt, |q| q.2));
@@ -1213,7 +1245,11 @@ mod tests {
         let db = db();
         let frames = lvdt_log(&db, 300, 100..150, &[20]);
         let decoder = LogDecoder::new(&db);
-        let mut plot = PlotSeries::new(&decoder, 1500, time_end_s(&decode_log(&db, &frames).corners));
+        let mut plot = PlotSeries::new(
+            &decoder,
+            1500,
+            time_end_s(&decode_log(&db, &frames).corners),
+        );
         through(&db, &frames, &mut plot);
         let plot = plot.finish();
         let full = decode_log(&db, &frames).corners;
@@ -1230,9 +1266,21 @@ mod tests {
         let cmd = CommandLayout::from_dbc(&db, "DAMPER_CMD_FL", "CurrentSetpoint", "Mode").unwrap();
         let frames: Vec<CandumpFrame> = (0..1000)
             .map(|i| {
-                let mode = if i % 2 == 0 { Mode::SemiActive } else { Mode::FailSafe };
-                let current = if mode == Mode::FailSafe { 0.5 } else { 0.001 * (i % 100) as f64 };
-                frame(0.001 * i as f64, cmd.id, &cmd.encode(current, mode, (i % 16) as u8).0)
+                let mode = if i % 2 == 0 {
+                    Mode::SemiActive
+                } else {
+                    Mode::FailSafe
+                };
+                let current = if mode == Mode::FailSafe {
+                    0.5
+                } else {
+                    0.001 * (i % 100) as f64
+                };
+                frame(
+                    0.001 * i as f64,
+                    cmd.id,
+                    &cmd.encode(current, mode, (i % 16) as u8).0,
+                )
             })
             .collect();
         let decoder = LogDecoder::new(&db);
@@ -1246,6 +1294,9 @@ mod tests {
             assert_eq!(mode, 1);
             assert!(lo <= 0.0025 && hi >= 0.0965, "{lo} {hi}");
         }
-        assert!(c.command.iter().any(|p| p.2 == 2 && (p.1 - 0.5).abs() < 1e-9));
+        assert!(c
+            .command
+            .iter()
+            .any(|p| p.2 == 2 && (p.1 - 0.5).abs() < 1e-9));
     }
 }

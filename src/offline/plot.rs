@@ -533,7 +533,9 @@ pub fn decoded_log(
         return Err("no LVDT or command frames of a corner in the log".into());
     }
     let size = (DECODED_LOG_WIDTH_PX, 300 * corners.len() as u32 + 40);
-    render!(path, size, |root| draw_decoded(&root, title, corners, t_end_s))
+    render!(path, size, |root| draw_decoded(
+        &root, title, corners, t_end_s
+    ))
 }
 
 fn draw_decoded<DB: DrawingBackend>(

@@ -122,9 +122,10 @@ impl LogSource {
         use std::io::{Seek, SeekFrom};
         let name = self.name();
         let reader: Box<dyn Read> = match self {
-            LogSource::File(p) => Box::new(std::fs::File::open(p).map_err(|e| {
-                crate::InvalidInput(format!("{name}: cannot read: {e}"))
-            })?),
+            LogSource::File(p) => Box::new(
+                std::fs::File::open(p)
+                    .map_err(|e| crate::InvalidInput(format!("{name}: cannot read: {e}")))?,
+            ),
             LogSource::Spooled(f) => {
                 let mut f = f.try_clone()?;
                 f.seek(SeekFrom::Start(0))?;

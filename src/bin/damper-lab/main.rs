@@ -47,6 +47,11 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Passive, semi-active and active suspensions (and skyhook) on one road.
+    ///
+    /// A run holds its traces in memory and is at most 600 000 control
+    /// periods long: 600 s at Td = 1 ms (the --layout config's period with
+    /// --layout); a longer --duration, or a road CSV that spans more without
+    /// one, is refused before the run starts.
     Sim(sim::SimArgs),
     /// The paper's Tables 3 and 4 and the reported figures, side by side.
     Reproduce {

@@ -96,7 +96,7 @@ fn bounded_run(
 ) -> anyhow::Result<()> {
     let periods = (duration_s / td_s).round();
     // NaN and negative durations are the scenario's to refuse.
-    if !(periods > MAX_SIM_PERIODS) {
+    if periods.is_nan() || periods <= MAX_SIM_PERIODS {
         return Ok(());
     }
     let longest = MAX_SIM_PERIODS * td_s;
