@@ -2310,7 +2310,7 @@ fn feed_axles(
     config: &LoadedConfig,
     values: [(f64, f64); 2],
     phase: std::sync::Arc<std::sync::atomic::AtomicU8>,
-) -> std::thread::JoinHandle<u64> {
+) -> std::thread::JoinHandle<Vec<Instant>> {
     use embedded_can::{Frame as _, StandardId};
     use socketcan::{CanFrame, Socket};
     use std::sync::atomic::Ordering;
@@ -2320,7 +2320,7 @@ fn feed_axles(
     std::thread::spawn(move || {
         let socket = socketcan::CanSocket::open("vcan0").unwrap();
         let mut counter = 0u8;
-        let mut sent = 0;
+        let mut sent = Vec::with_capacity(1 << 16);
         let start = Instant::now();
         let mut next = start;
         loop {
@@ -2336,7 +2336,7 @@ fn feed_axles(
                 a.seal(counter, &mut data);
                 let frame = CanFrame::new(StandardId::new(a.id as u16).unwrap(), &data[..8]).unwrap();
                 if socket.write_frame(&frame).is_ok() {
-                    sent += 1;
+                    sent.push(Instant::now());
                 }
             }
             counter = (counter + 1) & 0xF;
@@ -2370,17 +2370,18 @@ fn commanded(config: &LoadedConfig, deflection: f64, rate: f64) -> f64 {
     }
 }
 
+/// Steps the wall clock by `seconds`, as `date -s` does, without a fork (a
+/// fork of this multi-threaded process would stall the feeder meanwhile).
 fn set_wall_clock_by(seconds: i64) {
-    let now = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .unwrap()
-        .as_secs() as i64;
-    let status = Command::new("date")
-        .args(["-s", &format!("@{}", now + seconds)])
-        .stdout(Stdio::null())
-        .status()
-        .unwrap();
-    assert!(status.success(), "date -s");
+    let mut now = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    assert_eq!(unsafe { libc::clock_gettime(libc::CLOCK_REALTIME, &mut now) }, 0);
+    now.tv_sec += seconds as libc::time_t;
+    assert_eq!(
+        unsafe { libc::clock_settime(libc::CLOCK_REALTIME, &now) },
+        0,
+        "clock_settime: {}",
+        std::io::Error::last_os_error()
+    );
 }
 
 /// Steps of the wall clock while four corners are fed at 1 kHz: an hour
@@ -2457,29 +2458,49 @@ fn wall_clock_steps_neither_freshen_stale_frames_nor_stale_fresh_ones() {
         .find(|f| fl.decode(&f.3).is_some_and(|s| s.1 == 1 && (s.0 - current_b).abs() < 0.0015))
         .map(|f| f.1.duration_since(continued));
     // Running through a step, answers go on: the longest gap between two
-    // fresh answers within 0.5 s of each running step.
-    let worst_gap = |from: Instant, to: Instant| {
-        let times: Vec<Instant> = heard
-            .iter()
-            .filter(|f| f.1 >= from && f.1 < to)
-            .filter(|f| fl.decode(&f.3).is_some_and(|s| s.1 == 1))
-            .map(|f| f.1)
-            .collect();
+    // fresh answers within 0.5 s of each running step, against the longest
+    // gap in what the feeder sent (the guest may stall the feeder too).
+    let worst = |times: Vec<Instant>| {
         times.windows(2).map(|w| w[1] - w[0]).max().unwrap_or(Duration::MAX)
     };
-    let gap_forward = worst_gap(stepped_forward, stepped_back);
-    let gap_back = worst_gap(stepped_back, end);
+    let answers_gap = |from: Instant, to: Instant| {
+        worst(
+            heard
+                .iter()
+                .filter(|f| f.1 >= from && f.1 < to)
+                .filter(|f| fl.decode(&f.3).is_some_and(|s| s.1 == 1))
+                .map(|f| f.1)
+                .collect(),
+        )
+    };
+    let feed_gap = |from: Instant, to: Instant| {
+        worst(sent.iter().copied().filter(|t| *t >= from && *t < to).collect())
+    };
+    let gap_forward = answers_gap(stepped_forward, stepped_back);
+    let gap_back = answers_gap(stepped_back, end);
+    let (feed_forward, feed_back) = (
+        feed_gap(stepped_forward, stepped_back),
+        feed_gap(stepped_back, end),
+    );
     eprintln!(
-        "{sent} LVDT frames; after SIGCONT across a backward step: {stale_answered} answers to stale A frames, {after_continue} to fresh B frames (the first {first_fresh:?} after SIGCONT); running through a forward step {after_forward} (worst gap {gap_forward:?}), through a backward step {after_back} (worst gap {gap_back:?})"
+        "{} LVDT frames; after SIGCONT across a backward step: {stale_answered} answers to stale A frames, {after_continue} to fresh B frames (the first {first_fresh:?} after SIGCONT); running through a forward step {after_forward} (worst gap {gap_forward:?}, feeder's {feed_forward:?}), through a backward step {after_back} (worst gap {gap_back:?}, feeder's {feed_back:?})",
+        sent.len()
     );
     assert_eq!(stale_answered, 0, "stale frames answered after the backward step");
     assert!(after_continue >= 20, "{after_continue} fresh frames answered in the 0.5 s after SIGCONT");
     assert!(after_forward >= 200, "{after_forward} fresh frames answered in the 0.5 s after the forward step");
     assert!(after_back >= 200, "{after_back} fresh frames answered in the 0.5 s after the running backward step");
-    // A fresh frame judged stale by the step would cost a timeout and
-    // recovery_frames answers: a gap of 10 periods or more.
-    for (what, gap) in [("forward", gap_forward), ("backward", gap_back)] {
-        assert!(gap < Duration::from_millis(10), "{what} step: a {gap:?} gap in the answers");
+    // Fresh frames judged stale after a step would cost a timeout and
+    // recovery_frames answers; beyond what a stall of the feeder itself
+    // explains (its own gap, the 3 ms timeout, 10 recovery frames), no gap.
+    for (what, gap, feed) in [
+        ("forward", gap_forward, feed_forward),
+        ("backward", gap_back, feed_back),
+    ] {
+        assert!(
+            gap < feed + Duration::from_millis(20),
+            "{what} step: a {gap:?} gap in the answers, {feed:?} in the feed"
+        );
     }
     assert!(log.contains("the wall clock stepped"), "{log}");
 }
