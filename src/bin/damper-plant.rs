@@ -53,7 +53,7 @@ struct Args {
     /// Step when the setpoints for the last frames arrive (default).
     #[arg(long, conflicts_with = "realtime")]
     lockstep: bool,
-    /// Step on the wall clock at Td.
+    /// Step in real time at Td: absolute deadlines on the monotonic clock, a missed one counted as an overrun.
     #[arg(long)]
     realtime: bool,
     /// Lockstep: how long to wait for a setpoint before stepping anyway.

@@ -43,6 +43,10 @@ impl Monotonic {
 #[derive(Debug)]
 pub struct DeadlineTimer {
     fd: AsyncFd<Timer>,
+    /// The deadline the timerfd is armed for and has not yet been read as
+    /// expired: a wait for the same deadline (a `select!` loop that comes
+    /// back to it after another branch won) does not re-arm it.
+    armed: Option<Duration>,
 }
 
 /// The timerfd as tokio's `AsyncFd` takes it (nix's `TimerFd` offers `AsFd`
@@ -59,7 +63,8 @@ impl AsRawFd for Timer {
 impl DeadlineTimer {
     /// One timerfd on `CLOCK_MONOTONIC` (non-blocking, close-on-exec),
     /// registered with the current tokio runtime. Create it once and reuse
-    /// it for every wait: a wait costs one `timerfd_settime` and one `read`.
+    /// it for every wait: a wait costs one `timerfd_settime` and one `read`
+    /// (and no `timerfd_settime` when it is for the deadline already armed).
     ///
     /// Must be called inside a tokio runtime with I/O enabled.
     pub fn new() -> io::Result<Self> {
@@ -70,6 +75,7 @@ impl DeadlineTimer {
         .map_err(io::Error::from)?;
         Ok(DeadlineTimer {
             fd: register(Timer(timer))?,
+            armed: None,
         })
     }
 
@@ -98,15 +104,19 @@ impl DeadlineTimer {
         if Monotonic::now() >= deadline {
             return Ok(());
         }
-        // `deadline` is after now, so it is not zero (a zero would disarm).
-        self.fd
-            .get_ref()
-            .0
-            .set(
-                Expiration::OneShot(TimeSpec::from_duration(deadline)),
-                TimerSetTimeFlags::TFD_TIMER_ABSTIME,
-            )
-            .map_err(io::Error::from)?;
+        if self.armed != Some(deadline) {
+            // `deadline` is after now, so it is not zero (zero disarms).
+            self.armed = None;
+            self.fd
+                .get_ref()
+                .0
+                .set(
+                    Expiration::OneShot(TimeSpec::from_duration(deadline)),
+                    TimerSetTimeFlags::TFD_TIMER_ABSTIME,
+                )
+                .map_err(io::Error::from)?;
+            self.armed = Some(deadline);
+        }
         loop {
             let mut guard = self.fd.readable().await?;
             let read = guard.try_io(|fd| {
@@ -117,8 +127,11 @@ impl DeadlineTimer {
             });
             match read {
                 // An expiry: ours, or one left by a cancelled earlier wait
-                // (then ours is still armed: wait again).
-                Ok(Ok(())) if Monotonic::now() >= deadline => return Ok(()),
+                // (then ours is still armed in the kernel: wait again).
+                Ok(Ok(())) if Monotonic::now() >= deadline => {
+                    self.armed = None;
+                    return Ok(());
+                }
                 Ok(Ok(())) => continue,
                 Ok(Err(e)) if e.kind() == io::ErrorKind::Interrupted => continue,
                 Ok(Err(e)) => return Err(e),
@@ -205,6 +218,23 @@ mod tests {
             let deadline = Monotonic::now() + Duration::from_millis(3);
             timer.sleep_until(deadline).await;
             assert!(Monotonic::now() >= deadline);
+        });
+    }
+
+    #[test]
+    fn a_wait_taken_up_again_after_other_branches_won_ends_at_its_deadline() {
+        runtime().block_on(async {
+            let mut timer = DeadlineTimer::new().unwrap();
+            let deadline = Monotonic::now() + Duration::from_millis(5);
+            let mut other_won = 0;
+            loop {
+                tokio::select! {
+                    _ = timer.sleep_until(deadline) => break,
+                    _ = tokio::task::yield_now() => other_won += 1,
+                }
+            }
+            assert!(Monotonic::now() >= deadline);
+            assert!(other_won > 0, "the other branch never won: nothing tested");
         });
     }
 

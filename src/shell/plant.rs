@@ -1,5 +1,5 @@
 //! The plant emulator's shell: paces [`PlantOnBus`] on emulated time
-//! (lockstep) or the wall clock, and moves its frames over a [`CanIo`] bus.
+//! (lockstep) or in real time, and moves its frames over a [`CanIo`] bus.
 //! The bus model, ideal or with bit timing, is the core's: this shell only
 //! sends the LVDT frames when the model delivers them and hands it the
 //! daemon's frames as they arrive.
@@ -7,13 +7,17 @@
 use crate::core::contract::Frame;
 use crate::shell::can::CanIo;
 use crate::sim::bus_link::PlantOnBus;
+use crate::shell::deadline::{DeadlineTimer, Monotonic};
 use std::io;
 use std::time::Duration;
 use tokio::time::Instant;
 
-/// The resolution of tokio's timer: a wake-up due sooner than this is
-/// waited for by yielding instead.
-const TIMER_GRAIN: Duration = Duration::from_millis(1);
+/// Whole periods of `td` from `start` to `now` (the index of the period
+/// `now` falls in).
+fn periods_since(start: Duration, now: Duration, td: Duration) -> u32 {
+    let periods = now.saturating_sub(start).as_nanos() / td.as_nanos().max(1);
+    u32::try_from(periods).unwrap_or(u32::MAX)
+}
 
 /// How the emulator paces itself.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -25,7 +29,9 @@ pub enum Pacing {
         /// Longest wait for the daemon's answer before going on without it.
         reply_timeout: Duration,
     },
-    /// Wall clock at Td; counts overruns and late setpoints.
+    /// Real time at Td: periods on absolute deadlines of the monotonic
+    /// clock (start + k·Td, woken at the microsecond); counts overruns and
+    /// late setpoints.
     Realtime,
 }
 
@@ -115,13 +121,17 @@ pub async fn run_plant(
             }
         }
         Pacing::Realtime => {
-            let start = Instant::now();
-            let now_ns = || start.elapsed().as_nanos() as u64;
-            let td_ns = td.as_nanos() as u64;
-            let mut ticker = tokio::time::interval(td);
-            ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
-            ticker.tick().await;
-            for k in 0..steps {
+            // Periods on the grid start + j·Td of the monotonic clock, woken
+            // by a timerfd at the microsecond (tokio's timer would round
+            // every wake-up up to its 1 ms tick). The bus model's deliveries
+            // inside a period wake the same timer.
+            let mut timer = DeadlineTimer::new()?;
+            let start = Monotonic::now();
+            let now_ns = || Monotonic::now().saturating_sub(start).as_nanos() as u64;
+            // The period the next step runs in: [start + j·Td, start + (j+1)·Td).
+            let mut j = 0u32;
+            for _ in 0..steps {
+                let period_end = start + td * (j + 1);
                 link.begin_step(now_ns());
                 loop {
                     let now = now_ns();
@@ -131,29 +141,20 @@ pub async fn run_plant(
                     let wake = link
                         .bus
                         .next_event_ns()
-                        .map(|ns| start + Duration::from_nanos(ns.max(now)));
+                        .map_or(period_end, |ns| (start + Duration::from_nanos(ns)).min(period_end));
                     tokio::select! {
                         biased;
-                        _ = ticker.tick() => break,
+                        _ = timer.sleep_until(wake) => {
+                            if Monotonic::now() >= period_end {
+                                break;
+                            }
+                        }
                         r = bus.recv() => {
                             let frame = r?;
                             if !frame.error {
                                 link.from_ecu(frame.frame, now_ns());
                             }
                         }
-                        _ = async {
-                            match wake {
-                                // tokio's timer has a 1 ms grain: a delivery due
-                                // sooner is waited for by yielding (a busy wait
-                                // of the emulator, which is a test tool), so the
-                                // model's 135 µs are not rounded up to a period.
-                                Some(at) if at <= start + Duration::from_nanos(now) + TIMER_GRAIN => {
-                                    tokio::task::yield_now().await
-                                }
-                                Some(at) => tokio::time::sleep_until(at - TIMER_GRAIN).await,
-                                None => std::future::pending().await,
-                            }
-                        } => {}
                     }
                 }
                 // Deliver what finished by the end of the period, then step.
@@ -163,10 +164,18 @@ pub async fn run_plant(
                 for c in link.plant.corners.iter_mut() {
                     c.awaiting_reply = false;
                 }
-                if now_ns() > td_ns.saturating_mul(k as u64 + 2) {
-                    link.plant.figures.overruns += 1;
-                }
                 link.end_step();
+                // The next period is [period_end, period_end + Td): next =
+                // last + period, so lateness never accumulates. Past its end
+                // already (a late wake-up or a slow step), the deadline is
+                // missed: counted, and the schedule goes on from the period
+                // now running instead of catching up in a burst.
+                j += 1;
+                let now = Monotonic::now();
+                if now >= start + td * (j + 1) {
+                    link.plant.figures.overruns += 1;
+                    j = periods_since(start, now, td);
+                }
             }
         }
     }

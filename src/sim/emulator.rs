@@ -55,8 +55,10 @@ pub struct BusFigures {
     pub late: u64,
     /// Steps that went on without any reply for a frame that was sent.
     pub missing: u64,
-    /// Real-time steps that finished more than one period behind schedule
-    /// (counted by the shell's real-time pacing).
+    /// Real-time steps that finished more than one period behind schedule:
+    /// the next period's deadline was already past (counted by the shell's
+    /// real-time pacing, which skips the missed periods rather than running
+    /// them in a burst).
     pub overruns: u64,
     /// Steps in which a damper driver had no setpoint for longer than its
     /// command timeout and drove its own fallback current.
