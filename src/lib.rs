@@ -72,7 +72,8 @@
 //! ```
 // `unsafe` only in small functions that allow it by name, each with its
 // reason: OpenBLAS's thread count (offline::synth), the timerfd's
-// registration with tokio (shell::deadline).
+// registration with tokio (shell::deadline), the scheduling policy read
+// (shell::realtime).
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
 // `if !(x > 0.0)` is how this crate rejects NaN together with out-of-range

@@ -418,3 +418,70 @@ fn the_watchdog_is_fed_while_the_interface_cannot_be_opened() {
         pings.len()
     );
 }
+
+/// Run by hand (no unit to grant real time), the daemon starts anyway and
+/// says once, in one line, what it did not get: the scheduling it runs
+/// with (this test's, inherited) and whether its memory is locked, which
+/// /proc confirms.
+#[test]
+fn run_by_hand_the_daemon_says_once_what_real_time_it_lacks_and_runs_anyway() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = env!("CARGO_MANIFEST_DIR");
+    let text = std::fs::read_to_string(format!("{root}/config/damper-ecu-per-corner.toml"))
+        .unwrap()
+        .replace("interface = \"vcan0\"", "interface = \"nocan9\"")
+        .replace("dbc = \"../dbc/", &format!("dbc = \"{root}/dbc/"))
+        .replace(
+            "vehicle = \"vehicle.toml\"",
+            &format!("vehicle = \"{root}/config/vehicle.toml\""),
+        )
+        .replace(
+            "gain = \"gain.toml\"",
+            &format!("gain = \"{root}/config/gain.toml\""),
+        );
+    let cfg = dir.path().join("ecu.toml");
+    std::fs::write(&cfg, text).unwrap();
+    let log = dir.path().join("ecu.log");
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_damper-ecu"))
+        .arg("--config")
+        .arg(&cfg)
+        .env("RUST_LOG", "info")
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .unwrap();
+    // Running: it has tried the interface at least once.
+    let start = std::time::Instant::now();
+    while !std::fs::read_to_string(&log)
+        .unwrap()
+        .contains("cannot open CAN interface")
+    {
+        assert!(start.elapsed() < Duration::from_secs(10), "the daemon did not start its loop");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let status_text = std::fs::read_to_string(format!("/proc/{}/status", child.id())).unwrap();
+    let locked_kb: u64 = status_text
+        .lines()
+        .find_map(|l| l.strip_prefix("VmLck:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        .unwrap();
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    let status = child.wait().unwrap();
+    let text = std::fs::read_to_string(&log).unwrap();
+    assert!(status.success(), "{status:?}: {text}");
+    let lines: Vec<&str> = text.lines().filter(|l| l.contains("real time:")).collect();
+    assert_eq!(lines.len(), 1, "one real-time line: {text}");
+    let line = lines[0];
+    let (policy, _) = damper_ecu::shell::realtime::scheduling();
+    if policy.is_real_time() {
+        assert!(!line.contains("not SCHED_FIFO"), "{line}");
+    } else {
+        assert!(line.contains("WARN"), "{line}");
+        assert!(line.contains(&format!("scheduled {policy}, not SCHED_FIFO")), "{line}");
+    }
+    if line.contains("memory not locked") {
+        assert!(line.contains("WARN"), "{line}");
+        assert_eq!(locked_kb, 0, "{line}");
+    } else {
+        assert!(locked_kb > 0, "the line says nothing of memory, VmLck is 0: {line}");
+    }
+}

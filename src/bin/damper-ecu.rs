@@ -81,6 +81,8 @@ fn main() -> ExitCode {
     for w in &config.warnings {
         tracing::warn!("{w}");
     }
+    // Configured: memory locked, scheduling read; one log line either way.
+    damper_ecu::shell::realtime::lock_memory().log();
     match run(config) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

@@ -10,3 +10,5 @@ pub mod ecu;
 pub mod plant;
 #[cfg(feature = "plant")]
 pub mod probe;
+#[cfg(feature = "daemon")]
+pub mod realtime;

@@ -230,6 +230,19 @@ if [ $rc = 0 ] && [ "$state" = active ] && since -u "$U" | grep -q "damper-ecu r
 else
   fail "systemctl start: rc $rc, state $state; journal: $(since -u "$U" | tail -n 5)"
 fi
+# Real time: SCHED_FIFO at the unit's priority (set by systemd), memory
+# locked by the daemon (VmLck), and one journal line saying so (no warning).
+pid=$(prop MainPID)
+want_prio=$(sed -n 's/^CPUSchedulingPriority=//p' /usr/lib/systemd/system/$U.service)
+sched=$(chrt -p "$pid" 2>&1 | tr '\n' ' ')
+vmlck=$(awk '/^VmLck:/ {print $2}' "/proc/$pid/status" 2>/dev/null)
+rt=$(since -u "$U" | grep 'real time:')
+if [ -n "$want_prio" ] && grep -q "policy: SCHED_FIFO" <<<"$sched" && grep -q "priority: $want_prio\b" <<<"$sched" \
+    && [ "${vmlck:-0}" -gt 0 ] && [ "$(grep -c . <<<"$rt")" = 1 ] && ! grep -q WARN <<<"$rt"; then
+  pass "real time: chrt -p $pid: SCHED_FIFO priority $want_prio (CPUSchedulingPriority=$want_prio), VmLck $vmlck kB; journal: ${rt#*INFO }"
+else
+  fail "real time: want SCHED_FIFO priority '${want_prio:-?}' and VmLck > 0: chrt: $sched; VmLck '${vmlck:-?}' kB; journal: ${rt:-no real-time line}"
+fi
 if all_fail_safe "$T/start.log"; then
   pass "fail-safe on every corner before any LVDT frame: $(summary "$T/start.log" | awk '{print $1 ":" $2}' | tr '\n' ' ')"
 else
