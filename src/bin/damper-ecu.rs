@@ -102,6 +102,8 @@ fn main() -> ExitCode {
     for w in &config.warnings {
         tracing::warn!("{w}");
     }
+    // Configured: memory locked, scheduling read; one log line either way.
+    damper_ecu::shell::realtime::lock_memory().log();
     let result = runtime.block_on(run_ecu(config, SocketCanOpener, requests));
     // A reload still reading a file (a FIFO, a stalled network mount) must
     // not hold the exit: fail-safe is already on the bus.
