@@ -4,7 +4,6 @@
 
 mod common;
 
-use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -99,18 +98,10 @@ fn check_config_fails_when_its_answer_cannot_be_written() {
 #[test]
 fn signals_during_start_up_are_handled_not_fatal() {
     let dir = tempfile::tempdir().unwrap();
-    let text = std::fs::read_to_string(Path::new(ROOT).join("config/damper-ecu.toml"))
-        .unwrap()
-        .replace("interface = \"vcan0\"", "interface = \"nocan7\"")
-        .replace("dbc = \"../dbc/", &format!("dbc = \"{ROOT}/dbc/"))
-        .replace(
-            "vehicle = \"vehicle.toml\"",
-            &format!("vehicle = \"{ROOT}/config/vehicle.toml\""),
-        )
-        .replace(
-            "gain = \"gain.toml\"",
-            &format!("gain = \"{ROOT}/config/gain.toml\""),
-        );
+    let text = common::shipped_config_text(
+        "damper-ecu.toml",
+        &[("interface = \"vcan0\"", "interface = \"nocan7\"")],
+    );
     let fifo = dir.path().join("ecu.toml");
     let name = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
     assert_eq!(unsafe { libc::mkfifo(name.as_ptr(), 0o600) }, 0);

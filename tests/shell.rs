@@ -2,6 +2,8 @@
 //! timeouts, fail-safe cadence and shutdown of the real shell code, exactly
 //! in virtual time.
 
+mod common;
+
 use damper_ecu::files::config::LoadedConfig;
 use damper_ecu::shell::can::{BusOpener, CanIo, RxFrame};
 use damper_ecu::shell::ecu::{run_ecu, run_ecu_with_clock, ControlRequest, TokioClock};
@@ -141,36 +143,19 @@ async fn silence_gives_fail_safe_exactly_at_the_timeout_then_shutdown_is_fail_sa
     assert_eq!(command.decode(last_frame).unwrap().1, 2);
 }
 
-/// The per-corner shipped config with absolute paths, written to `dir`.
-fn per_corner_config(dir: &Path) -> (std::path::PathBuf, String) {
-    let root = env!("CARGO_MANIFEST_DIR");
-    let text = std::fs::read_to_string(format!("{root}/config/damper-ecu-per-corner.toml"))
-        .unwrap()
-        .replace(
-            "dbc = \"../dbc/damper.dbc\"",
-            &format!("dbc = \"{root}/dbc/damper.dbc\""),
-        )
-        .replace(
-            "vehicle = \"vehicle.toml\"",
-            &format!("vehicle = \"{root}/config/vehicle.toml\""),
-        )
-        .replace(
-            "gain = \"gain.toml\"",
-            &format!("gain = \"{root}/config/gain.toml\""),
-        );
-    let path = dir.join("ecu.toml");
-    std::fs::write(&path, &text).unwrap();
-    (path, text)
-}
-
-#[tokio::test(start_paused = true)]
-async fn a_bad_reload_is_refused_and_the_loop_keeps_running() {
-    let dir = tempfile::tempdir().unwrap();
-    let (path, text) = per_corner_config(dir.path());
-    let config = LoadedConfig::load(&path).unwrap();
-    let status_period = config.settings.status_period;
-    let (_frames_tx, frames_rx) = mpsc::unbounded_channel();
-    let (sent_tx, mut sent_rx) = mpsc::unbounded_channel();
+/// The daemon's loop on tokio's (paused) clock over an in-memory bus: the
+/// frames to feed it, what it sent, its requests, and the loop itself.
+#[allow(clippy::type_complexity)]
+fn spawn_on_channel_bus(
+    config: LoadedConfig,
+) -> (
+    mpsc::UnboundedSender<RxFrame>,
+    mpsc::UnboundedReceiver<(Instant, u32, Vec<u8>)>,
+    mpsc::Sender<ControlRequest>,
+    tokio::task::JoinHandle<Result<damper_ecu::shell::ecu::RunSummary, damper_ecu::shell::ecu::ShellError>>,
+) {
+    let (frames_tx, frames_rx) = mpsc::unbounded_channel();
+    let (sent_tx, sent_rx) = mpsc::unbounded_channel();
     let (requests_tx, requests_rx) = mpsc::channel(4);
     let opener = OnceOpener(Mutex::new(Some(ChannelBus {
         rx: tokio::sync::Mutex::new(frames_rx),
@@ -182,6 +167,24 @@ async fn a_bad_reload_is_refused_and_the_loop_keeps_running() {
         requests_rx,
         TokioClock::new(),
     ));
+    (frames_tx, sent_rx, requests_tx, daemon)
+}
+
+/// The per-corner shipped config with absolute paths, written to `dir`.
+fn per_corner_config(dir: &Path) -> (std::path::PathBuf, String) {
+    let text = common::shipped_config_text("damper-ecu-per-corner.toml", &[]);
+    let path = dir.join("ecu.toml");
+    std::fs::write(&path, &text).unwrap();
+    (path, text)
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_bad_reload_is_refused_and_the_loop_keeps_running() {
+    let dir = tempfile::tempdir().unwrap();
+    let (path, text) = per_corner_config(dir.path());
+    let config = LoadedConfig::load(&path).unwrap();
+    let status_period = config.settings.status_period;
+    let (_frames_tx, mut sent_rx, requests_tx, daemon) = spawn_on_channel_bus(config);
     tokio::time::sleep(Duration::from_millis(5)).await;
     std::fs::write(
         &path,
@@ -230,19 +233,7 @@ async fn a_reload_storm_costs_one_reload_per_status_period_and_no_cadence() {
     let config = LoadedConfig::load(&path).unwrap();
     let period = config.settings.period;
     let status_period = config.settings.status_period;
-    let (_frames_tx, frames_rx) = mpsc::unbounded_channel();
-    let (sent_tx, mut sent_rx) = mpsc::unbounded_channel();
-    let (requests_tx, requests_rx) = mpsc::channel(4);
-    let opener = OnceOpener(Mutex::new(Some(ChannelBus {
-        rx: tokio::sync::Mutex::new(frames_rx),
-        sent: sent_tx,
-    })));
-    let daemon = tokio::spawn(run_ecu_with_clock(
-        config,
-        opener,
-        requests_rx,
-        TokioClock::new(),
-    ));
+    let (_frames_tx, mut sent_rx, requests_tx, daemon) = spawn_on_channel_bus(config);
     let start = Instant::now();
     for _ in 0..1000 {
         requests_tx.send(ControlRequest::Reload).await.unwrap();

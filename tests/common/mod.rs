@@ -99,3 +99,25 @@ where
     command.args(args).current_dir(Path::new(ROOT));
     output_within(command, REFUSAL_TIMEOUT)
 }
+
+/// The text of a shipped config (`config/NAME`) with absolute paths to the
+/// DBC, vehicle and gain files, and `edits` applied (each must apply), so
+/// that it can be written anywhere.
+pub fn shipped_config_text(name: &str, edits: &[(&str, &str)]) -> String {
+    let mut text = std::fs::read_to_string(Path::new(ROOT).join("config").join(name)).unwrap();
+    text = text
+        .replace("dbc = \"../dbc/", &format!("dbc = \"{ROOT}/dbc/"))
+        .replace(
+            "vehicle = \"vehicle.toml\"",
+            &format!("vehicle = \"{ROOT}/config/vehicle.toml\""),
+        )
+        .replace(
+            "gain = \"gain.toml\"",
+            &format!("gain = \"{ROOT}/config/gain.toml\""),
+        );
+    for (from, to) in edits {
+        assert!(text.contains(from), "{from} not in config/{name}");
+        text = text.replace(from, to);
+    }
+    text
+}
