@@ -130,6 +130,11 @@ impl LatencyHistogram {
         for (i, n) in self.buckets.iter().enumerate() {
             seen += n;
             if seen >= target.max(1) {
+                // The last bucket also holds everything longer: its bound
+                // is the maximum itself.
+                if i == self.buckets.len() - 1 {
+                    return self.max_us;
+                }
                 let edge = if i == 0 { 0 } else { (1u64 << i) - 1 };
                 return edge.min(self.max_us);
             }
@@ -181,6 +186,16 @@ impl RateEstimator {
     pub fn reset(&mut self) {
         self.last = None;
         self.rate = 0.0;
+    }
+
+    /// This estimator's filter with the history of `other` (a reload that
+    /// keeps a corner keeps what its rate has seen, never the old filter).
+    pub fn with_history_of(self, other: &RateEstimator) -> Self {
+        RateEstimator {
+            alpha: self.alpha,
+            last: other.last,
+            rate: other.rate,
+        }
     }
 }
 
@@ -581,7 +596,7 @@ impl Ecu {
                 new.last_valid_at = old.last_valid_at;
                 new.last_deflection_m = old.last_deflection_m;
                 new.valid_in_row = old.valid_in_row;
-                new.rate = old.rate;
+                new.rate = new.rate.with_history_of(&old.rate);
                 if period_kept {
                     new.next_fail_safe_at = old.next_fail_safe_at;
                 }
@@ -1229,6 +1244,18 @@ mod tests {
         let gaps: Vec<Duration> = fail_safe_at.windows(2).map(|w| w[1] - w[0]).collect();
         assert!(gaps.iter().all(|g| *g == MS), "fail-safe gaps {gaps:?}");
         assert_eq!(ecu.missed_deadlines, 0);
+    }
+
+    #[test]
+    fn a_reload_with_another_rate_cutoff_filters_with_the_new_one() {
+        let mut s = one_corner();
+        let old = RateEstimator::new(s.rate_filter_cutoff_hz, s.period.as_secs_f64());
+        let mut ecu = Ecu::new(s.clone(), Duration::ZERO);
+        s.rate_filter_cutoff_hz = 10.0;
+        let _ = ecu.reconfigure(s.clone(), MS);
+        let new = RateEstimator::new(10.0, s.period.as_secs_f64());
+        assert_ne!(old.alpha, new.alpha);
+        assert_eq!(ecu.corners[0].runtime.rate.alpha, new.alpha);
     }
 
     #[test]

@@ -9,7 +9,7 @@
 //! fault the staleness check exists to catch.
 //!
 //! [`ReceiveClock`] keeps the offset between the two clocks, sampled by the
-//! shell on every pass ([`ReceiveClock::sample`]), and maps a stamp onto the
+//! shell with every frame it handles ([`ReceiveClock::sample`]), and maps a stamp onto the
 //! monotonic clock ([`ReceiveClock::map`]) with the offset that was in force
 //! when the frame arrived. Which one that was follows from two facts: the
 //! frames of one socket arrive in order (each no earlier than the one before),

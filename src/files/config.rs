@@ -99,7 +99,8 @@ fn default_setpoint_resolution() -> f64 {
 pub const MAX_SETPOINT_RESOLUTION_A: f64 = 0.01;
 
 /// Checks a network interface name as the kernel does (`dev_valid_name`):
-/// 1 to 15 bytes, not `.` or `..`, no `/`, `:`, whitespace or NUL.
+/// 1 to 15 bytes, not `.` or `..`, no `/`, `:`, whitespace (Unicode's,
+/// which includes the kernel's ASCII `isspace`) or NUL.
 pub fn validate_interface_name(name: &str) -> Result<(), String> {
     if name.is_empty() || name.len() > 15 {
         return Err(format!(
@@ -1013,6 +1014,23 @@ impl LoadedConfig {
 /// monotonic, so no current within the limits encodes above the maximum).
 pub fn check_setpoint_signal(command: &CommandLayout, limits: &Limits) -> Result<(), String> {
     let tolerance = limits.setpoint_resolution_a;
+    // Every current between the limits is rounded to the signal's step:
+    // half a step at most from what the controller meant.
+    let step = command.current_setpoint.resolution();
+    if step / 2.0 > tolerance + 1e-12 {
+        let amperes = |x: f64| {
+            if (1e-6..1e3).contains(&x) {
+                format!("{x}")
+            } else {
+                format!("{x:e}")
+            }
+        };
+        return Err(format!(
+            "its step of {} A puts a current up to {} A from what the controller commands, more than {tolerance} A (setpoint_resolution_a)",
+            amperes(step),
+            amperes(step / 2.0)
+        ));
+    }
     let encoded = |current: f64| {
         let (data, fits) = command.encode(current, crate::core::contract::Mode::FailSafe, 0);
         (fits, command.decode(data.payload()).map(|s| s.0))
@@ -1441,7 +1459,9 @@ mod bus_budget {
     fn a_setpoint_signal_too_coarse_for_the_limits_is_refused() {
         let root = Path::new(env!("CARGO_MANIFEST_DIR"));
         let dbc = std::fs::read_to_string(root.join("dbc/damper-packed.dbc")).unwrap();
-        for factor in ["1", "4", "1E308", "0.007"] {
+        // 0.004 carries 0, 0.5 and 1.8 A exactly, but rounds every current
+        // between them by up to 2 mA.
+        for factor in ["1", "4", "1E308", "0.007", "0.004"] {
             let dir = tempfile::tempdir().unwrap();
             let coarse = dbc.replace(
                 "SG_ CurrentSetpoint_FL : 0|11@1+ (0.001,0)",
@@ -1472,8 +1492,9 @@ mod bus_budget {
             dbc.replace("(0.001,0) [0|2.047] \"A\"", "(0.007,0) [0|14.329] \"A\""),
         )
         .unwrap();
-        // 7 mA steps put the 0.5 A fail-safe current at 0.497 A: refused at
-        // the default 1 mA, accepted when the config says 5 mA will do.
+        // 7 mA steps round a current by up to 3.5 mA and put the 0.5 A
+        // fail-safe current at 0.497 A: refused at the default 1 mA,
+        // accepted when the config says 5 mA will do.
         let config = |resolution: &str| {
             shipped("damper-ecu.toml", |t| {
                 t.replace(
@@ -1488,7 +1509,7 @@ mod bus_budget {
         };
         let (_d1, strict) = config("");
         let err = LoadedConfig::load(&strict).unwrap_err();
-        assert!(err.to_string().contains("0.497"), "{err}");
+        assert!(err.to_string().contains("setpoint_resolution_a"), "{err}");
         let (_d2, relaxed) = config("setpoint_resolution_a = 0.005");
         LoadedConfig::load(&relaxed).unwrap();
     }

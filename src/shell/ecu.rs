@@ -307,7 +307,8 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
         let mut watchdog_usec = 0u64;
         // systemd expects a ping within WATCHDOG_USEC: ping at half of it.
         let watchdog_period = sd_notify::watchdog_enabled(false, &mut watchdog_usec)
-            .then(|| Duration::from_micros(watchdog_usec / 2));
+            .then(|| Duration::from_micros(watchdog_usec / 2))
+            .filter(|p| !p.is_zero());
         arm_fail_safe(&config.file.interface, &ecu);
         Daemon {
             next_stats_log: now + config.stats_log_period,
@@ -453,9 +454,9 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
                 request = requests.recv(), if answer_requests => match request {
                     Some(ControlRequest::Shutdown) => return Some(Served::Shutdown),
                     None => return Some(Served::SignalsLost),
-                    // No socket to switch: the next attempt opens the
-                    // interface the new configuration names.
-                    Some(ControlRequest::Reload) => { self.reload(None).await; }
+                    // No socket to send fail-safe on for the command ids a
+                    // reload may leave: it waits for the next socket.
+                    Some(ControlRequest::Reload) => { self.reload_pending = true; }
                 },
                 _ = timer.sleep_until(wake) => {}
             }
@@ -647,7 +648,7 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
                 return None;
             }
         };
-        if !self.apply(loaded, Some(bus)).await {
+        if !self.apply(loaded, bus).await {
             return None;
         }
         match self.open_bus() {
@@ -675,25 +676,16 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
         self.apply_loaded_if_done(bus).await
     }
 
-    /// Reads and validates the whole configuration again; applied only if
-    /// all of it is valid. Fail-safe goes on the command messages the new
-    /// configuration leaves, on `bus` (when there is one), before anything
-    /// else. Returns whether the new configuration needs another socket
+    /// Applies the configuration read again on the loading thread, if all
+    /// of it is valid. Fail-safe goes on `bus` first on the command messages
+    /// the new configuration leaves (all of them when it names another
+    /// interface). Returns whether the new configuration needs another socket
     /// (another interface, CAN FD or not, or other LVDT ids for the kernel
     /// filter).
-    async fn reload(&mut self, bus: Option<&O::Bus>) -> bool {
-        self.reload_pending = false;
-        self.last_reload_at = Some(self.now());
-        let loaded = LoadedConfig::load(&self.config.path);
-        self.apply(loaded, bus).await
-    }
-
-    /// Applies a configuration read by [`Daemon::reload`] or on the loading
-    /// thread (see there).
     async fn apply(
         &mut self,
         loaded: Result<LoadedConfig, crate::files::error::FileError>,
-        bus: Option<&O::Bus>,
+        bus: &O::Bus,
     ) -> bool {
         match loaded {
             Ok(new) => {
@@ -704,10 +696,14 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
                 let now = self.now();
                 let new_socket = new.file.interface != self.config.file.interface
                     || new.uses_fd() != self.config.uses_fd();
-                let leaving = self.ecu.reconfigure(new.settings.clone(), now);
-                if let Some(bus) = bus {
-                    self.send(bus, &leaving).await;
+                // Another interface: every command message leaves this one,
+                // whatever its id; fail-safe on all of them, here, first.
+                if new.file.interface != self.config.file.interface {
+                    let out = self.ecu.clone().fail_safe_all();
+                    self.send(bus, &out).await;
                 }
+                let leaving = self.ecu.reconfigure(new.settings.clone(), now);
+                self.send(bus, &leaving).await;
                 let new_socket = new_socket || self.ecu.rx_ids().ne(old_rx_ids);
                 if new.stats_log_period != self.config.stats_log_period {
                     self.next_stats_log = now + new.stats_log_period;
@@ -850,8 +846,9 @@ fn log_stats(ecu: &mut Ecu, summary: &RunSummary) {
 /// then on a SIGHUP waits for the loop (where it reloads) and a SIGTERM
 /// ends it cleanly, instead of the default action killing the process.
 ///
-/// A reload asked for while another is still queued is dropped (the queued
-/// one reads the file as it then is); a shutdown always gets through.
+/// A reload asked for while the request queue is full is dropped (a reload
+/// queued before it reads the file as it then is); a shutdown always gets
+/// through.
 pub fn forward_signals() -> io::Result<mpsc::Receiver<ControlRequest>> {
     use tokio::signal::unix::{signal, SignalKind};
     let (tx, rx) = mpsc::channel(8);
