@@ -73,8 +73,26 @@ struct Daemon {
 
 impl Daemon {
     fn start(config: &Path, dir: &Path) -> Daemon {
+        Daemon::start_with(config, dir, false)
+    }
+
+    /// As the unit runs it: `SCHED_FIFO` at the unit's priority (40), when
+    /// the test may grant it (root, as in the guest), so that the test's
+    /// own threads do not stand between the daemon and its deadlines.
+    fn start_realtime(config: &Path, dir: &Path) -> Daemon {
+        Daemon::start_with(config, dir, unsafe { libc::geteuid() } == 0)
+    }
+
+    fn start_with(config: &Path, dir: &Path, realtime: bool) -> Daemon {
         let log = dir.join("ecu.log");
-        let child = Command::new(ECU)
+        let mut command = if realtime {
+            let mut chrt = Command::new("chrt");
+            chrt.args(["-f", "40", ECU]);
+            chrt
+        } else {
+            Command::new(ECU)
+        };
+        let child = command
             .args(["--config", config.to_str().unwrap()])
             .env("RUST_LOG", "info")
             .stderr(std::fs::File::create(&log).unwrap())
@@ -2114,7 +2132,7 @@ fn fail_safe_and_status_keep_their_period_at_1_2_and_5_ms() {
         let period = format!("period_ms = {period_ms:.1}");
         let cfg = packed_config(dir.path(), &[("period_ms = 1.0", &period)]);
         let listener = listen(&[0x108, 0x130]);
-        let daemon = Daemon::start(&cfg, dir.path());
+        let daemon = Daemon::start_realtime(&cfg, dir.path());
         std::thread::sleep(Duration::from_secs(3));
         let (status, log) = daemon.stop();
         let frames = listener.finish();
@@ -2133,6 +2151,16 @@ fn fail_safe_and_status_keep_their_period_at_1_2_and_5_ms() {
         }
         let missed = last_log_counter(&log, "missed_deadlines");
         let diagnosis = format!("intervals in 0.25 ms steps {histogram:?}, missed_deadlines {missed}");
+        // Every period of the run is either sent or counted missed: none
+        // lost uncounted, none bunched (tokio's tick sent every other one).
+        let all = times_of(&frames, 0x108, f64::MIN, f64::MAX);
+        let periods = ((all[all.len() - 1] - all[0]) / (period_ms * 1e-3)).round() + 1.0;
+        let accounted = (all.len() as u64 + missed) as f64;
+        assert!(
+            (accounted - periods).abs() <= 0.02 * periods,
+            "{period_ms} ms: {} sent and {missed} missed in {periods} periods",
+            all.len()
+        );
         report.push(format!(
             "{period_ms} ms: {rate:.1} DAMPER_CMD/s, interval p50 {:.1} µs, {} ECU_STATUS in 2 s",
             p50 * 1e6,
@@ -2169,7 +2197,7 @@ fn a_storm_of_sighups_costs_one_reload_per_status_period_and_no_cadence() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = packed_config(dir.path(), &[("period_ms = 1.0", "period_ms = 10.0")]);
     let listener = listen(&[0x108, 0x130]);
-    let daemon = Daemon::start(&cfg, dir.path());
+    let daemon = Daemon::start_realtime(&cfg, dir.path());
     std::thread::sleep(Duration::from_millis(300));
     let started = wall_s();
     for _ in 0..1000 {
@@ -2222,7 +2250,7 @@ fn a_reload_that_drops_a_corner_leaves_fail_safe_as_its_last_command() {
     let slow = [("period_ms = 1.0", "period_ms = 10.0")];
     let cfg = config(dir.path(), &slow, 2);
     let fr = LoadedConfig::load(&cfg).unwrap().settings.corners[1].lvdt;
-    let daemon = Daemon::start(&cfg, dir.path());
+    let daemon = Daemon::start_realtime(&cfg, dir.path());
     let listener = listen(&[0x120, 0x121, 0x130]);
     std::thread::sleep(Duration::from_millis(100));
     // FR (0x111 -> 0x121) semi-active.
@@ -2408,7 +2436,7 @@ fn wall_clock_steps_neither_freshen_stale_frames_nor_stale_fresh_ones() {
     let (current_a, current_b) = (commanded(&config, a.0, a.1), commanded(&config, b.0, b.1));
     assert!((current_a - current_b).abs() > 0.01, "{current_a} vs {current_b}");
     let listener = listen(&[0x108]);
-    let daemon = Daemon::start(&cfg, dir.path());
+    let daemon = Daemon::start_realtime(&cfg, dir.path());
     let phase = std::sync::Arc::new(AtomicU8::new(0));
     let feeder = feed_axles(&config, [a, b], phase.clone());
     std::thread::sleep(Duration::from_millis(500));

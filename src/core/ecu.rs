@@ -459,9 +459,9 @@ pub struct Ecu {
     /// The same since the last [`Ecu::take_latency_window`]: one outlier
     /// (a stall, a clock step) marks one stats period, not the process's life.
     latency_window: LatencyHistogram,
-    /// Periodic deadlines (fail-safe repeats, status) handled more than a
-    /// period late: restarted from the time they were handled, not sent in
-    /// a burst to catch up.
+    /// Periods skipped because their deadline (a fail-safe repeat of a
+    /// command message, a status frame) was handled a period or more late:
+    /// the cadence restarts from then, nothing is sent in a burst to catch up.
     pub missed_deadlines: u64,
     /// Error frames per kind.
     pub bus_errors: BusErrorCounts,
@@ -1032,6 +1032,7 @@ impl Ecu {
         // Per command message, the cadence of its fail-safe repeats: the
         // latest next repeat of its corners that were due.
         let mut cadence: [Option<Duration>; MAX_CORNERS] = [None; MAX_CORNERS];
+        let mut skipped_periods = [0u64; MAX_CORNERS];
         for corner in self.corners.iter_mut() {
             let rt = &mut corner.runtime;
             if rt.state == CornerState::Ok
@@ -1054,7 +1055,11 @@ impl Ecu {
                 // rather than sent again at once to catch up.
                 let next = rt.next_fail_safe_at.saturating_add(period);
                 rt.next_fail_safe_at = if next <= now {
-                    self.missed_deadlines += 1;
+                    // The repeats between are skipped: counted once per
+                    // message (its corners share the frame).
+                    let skipped = periods_between(rt.next_fail_safe_at, now, period);
+                    let late = &mut skipped_periods[corner.command_message];
+                    *late = (*late).max(skipped);
                     now.saturating_add(period)
                 } else {
                     next
@@ -1073,6 +1078,7 @@ impl Ecu {
                 *c = Some(c.map_or(rt.next_fail_safe_at, |t| t.max(rt.next_fail_safe_at)));
             }
         }
+        self.missed_deadlines += skipped_periods.iter().sum::<u64>();
         let holdoff = self.settings.command_holdoff;
         for (index, message) in self.command_messages.iter().enumerate() {
             // A frame is being gathered: it goes when complete or when the
@@ -1094,7 +1100,11 @@ impl Ecu {
                 .next_status_at
                 .saturating_add(self.settings.status_period);
             if self.next_status_at <= now {
-                self.missed_deadlines += 1;
+                self.missed_deadlines += periods_between(
+                    self.next_status_at.saturating_sub(self.settings.status_period),
+                    now,
+                    self.settings.status_period,
+                );
                 self.next_status_at = now.saturating_add(self.settings.status_period);
             }
             if let Some(frame) = self.status_frame() {
@@ -1154,6 +1164,13 @@ impl Ecu {
         }
         out
     }
+}
+
+/// Whole periods from the deadline `due` (handled at `now`) that were
+/// skipped: the deadlines after `due` up to `now`.
+fn periods_between(due: Duration, now: Duration, period: Duration) -> u64 {
+    let period = period.as_nanos().max(1);
+    (now.saturating_sub(due).as_nanos() / period) as u64
 }
 
 impl BusState {
@@ -1285,11 +1302,12 @@ mod tests {
         let s = one_corner();
         let mut ecu = Ecu::new(s.clone(), Duration::ZERO);
         assert_eq!(commands(&s, &ecu.on_timer(Duration::ZERO)).len(), 1);
-        // A stall of 5.5 periods: one repeat, the cadence restarted from
-        // then, one missed deadline counted.
+        // A stall: the repeat due at 1 ms handled at 5.5 ms goes once, the
+        // cadence restarts from then, and the four skipped (2, 3, 4 and 5
+        // ms) are counted.
         let late = Duration::from_micros(5_500);
         assert_eq!(commands(&s, &ecu.on_timer(late)).len(), 1);
-        assert_eq!(ecu.missed_deadlines, 1);
+        assert_eq!(ecu.missed_deadlines, 4);
         assert_eq!(ecu.next_deadline(), late + MS);
     }
 
