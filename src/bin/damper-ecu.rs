@@ -8,6 +8,9 @@
 #![deny(unsafe_code)] // as the library: no unsafe outside its named blocks
 
 use clap::Parser;
+#[cfg(feature = "man")]
+#[path = "common/man.rs"]
+mod man;
 use damper_ecu::files::config::LoadedConfig;
 use damper_ecu::shell::can::SocketCanOpener;
 use damper_ecu::shell::ecu::{
@@ -56,6 +59,10 @@ impl Write for Stderr {
 }
 
 fn main() -> ExitCode {
+    #[cfg(feature = "man")]
+    if let Some(dir) = man::requested() {
+        return generate_man(&dir);
+    }
     let args = Args::parse();
     if args.check_config {
         return check_config(&args);
@@ -264,5 +271,46 @@ fn write_bus_budget(out: &mut String, bus: &damper_ecu::files::config::BusReport
             let _ = writeln!(out, "  bit rate this period needs: {b:.0} bit/s");
         }
         _ => {}
+    }
+}
+
+/// The man page damper-ecu(8) with the daemon's EXIT STATUS, SIGNALS and
+/// FILES sections, and the completions (`--generate-man DIR`, feature `man`).
+#[cfg(feature = "man")]
+fn generate_man(dir: &std::path::Path) -> ExitCode {
+    use clap::CommandFactory;
+    let mut extra = man::exit_status(&[
+        ("0", "Stopped on SIGTERM or SIGINT (fail-safe current sent first), or the configuration is valid with \\fB\\-\\-check\\-config\\fR."),
+        ("1", "Any other failure (after fail-safe was sent), or the answer of \\fB\\-\\-check\\-config\\fR cannot be written."),
+        ("2", "Invalid configuration: a file named by it, a value out of range, a bus schedule that does not fit, or an interface name the kernel refuses when it is opened."),
+    ]);
+    extra.push_str(
+        ".SH SIGNALS\n\
+.TP\n.B SIGHUP\n\
+Reload: reads the configuration and the files it names again and applies them between two control periods; \
+a configuration that does not load is refused with a log line and the running one is kept. \
+Reloads are paced to one per status period: a burst of SIGHUPs is one reload.\n\
+.TP\n.B SIGTERM, SIGINT\n\
+Sends the fail-safe current on every corner, then exits with status 0.\n\
+.PP\nA panic on any thread sends fail-safe from the panic hook and aborts (SIGABRT); systemd restarts the service.\n\
+.SH FILES\n\
+.TP\n.I /etc/damper\\-ecu/damper\\-ecu.toml\n\
+The configuration the packaged service reads (its unit passes \\fB\\-\\-config\\fR; without the option the daemon reads config/damper\\-ecu.toml in its working directory): CAN interface, control period, corners, current limits, fail-safe current, log level, and the files below, named relative to its directory.\n\
+.TP\n.I /etc/damper\\-ecu/damper\\-packed.dbc\n\
+The DBC of the shipped packed layout (also damper.dbc, per corner, and damper\\-fd.dbc, CAN FD).\n\
+.TP\n.I /etc/damper\\-ecu/vehicle.toml\n\
+The vehicle and damper parameters.\n\
+.TP\n.I /etc/damper\\-ecu/gain.toml\n\
+The static output feedback gain K and its control period.\n\
+.TP\n.I /usr/lib/systemd/system/damper\\-ecu.service\n\
+The systemd unit (Type=notify, watchdog; systemctl reload sends SIGHUP).\n\
+.SH \"SEE ALSO\"\n\\fBdamper\\-plant\\fR(1), \\fBdamper\\-probe\\fR(1), \\fBdamper\\-lab\\fR(1), \\fBsystemctl\\fR(1)\n",
+    );
+    match man::generate("damper-ecu", Args::command(), "8", &extra, dir) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            say(format_args!("damper-ecu: writing the man pages into {}: {e}", dir.display()));
+            ExitCode::from(1)
+        }
     }
 }

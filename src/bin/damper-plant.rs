@@ -13,6 +13,9 @@ use damper_ecu::files::config::LoadedConfig;
 use damper_ecu::sim::emulator::{DriverFallback, FaultPlan, PlantEmulator};
 #[path = "common/bounds.rs"]
 mod bounds;
+#[cfg(feature = "man")]
+#[path = "common/man.rs"]
+mod man;
 #[path = "common/bus.rs"]
 mod bus;
 #[path = "common/scenario.rs"]
@@ -135,6 +138,22 @@ fn parse_window(text: &str) -> Result<(f64, f64), String> {
 }
 
 fn main() -> ExitCode {
+    #[cfg(feature = "man")]
+    if let Some(dir) = man::requested() {
+        use clap::CommandFactory;
+        let extra = man::exit_status(&[
+            ("0", "The run is complete."),
+            ("1", "A bus failure."),
+            ("2", "Invalid arguments or configuration."),
+        ]);
+        return match man::generate("damper-plant", Args::command(), "1", &extra, &dir) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("damper-plant: writing the man pages into {}: {e}", dir.display());
+                ExitCode::from(1)
+            }
+        };
+    }
     let args = Args::parse();
     let config = match LoadedConfig::load(&args.config) {
         Ok(c) => c,

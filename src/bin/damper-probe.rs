@@ -13,6 +13,9 @@ use clap::{Parser, Subcommand};
 use damper_ecu::files::config::LoadedConfig;
 use damper_ecu::shell::probe;
 use std::path::PathBuf;
+#[cfg(feature = "man")]
+#[path = "common/man.rs"]
+mod man;
 use std::time::Duration;
 
 #[derive(Parser)]
@@ -107,6 +110,13 @@ impl From<AnswerKind> for probe::Answer {
 }
 
 fn main() -> anyhow::Result<()> {
+    #[cfg(feature = "man")]
+    if let Some(dir) = man::requested() {
+        use clap::CommandFactory;
+        let extra = man::exit_status(&[("0", "Success."), ("1", "Any failure (configuration, bus, timeout).")]);
+        return man::generate("damper-probe", Cli::command(), "1", &extra, &dir)
+            .with_context(|| format!("writing the man pages into {}", dir.display()));
+    }
     let cli = Cli::parse();
     let config = LoadedConfig::load(&cli.config)?;
     let iface = config.file.interface.clone();

@@ -20,6 +20,9 @@ mod budget;
 mod bus;
 mod decode;
 mod fit;
+#[cfg(feature = "man")]
+#[path = "../common/man.rs"]
+mod man;
 mod reproduce;
 mod rig;
 #[path = "../common/scenario.rs"]
@@ -119,6 +122,22 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    #[cfg(feature = "man")]
+    if let Some(dir) = man::requested() {
+        use clap::CommandFactory;
+        let extra = man::exit_status(&[
+            ("0", "Success."),
+            ("1", "Any other failure."),
+            ("2", "Invalid input: arguments or files."),
+        ]);
+        return match man::generate("damper-lab", Cli::command(), "1", &extra, &dir) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("damper-lab: writing the man pages into {}: {e}", dir.display());
+                ExitCode::from(1)
+            }
+        };
+    }
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Sim(args) => sim::sim(args),
