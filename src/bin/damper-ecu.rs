@@ -11,6 +11,8 @@ use clap::Parser;
 #[cfg(feature = "man")]
 #[path = "common/man.rs"]
 mod man;
+#[path = "common/refusal.rs"]
+mod refusal;
 use damper_ecu::files::config::LoadedConfig;
 use damper_ecu::shell::can::SocketCanOpener;
 use damper_ecu::shell::ecu::{
@@ -63,7 +65,8 @@ fn main() -> ExitCode {
     if let Some(dir) = man::requested() {
         return generate_man(&dir);
     }
-    let args = Args::parse();
+    // A refused command line with --json: the shape of --check-config's refusal.
+    let args: Args = refusal::parse(serde_json::json!({"valid": false, "warnings": [], "bus": null}));
     if args.check_config {
         return check_config(&args);
     }

@@ -16,6 +16,8 @@ mod bounds;
 #[cfg(feature = "man")]
 #[path = "common/man.rs"]
 mod man;
+#[path = "common/refusal.rs"]
+mod refusal;
 #[path = "common/bus.rs"]
 mod bus;
 #[path = "common/scenario.rs"]
@@ -154,12 +156,11 @@ fn main() -> ExitCode {
             }
         };
     }
-    let args = Args::parse();
+    let args: Args = refusal::parse(json!({}));
     let config = match LoadedConfig::load(&args.config) {
         Ok(c) => c,
         Err(e) => {
-            eprintln!("damper-plant: invalid configuration: {e}");
-            return ExitCode::from(2);
+            return refuse(2, format!("invalid configuration: {e}"));
         }
     };
     let scenario = args.scenario.scenario();
@@ -176,27 +177,22 @@ fn main() -> ExitCode {
     let (road, duration) = match vehicle {
         Ok(r) => r,
         Err(e) => {
-            eprintln!("damper-plant: {e}");
-            return ExitCode::from(2);
+            return refuse(2, format!("{e}"));
         }
     };
     if let Err(e) = check_options(&args, &config, duration) {
-        eprintln!("damper-plant: {e}");
-        return ExitCode::from(2);
+        return refuse(2, format!("{e}"));
     }
     let corners = args
         .corners
         .unwrap_or(if args.full_car.full_car { 4 } else { 1 }) as usize;
     if corners > config.settings.corners.len() {
-        eprintln!(
-            "damper-plant: --corners {corners} but the config has {}",
+        return refuse(2, format!("--corners {corners} but the config has {}",
             config.settings.corners.len()
-        );
-        return ExitCode::from(2);
+        ));
     }
     if args.full_car.full_car && (corners != 4 || config.settings.corners.len() != 4) {
-        eprintln!(
-            "damper-plant: {} (the config has {}{})",
+        return refuse(2, format!("{} (the config has {}{})",
             EmulatorError::FullCarCorners(corners.min(config.settings.corners.len())),
             config.settings.corners.len(),
             if args.corners.is_some() {
@@ -204,15 +200,11 @@ fn main() -> ExitCode {
             } else {
                 String::new()
             }
-        );
-        return ExitCode::from(2);
+        ));
     }
     match run(&args, &config, road, duration, corners) {
         Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("damper-plant: {e:#}");
-            ExitCode::from(1)
-        }
+        Err(e) => refuse(1, format!("{e:#}")),
     }
 }
 
@@ -247,6 +239,15 @@ fn check_options(
         )?;
     }
     Ok(())
+}
+
+/// The error on stderr and, with --json, as the JSON document on stdout.
+fn refuse(code: u8, message: String) -> ExitCode {
+    eprintln!("damper-plant: {message}");
+    if refusal::wants_json() {
+        refusal::print_error(&message, code, json!({}));
+    }
+    ExitCode::from(code)
 }
 
 fn run(

@@ -23,6 +23,8 @@ mod fit;
 #[cfg(feature = "man")]
 #[path = "../common/man.rs"]
 mod man;
+#[path = "../common/refusal.rs"]
+mod refusal;
 mod reproduce;
 mod rig;
 #[path = "../common/scenario.rs"]
@@ -138,7 +140,7 @@ fn main() -> ExitCode {
             }
         };
     }
-    let cli = Cli::parse();
+    let cli: Cli = refusal::parse(serde_json::json!({}));
     let result = match cli.command {
         Command::Sim(args) => sim::sim(args),
         Command::Reproduce {
@@ -190,7 +192,13 @@ fn main() -> ExitCode {
                     || c.is::<InvalidInput>()
                     || c.is::<bounds::OutOfRange>()
             });
-            ExitCode::from(if input { 2 } else { 1 })
+            let code = if input { 2 } else { 1 };
+            // With --json stdout is one document: the error, unless the
+            // subcommand already printed its own account of the failure.
+            if refusal::wants_json() && !JSON_PRINTED.load(std::sync::atomic::Ordering::Relaxed) {
+                refusal::print_error(&format!("{e:#}"), code, serde_json::json!({}));
+            }
+            ExitCode::from(code)
         }
     }
 }
@@ -220,6 +228,11 @@ pub(crate) fn load_vehicle(path: Option<&Path>) -> anyhow::Result<Vehicle> {
         None => Vehicle::paper(),
     })
 }
+
+/// Set by a subcommand that printed its JSON document before failing, so
+/// `main` does not print a second one.
+pub(crate) static JSON_PRINTED: std::sync::atomic::AtomicBool =
+    std::sync::atomic::AtomicBool::new(false);
 
 /// An argument that is wrong before any work is done (exit status 2).
 #[derive(Debug, thiserror::Error)]

@@ -89,6 +89,7 @@ pub(crate) fn synth(args: SynthArgs) -> anyhow::Result<()> {
                     json!({"status": "failed", "error": e.to_string(), "td_s": args.td,
                            "eps1": args.eps1, "eps2": args.eps2, "verification": verification})
                 );
+                crate::JSON_PRINTED.store(true, std::sync::atomic::Ordering::Relaxed);
             }
             bail!("no certified gain, nothing written: {e}");
         }
