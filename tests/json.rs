@@ -63,10 +63,7 @@ fn refusal(name: &str, args: &[&str], code: i32) -> serde_json::Value {
     let doc = document(name, args, &out);
     let error = doc["error"].as_str().unwrap_or_default();
     assert!(!error.is_empty(), "{name} {args:?}: no error in {doc}");
-    assert!(
-        !out.stderr.is_empty(),
-        "{name} {args:?}: nothing on stderr"
-    );
+    assert!(!out.stderr.is_empty(), "{name} {args:?}: nothing on stderr");
     doc
 }
 
@@ -78,12 +75,22 @@ fn tmp() -> tempfile::TempDir {
 fn daemon_check_config() {
     let doc = success(
         "damper-ecu",
-        &["--config", "config/damper-ecu.toml", "--check-config", "--json"],
+        &[
+            "--config",
+            "config/damper-ecu.toml",
+            "--check-config",
+            "--json",
+        ],
     );
     assert_eq!(doc["valid"], true);
     let doc = refusal(
         "damper-ecu",
-        &["--config", "/nonexistent/damper-ecu.toml", "--check-config", "--json"],
+        &[
+            "--config",
+            "/nonexistent/damper-ecu.toml",
+            "--check-config",
+            "--json",
+        ],
         2,
     );
     assert_eq!(doc["valid"], false);
@@ -102,7 +109,13 @@ fn plant_refusals() {
         2,
     );
     assert_eq!(doc["exit"], 2);
-    assert!(doc["error"].as_str().unwrap().contains("/nonexistent/damper-ecu.toml"), "{doc}");
+    assert!(
+        doc["error"]
+            .as_str()
+            .unwrap()
+            .contains("/nonexistent/damper-ecu.toml"),
+        "{doc}"
+    );
     let doc = refusal("damper-plant", &["--corners", "9", "--json"], 2);
     assert!(doc["error"].as_str().unwrap().contains("9"), "{doc}");
 }
@@ -110,7 +123,10 @@ fn plant_refusals() {
 #[test]
 fn lab_sim() {
     let doc = success("damper-lab", &["sim", "--duration", "0.5", "--json"]);
-    assert!(doc["results"].is_array() || doc["results"].is_object(), "{doc}");
+    assert!(
+        doc["results"].is_array() || doc["results"].is_object(),
+        "{doc}"
+    );
     let doc = refusal("damper-lab", &["sim", "--duration", "-1", "--json"], 2);
     assert_eq!(doc["exit"], 2);
     refusal("damper-lab", &["sim", "--speed-kmh", "fast", "--json"], 2);
@@ -122,11 +138,23 @@ fn lab_reproduce() {
     let out_dir = dir.path().join("out");
     success(
         "damper-lab",
-        &["reproduce", "--json", "--out-dir", out_dir.to_str().unwrap()],
+        &[
+            "reproduce",
+            "--json",
+            "--out-dir",
+            out_dir.to_str().unwrap(),
+        ],
     );
     refusal(
         "damper-lab",
-        &["reproduce", "--json", "--gain", "/nonexistent/gain.toml", "--out-dir", out_dir.to_str().unwrap()],
+        &[
+            "reproduce",
+            "--json",
+            "--gain",
+            "/nonexistent/gain.toml",
+            "--out-dir",
+            out_dir.to_str().unwrap(),
+        ],
         2,
     );
 }
@@ -135,7 +163,10 @@ fn lab_reproduce() {
 fn lab_synth() {
     let dir = tmp();
     let gain = dir.path().join("gain.toml");
-    let doc = success("damper-lab", &["synth", "--json", "--out", gain.to_str().unwrap()]);
+    let doc = success(
+        "damper-lab",
+        &["synth", "--json", "--out", gain.to_str().unwrap()],
+    );
     assert_eq!(doc["status"], "verified");
     refusal("damper-lab", &["synth", "--json", "--td", "soon"], 2);
     // A solver failure (exit 1): its own account, still one document.
@@ -146,7 +177,11 @@ fn lab_synth() {
 #[test]
 fn lab_analyze() {
     success("damper-lab", &["analyze", "--json"]);
-    refusal("damper-lab", &["analyze", "--json", "--gain", "/nonexistent/gain.toml"], 2);
+    refusal(
+        "damper-lab",
+        &["analyze", "--json", "--gain", "/nonexistent/gain.toml"],
+        2,
+    );
 }
 
 #[test]
@@ -154,12 +189,27 @@ fn lab_fit() {
     let dir = tmp();
     let data = dir.path().join("rig.csv");
     let out = run("damper-lab", &["rig", "--out", data.to_str().unwrap()]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     success(
         "damper-lab",
-        &["fit", "--data", data.to_str().unwrap(), "--model", "bingham", "--json"],
+        &[
+            "fit",
+            "--data",
+            data.to_str().unwrap(),
+            "--model",
+            "bingham",
+            "--json",
+        ],
     );
-    refusal("damper-lab", &["fit", "--data", "/nonexistent/rig.csv", "--json"], 2);
+    refusal(
+        "damper-lab",
+        &["fit", "--data", "/nonexistent/rig.csv", "--json"],
+        2,
+    );
 }
 
 #[test]
@@ -178,8 +228,19 @@ fn python_reads_them() {
         return;
     }
     for (name, args) in [
-        ("damper-ecu", &["--config", "config/damper-ecu.toml", "--check-config", "--json"][..]),
-        ("damper-ecu", &["--config", "/nonexistent.toml", "--check-config", "--json"][..]),
+        (
+            "damper-ecu",
+            &[
+                "--config",
+                "config/damper-ecu.toml",
+                "--check-config",
+                "--json",
+            ][..],
+        ),
+        (
+            "damper-ecu",
+            &["--config", "/nonexistent.toml", "--check-config", "--json"][..],
+        ),
         ("damper-lab", &["sim", "--duration", "0.5", "--json"][..]),
         ("damper-lab", &["sim", "--duration", "-1", "--json"][..]),
     ] {

@@ -11,11 +11,18 @@ fn generate(bin: &str, dir: &Path) {
         .arg(dir)
         .output()
         .expect("running the binary");
-    assert!(out.status.success(), "{bin}: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{bin}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
 
 fn man_available() -> bool {
-    Command::new("man").arg("--version").output().is_ok_and(|o| o.status.success())
+    Command::new("man")
+        .arg("--version")
+        .output()
+        .is_ok_and(|o| o.status.success())
 }
 
 /// The page as `man -l` renders it (plain text: stdout is not a terminal).
@@ -48,19 +55,45 @@ struct Tool {
 }
 
 const TOOLS: &[Tool] = &[
-    Tool { bin: env!("CARGO_BIN_EXE_damper-ecu"), name: "damper-ecu", section: "8", subcommands: &[] },
-    Tool { bin: env!("CARGO_BIN_EXE_damper-plant"), name: "damper-plant", section: "1", subcommands: &[] },
+    Tool {
+        bin: env!("CARGO_BIN_EXE_damper-ecu"),
+        name: "damper-ecu",
+        section: "8",
+        subcommands: &[],
+    },
+    Tool {
+        bin: env!("CARGO_BIN_EXE_damper-plant"),
+        name: "damper-plant",
+        section: "1",
+        subcommands: &[],
+    },
     Tool {
         bin: env!("CARGO_BIN_EXE_damper-probe"),
         name: "damper-probe",
         section: "1",
-        subcommands: &["echo", "gateway-rule", "latency", "rate", "paced", "frame-path"],
+        subcommands: &[
+            "echo",
+            "gateway-rule",
+            "latency",
+            "rate",
+            "paced",
+            "frame-path",
+        ],
     },
     Tool {
         bin: env!("CARGO_BIN_EXE_damper-lab"),
         name: "damper-lab",
         section: "1",
-        subcommands: &["sim", "reproduce", "synth", "analyze", "rig", "fit", "decode", "budget"],
+        subcommands: &[
+            "sim",
+            "reproduce",
+            "synth",
+            "analyze",
+            "rig",
+            "fit",
+            "decode",
+            "budget",
+        ],
     },
 ];
 
@@ -89,10 +122,20 @@ fn every_page_and_completion_is_written() {
             .arg(dir.path().join(format!("{}.bash", t.name)))
             .output()
             .expect("bash");
-        assert!(bash.status.success(), "{}: {}", t.name, String::from_utf8_lossy(&bash.stderr));
-        let bash_text = std::fs::read_to_string(dir.path().join(format!("{}.bash", t.name))).unwrap();
-        assert!(bash_text.contains(&format!("complete -F _{}", t.name.replace('-', "__"))) || bash_text.contains(t.name),
-            "{}: the bash completion does not name the binary", t.name);
+        assert!(
+            bash.status.success(),
+            "{}: {}",
+            t.name,
+            String::from_utf8_lossy(&bash.stderr)
+        );
+        let bash_text =
+            std::fs::read_to_string(dir.path().join(format!("{}.bash", t.name))).unwrap();
+        assert!(
+            bash_text.contains(&format!("complete -F _{}", t.name.replace('-', "__")))
+                || bash_text.contains(t.name),
+            "{}: the bash completion does not name the binary",
+            t.name
+        );
     }
 }
 
@@ -108,10 +151,18 @@ fn pages_render_with_their_sections() {
         let page = dir.path().join(format!("{}.{}", t.name, t.section));
         let text = render(&page);
         for s in ["NAME", "SYNOPSIS", "DESCRIPTION", "OPTIONS", "EXIT STATUS"] {
-            assert!(has_section(&text, s), "{}({}): no {s} section:\n{text}", t.name, t.section);
+            assert!(
+                has_section(&text, s),
+                "{}({}): no {s} section:\n{text}",
+                t.name,
+                t.section
+            );
         }
         assert!(
-            text.lines().next().unwrap_or_default().contains(&format!("{}({})", t.name, t.section)),
+            text.lines()
+                .next()
+                .unwrap_or_default()
+                .contains(&format!("{}({})", t.name, t.section)),
             "{}: header:\n{text}",
             t.name
         );
@@ -119,26 +170,51 @@ fn pages_render_with_their_sections() {
             let page = dir.path().join(format!("{}-{sub}.{}", t.name, t.section));
             let text = render(&page);
             for s in ["NAME", "SYNOPSIS", "OPTIONS", "EXIT STATUS"] {
-                assert!(has_section(&text, s), "{}-{sub}: no {s} section:\n{text}", t.name);
+                assert!(
+                    has_section(&text, s),
+                    "{}-{sub}: no {s} section:\n{text}",
+                    t.name
+                );
             }
             // Justified text: compare with the spaces collapsed.
             let flat = text.split_whitespace().collect::<Vec<_>>().join(" ");
-            assert!(flat.contains(&format!("SYNOPSIS {} {sub}", t.name)), "{}-{sub}: synopsis:\n{text}", t.name);
+            assert!(
+                flat.contains(&format!("SYNOPSIS {} {sub}", t.name)),
+                "{}-{sub}: synopsis:\n{text}",
+                t.name
+            );
         }
     }
     let text = render(&dir.path().join("damper-ecu.8"));
     for s in ["SIGNALS", "FILES"] {
-        assert!(has_section(&text, s), "damper-ecu(8): no {s} section:\n{text}");
+        assert!(
+            has_section(&text, s),
+            "damper-ecu(8): no {s} section:\n{text}"
+        );
     }
-    for needle in ["SIGHUP", "SIGTERM, SIGINT", "/etc/damper-ecu/damper-ecu.toml", "/etc/damper-ecu/gain.toml", "--check-config"] {
+    for needle in [
+        "SIGHUP",
+        "SIGTERM, SIGINT",
+        "/etc/damper-ecu/damper-ecu.toml",
+        "/etc/damper-ecu/gain.toml",
+        "--check-config",
+    ] {
         assert!(text.contains(needle), "damper-ecu(8): no {needle}:\n{text}");
     }
     // The three exit codes with their meanings.
     let exit = text.split("EXIT STATUS").nth(1).unwrap_or_default();
-    for (code, word) in [("0", "SIGTERM"), ("1", "failure"), ("2", "Invalid configuration")] {
+    for (code, word) in [
+        ("0", "SIGTERM"),
+        ("1", "failure"),
+        ("2", "Invalid configuration"),
+    ] {
         assert!(
             exit.lines().any(|l| l.trim_start().starts_with(code))
-                && exit.split_whitespace().collect::<Vec<_>>().join(" ").contains(word),
+                && exit
+                    .split_whitespace()
+                    .collect::<Vec<_>>()
+                    .join(" ")
+                    .contains(word),
             "damper-ecu(8): exit status {code}:\n{exit}"
         );
     }
