@@ -20,6 +20,11 @@ mod budget;
 mod bus;
 mod decode;
 mod fit;
+#[cfg(feature = "man")]
+#[path = "../common/man.rs"]
+mod man;
+#[path = "../common/refusal.rs"]
+mod refusal;
 mod reproduce;
 mod rig;
 #[path = "../common/scenario.rs"]
@@ -119,7 +124,23 @@ enum Command {
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    #[cfg(feature = "man")]
+    if let Some(dir) = man::requested() {
+        use clap::CommandFactory;
+        let extra = man::exit_status(&[
+            ("0", "Success."),
+            ("1", "Any other failure."),
+            ("2", "Invalid input: arguments or files."),
+        ]);
+        return match man::generate("damper-lab", Cli::command(), "1", &extra, &dir) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("damper-lab: writing the man pages into {}: {e}", dir.display());
+                ExitCode::from(1)
+            }
+        };
+    }
+    let cli: Cli = refusal::parse(serde_json::json!({}));
     let result = match cli.command {
         Command::Sim(args) => sim::sim(args),
         Command::Reproduce {
@@ -171,7 +192,13 @@ fn main() -> ExitCode {
                     || c.is::<InvalidInput>()
                     || c.is::<bounds::OutOfRange>()
             });
-            ExitCode::from(if input { 2 } else { 1 })
+            let code = if input { 2 } else { 1 };
+            // With --json stdout is one document: the error, unless the
+            // subcommand already printed its own account of the failure.
+            if refusal::wants_json() && !JSON_PRINTED.load(std::sync::atomic::Ordering::Relaxed) {
+                refusal::print_error(&format!("{e:#}"), code, serde_json::json!({}));
+            }
+            ExitCode::from(code)
         }
     }
 }
@@ -201,6 +228,11 @@ pub(crate) fn load_vehicle(path: Option<&Path>) -> anyhow::Result<Vehicle> {
         None => Vehicle::paper(),
     })
 }
+
+/// Set by a subcommand that printed its JSON document before failing, so
+/// `main` does not print a second one.
+pub(crate) static JSON_PRINTED: std::sync::atomic::AtomicBool =
+    std::sync::atomic::AtomicBool::new(false);
 
 /// An argument that is wrong before any work is done (exit status 2).
 #[derive(Debug, thiserror::Error)]
