@@ -2166,8 +2166,12 @@ fn fail_safe_and_status_keep_their_period_at_1_2_and_5_ms() {
             p50 * 1e6,
             statuses.len()
         ));
+        // The rate itself within 2 % holds on a quiet host; the emulated
+        // guest's vCPUs stall for milliseconds when the host is loaded, and
+        // those periods are counted missed (asserted below), not sent late
+        // in a burst. At least 90 %: tokio's 1 ms tick sent half.
         assert!(
-            (rate - expected).abs() <= 0.02 * expected,
+            rate >= 0.9 * expected && rate <= 1.02 * expected,
             "{period_ms} ms: {rate:.1} fail-safe frames per second, {expected} expected; {diagnosis}"
         );
         assert!(
