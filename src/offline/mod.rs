@@ -11,6 +11,7 @@ pub mod lab;
 pub mod lmi;
 #[cfg(feature = "plot")]
 pub mod plot;
+pub mod replay;
 pub mod rig;
 #[cfg(feature = "synth")]
 pub mod synth;

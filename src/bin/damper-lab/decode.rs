@@ -74,13 +74,13 @@ const ERRORS_KEPT: usize = 100_000;
 
 /// The log, read as many times as `decode` needs: the file where it is, or
 /// standard input copied to an unnamed temporary file first.
-enum LogSource {
+pub(crate) enum LogSource {
     File(PathBuf),
     Spooled(std::fs::File),
 }
 
 impl LogSource {
-    fn open(file: Option<&Path>) -> anyhow::Result<Self> {
+    pub(crate) fn open(file: Option<&Path>) -> anyhow::Result<Self> {
         match file {
             Some(p) => {
                 // Opened here so that a missing file is refused before any work.
@@ -106,7 +106,7 @@ impl LogSource {
         }
     }
 
-    fn name(&self) -> String {
+    pub(crate) fn name(&self) -> String {
         match self {
             LogSource::File(p) => p.display().to_string(),
             LogSource::Spooled(_) => "standard input".into(),
@@ -115,7 +115,7 @@ impl LogSource {
 
     /// One pass over the log, line by line. An error of `each` (writing the
     /// output) is returned as it is; a log that is not one is an invalid input.
-    fn read(
+    pub(crate) fn read(
         &self,
         mut each: impl FnMut(usize, LogLine) -> std::io::Result<()>,
     ) -> anyhow::Result<()> {

@@ -1,7 +1,8 @@
 //! damper-lab: the offline tools, one file per subcommand. `sim` compares the
 //! suspensions on a road, `reproduce` checks the paper's Section 3.2, `synth`
 //! and `analyze` make and check a gain, `rig` and `fit` identify a damper,
-//! `decode` reads candump logs through the DBC, `budget` weighs bus load
+//! `decode` reads candump logs through the DBC, `replay` runs a recorded
+//! log through the daemon's core, `budget` weighs bus load
 //! against control period and comfort.
 //!
 //! Every default file is built in (the paper's vehicle, damper and gain, the
@@ -20,6 +21,7 @@ mod budget;
 mod bus;
 mod decode;
 mod fit;
+mod replay;
 mod reproduce;
 mod rig;
 #[path = "../common/scenario.rs"]
@@ -112,6 +114,11 @@ enum Command {
     /// Decode a candump log (default or -L format) through the DBC (built-in
     /// default: the shipped packed dbc/damper-packed.dbc; --dbc for another).
     Decode(decode::DecodeArgs),
+    /// Replay a recorded candump log's LVDT frames through the daemon's own
+    /// core with the log's timestamps: the setpoints it would send per
+    /// corner, compared with the command frames the log holds (exit 1 when
+    /// a compared setpoint diverges, unless --gain).
+    Replay(replay::ReplayArgs),
     /// Bus and control co-design: per candidate period, the worst-case bus
     /// load of a DBC's schedule, the gain Theorem 1 certifies at that period
     /// and the semi-active comfort on the 30 km/h bump.
@@ -129,6 +136,11 @@ fn main() -> ExitCode {
             json,
         } => reproduce::run_reproduce(vehicle.as_deref(), gain.as_deref(), &out_dir, json),
         Command::Decode(args) => decode::decode(args),
+        Command::Replay(args) => match replay::replay(args) {
+            Ok(true) => Ok(()),
+            Ok(false) => return ExitCode::from(1),
+            Err(e) => Err(e),
+        },
         Command::Budget(args) => budget::budget(args),
         Command::Synth(args) => synth::synth(args),
         Command::Rig {
