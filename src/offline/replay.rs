@@ -18,6 +18,11 @@ use crate::core::contract::Mode;
 use crate::core::ecu::{CornerConfig, Ecu, EcuSettings};
 use std::time::Duration;
 
+/// Live frames of one side kept waiting for their counterpart; beyond this
+/// many (a log whose command frames the replay never makes) the oldest is
+/// counted unmatched and dropped, so memory stays bounded on any log.
+const MAX_PENDING: usize = 100_000;
+
 /// One corner's setpoint in a command frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Setpoint {
@@ -334,6 +339,10 @@ impl Replay {
         }
         let queue = &mut self.queues[q];
         if frame.live {
+            if queue.replayed.len() >= MAX_PENDING {
+                queue.replayed.pop_front();
+                self.comparison.unmatched_replayed += 1;
+            }
             queue.replayed.push_back(frame);
         } else {
             queue.episode_replayed += 1;
@@ -354,6 +363,10 @@ impl Replay {
         }
         let queue = &mut self.queues[q];
         if frame.live {
+            if queue.recorded.len() >= MAX_PENDING {
+                queue.recorded.pop_front();
+                self.comparison.unmatched_recorded += 1;
+            }
             queue.recorded.push_back(frame);
         } else {
             queue.episode_recorded += 1;
