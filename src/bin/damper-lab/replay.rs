@@ -144,9 +144,16 @@ pub(crate) fn replay(args: ReplayArgs) -> anyhow::Result<bool> {
         let enforce = args.gain.is_none();
         let fails = enforce && report.comparison.as_ref().is_some_and(|c| !c.agrees());
         if args.json {
-            print_json(&report, &names, bad_lines, args.tolerance_ma, enforce, fails)?;
+            quiet_pipe(print_json(
+                &report,
+                &names,
+                bad_lines,
+                args.tolerance_ma,
+                enforce,
+                fails,
+            ))?;
         } else {
-            print_text(&report, &names, args.tolerance_ma)?;
+            quiet_pipe(print_text(&report, &names, args.tolerance_ma))?;
             if fails {
                 eprintln!(
                     "damper-lab: the replay diverges from the recording (beyond {} mA or in mode)",
@@ -155,6 +162,15 @@ pub(crate) fn replay(args: ReplayArgs) -> anyhow::Result<bool> {
             }
         }
         Ok(!fails)
+    }
+}
+
+/// A reader of stdout that goes away (`head`, a pager) ends the output
+/// quietly, as it does for cat.
+fn quiet_pipe(r: std::io::Result<()>) -> std::io::Result<()> {
+    match r {
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+        other => other,
     }
 }
 
