@@ -1571,6 +1571,15 @@ fn under_a_flood_a_silent_corner_keeps_its_fail_safe_period_and_status_keeps_its
     let mut daemon = Daemon::start(&cfg, dir.path());
     let pid = daemon.child.id();
     std::thread::sleep(Duration::from_millis(500));
+    // Reloads first: they start the thread that reads the files, whose
+    // stack and malloc arena (locked with the rest of the memory) stay
+    // resident from then on, so the memory measured below is the running
+    // daemon's, reloads included. Each 150 ms apart: each one is read.
+    for _ in 0..4 {
+        signal(&daemon, libc::SIGHUP);
+        std::thread::sleep(Duration::from_millis(150));
+    }
+    std::thread::sleep(Duration::from_millis(150));
 
     // 1. Unloaded: 2 s of the silent corner's fail-safe and of ECU_STATUS.
     let quiet = (wall_s(), wall_s() + 2.0);
@@ -1586,6 +1595,8 @@ fn under_a_flood_a_silent_corner_keeps_its_fail_safe_period_and_status_keeps_its
         signal(&daemon, libc::SIGHUP);
         std::thread::sleep(Duration::from_millis(25));
     }
+    std::thread::sleep(Duration::from_millis(200));
+    let rss_after_storm = rss_kib(pid);
     let good = std::fs::read_to_string(&cfg).unwrap();
     std::fs::write(
         &cfg,
@@ -1627,7 +1638,7 @@ fn under_a_flood_a_silent_corner_keeps_its_fail_safe_period_and_status_keeps_its
         })
         .count();
     eprintln!(
-        "flood: {flooded_frames} valid frames sent; silent corner {quiet_fail_safe} fail-safe frames in 2 s unloaded (worst gap {:.1} ms), {flood_fail_safe} flooded (worst gap {:.1} ms); ECU_STATUS {quiet_status} unloaded (worst gap {:.1} ms), {flood_status} flooded (worst gap {:.1} ms); FL answered {answered} times in the flooded 2 s; RSS {rss_start} -> {rss_end} KiB",
+        "flood: {flooded_frames} valid frames sent; silent corner {quiet_fail_safe} fail-safe frames in 2 s unloaded (worst gap {:.1} ms), {flood_fail_safe} flooded (worst gap {:.1} ms); ECU_STATUS {quiet_status} unloaded (worst gap {:.1} ms), {flood_status} flooded (worst gap {:.1} ms); FL answered {answered} times in the flooded 2 s; RSS {rss_start} -> {rss_after_storm} -> {rss_end} KiB",
         quiet_gap * 1e3,
         flood_gap * 1e3,
         quiet_status_gap * 1e3,
@@ -1695,10 +1706,10 @@ fn under_a_flood_a_silent_corner_keeps_its_fail_safe_period_and_status_keeps_its
         log.contains("reload refused") && log.contains("status_period_ms"),
         "{log}"
     );
-    // Memory flat through the flood and the reloads.
+    // Memory flat through the flood, the storm and the bad reload.
     assert!(
-        rss_end <= rss_start + 1024,
-        "RSS grew from {rss_start} to {rss_end} KiB"
+        rss_after_storm <= rss_start + 1024 && rss_end <= rss_start + 1024,
+        "RSS grew from {rss_start} to {rss_after_storm}, then {rss_end} KiB"
     );
     // SIGTERM during the flood: the last frame of every corner is fail-safe.
     for id in &commands {
