@@ -43,9 +43,14 @@ fn main() {
         .build()
         .unwrap();
     runtime.block_on(async {
-        let clock = std::fs::read_to_string("/sys/devices/system/clocksource/clocksource0/current_clocksource")
-            .unwrap_or_default();
-        println!("{periods} periods of {PERIOD:?}, clocksource {}", clock.trim());
+        let clock = std::fs::read_to_string(
+            "/sys/devices/system/clocksource/clocksource0/current_clocksource",
+        )
+        .unwrap_or_default();
+        println!(
+            "{periods} periods of {PERIOD:?}, clocksource {}",
+            clock.trim()
+        );
 
         let mut timer = DeadlineTimer::new().unwrap();
         let start = Monotonic::now() + PERIOD;

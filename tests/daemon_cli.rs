@@ -38,7 +38,9 @@ fn check_config_json_is_one_document_with_its_warnings() {
     let doc: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let warnings = doc["warnings"].as_array().unwrap();
     assert!(
-        warnings.iter().any(|w| w.as_str().unwrap().contains("no [bus] table")),
+        warnings
+            .iter()
+            .any(|w| w.as_str().unwrap().contains("no [bus] table")),
         "{doc}"
     );
     // Refused: one document too, exit 2.
@@ -47,7 +49,10 @@ fn check_config_json_is_one_document_with_its_warnings() {
     assert_eq!(out.status.code(), Some(2));
     let doc: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(doc["valid"], false);
-    assert!(doc["error"].as_str().unwrap().contains("CurrentSetpoint_RL"));
+    assert!(doc["error"]
+        .as_str()
+        .unwrap()
+        .contains("CurrentSetpoint_RL"));
     // python's parser agrees that it is one document.
     let out = check_config(&valid, true);
     let mut python = Command::new("python3")
@@ -126,7 +131,10 @@ fn signals_during_start_up_are_handled_not_fatal() {
     // interface to open here, the reload waits for the first socket).
     std::thread::sleep(Duration::from_millis(500));
     if let Some(status) = child.try_wait().unwrap() {
-        panic!("the daemon ended: {status:?}: {}", std::fs::read_to_string(&log).unwrap());
+        panic!(
+            "the daemon ended: {status:?}: {}",
+            std::fs::read_to_string(&log).unwrap()
+        );
     }
     unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
     let asked = Instant::now();
@@ -134,10 +142,16 @@ fn signals_during_start_up_are_handled_not_fatal() {
         if let Some(status) = child.try_wait().unwrap() {
             break status;
         }
-        assert!(asked.elapsed() < Duration::from_secs(10), "no exit after SIGTERM");
+        assert!(
+            asked.elapsed() < Duration::from_secs(10),
+            "no exit after SIGTERM"
+        );
         std::thread::sleep(Duration::from_millis(10));
     };
     let log = std::fs::read_to_string(&log).unwrap();
     assert!(status.success(), "{status:?}: {log}");
-    assert!(log.contains("cannot open CAN interface"), "the loop ran: {log}");
+    assert!(
+        log.contains("cannot open CAN interface"),
+        "the loop ran: {log}"
+    );
 }

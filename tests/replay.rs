@@ -111,9 +111,18 @@ fn comparison(v: &serde_json::Value) -> &serde_json::Value {
 #[test]
 fn replay_of_the_cores_own_drive_agrees_exactly() {
     let dir = tempfile::tempdir().unwrap();
-    let log = write(dir.path(), "drive.log", &record(&settings(), 2000, &Faults::default()));
+    let log = write(
+        dir.path(),
+        "drive.log",
+        &record(&settings(), 2000, &Faults::default()),
+    );
     let out = replay(&log, &[]);
-    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v = json(&out);
     let c = comparison(&v);
     assert_eq!(c["setpoints_diverged"], 0);
@@ -126,7 +135,11 @@ fn replay_of_the_cores_own_drive_agrees_exactly() {
     );
     for corner in 0..4 {
         assert_eq!(v["replayed"][corner], v["recorded"][corner]);
-        assert!(c["max_abs_delta_ma"].as_object().unwrap().values().all(|d| d == 0.0));
+        assert!(c["max_abs_delta_ma"]
+            .as_object()
+            .unwrap()
+            .values()
+            .all(|d| d == 0.0));
     }
     assert!(v["replayed"][0]["semi_active"].as_u64().unwrap() >= 1990);
 }
@@ -135,7 +148,11 @@ fn replay_of_the_cores_own_drive_agrees_exactly() {
 fn another_gain_diverges_at_the_first_setpoint_it_changes() {
     let dir = tempfile::tempdir().unwrap();
     let base = settings();
-    let log = write(dir.path(), "drive.log", &record(&base, 1000, &Faults::default()));
+    let log = write(
+        dir.path(),
+        "drive.log",
+        &record(&base, 1000, &Faults::default()),
+    );
     let gain = write(
         dir.path(),
         "gain.toml",
@@ -147,7 +164,9 @@ fn another_gain_diverges_at_the_first_setpoint_it_changes() {
     let mut other = base.clone();
     match &mut other.controller {
         damper_ecu::core::control::Controller::SemiActive { gain: k, .. } => {
-            *k = damper_ecu::files::gain::GainFile::load(&gain).unwrap().gain()
+            *k = damper_ecu::files::gain::GainFile::load(&gain)
+                .unwrap()
+                .gain()
         }
         _ => panic!("the shipped config is semi-active"),
     }
@@ -184,13 +203,24 @@ fn another_gain_diverges_at_the_first_setpoint_it_changes() {
         .expect("the other gain changes some setpoint");
 
     let out = replay(&log, &["--gain", gain.to_str().unwrap()]);
-    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v = json(&out);
     let c = comparison(&v);
     assert!(c["setpoints_diverged"].as_u64().unwrap() > 0, "{c}");
     let d = &c["first_divergence"];
-    assert!((d["recorded"]["t_s"].as_f64().unwrap() - t_expected).abs() < 1e-6, "{d} vs {t_expected}");
-    assert_eq!(d["recorded"]["corner"], ["FL", "FR", "RL", "RR"][corner_expected]);
+    assert!(
+        (d["recorded"]["t_s"].as_f64().unwrap() - t_expected).abs() < 1e-6,
+        "{d} vs {t_expected}"
+    );
+    assert_eq!(
+        d["recorded"]["corner"],
+        ["FL", "FR", "RL", "RR"][corner_expected]
+    );
     assert!((d["recorded"]["current_a"].as_f64().unwrap() - a_rec).abs() < 1e-9);
     assert!((d["replayed"]["current_a"].as_f64().unwrap() - a_rep).abs() < 1e-9);
     assert_eq!(v["comparison_enforced"], false);
@@ -215,7 +245,12 @@ fn another_gain_diverges_at_the_first_setpoint_it_changes() {
             "--json",
         ],
     );
-    assert_eq!(out.status.code(), Some(1), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(
+        out.status.code(),
+        Some(1),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert_eq!(json(&out)["comparison"]["first_divergence"], *d);
 }
 
@@ -226,16 +261,28 @@ fn a_silence_is_replayed_with_its_fail_safe_frames() {
         silence: Some(500..560),
         ..Faults::default()
     };
-    let log = write(dir.path(), "silence.log", &record(&settings(), 1000, &faults));
+    let log = write(
+        dir.path(),
+        "silence.log",
+        &record(&settings(), 1000, &faults),
+    );
     let csv = dir.path().join("replayed.csv");
     let out = replay(&log, &["--csv", csv.to_str().unwrap()]);
-    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v = json(&out);
     let c = comparison(&v);
     assert_eq!(c["setpoints_diverged"], 0);
     assert_eq!(c["unmatched_recorded"], 0);
     let episodes = c["fail_safe_episodes"].as_array().unwrap();
-    assert!(episodes.iter().all(|e| e["recorded"] == e["replayed"]), "{c}");
+    assert!(
+        episodes.iter().all(|e| e["recorded"] == e["replayed"]),
+        "{c}"
+    );
     // The timeout is 3 periods: from 503 ms the corners are at fail-safe
     // until recovery after the silence.
     let text = std::fs::read_to_string(&csv).unwrap();
@@ -246,7 +293,11 @@ fn a_silence_is_replayed_with_its_fail_safe_frames() {
         .map(|l| l.split(',').next().unwrap().parse::<f64>().unwrap())
         .filter(|t| (0.504..0.560).contains(t))
         .collect();
-    assert!(fail_safe_in_silence.len() >= 50, "{} fail-safe rows of FL in the silence", fail_safe_in_silence.len());
+    assert!(
+        fail_safe_in_silence.len() >= 50,
+        "{} fail-safe rows of FL in the silence",
+        fail_safe_in_silence.len()
+    );
     assert!(v["replayed"][0]["fail_safe"].as_u64().unwrap() >= 50);
     assert_eq!(v["replayed"][0], v["recorded"][0]);
 }
@@ -260,7 +311,12 @@ fn frames_of_wrong_crc_are_dropped_as_the_daemon_drops_them() {
     };
     let log = write(dir.path(), "crc.log", &record(&settings(), 1000, &faults));
     let out = replay(&log, &[]);
-    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v = json(&out);
     // The first LVDT message carries FL and FR.
     assert_eq!(v["corner_stats"]["FL"]["wrong_crc"], 4);
@@ -281,7 +337,12 @@ fn a_log_cut_mid_line_replays_to_the_cut() {
     let at = text.find("(1700000000.600000) vcan0 100#").unwrap() + 34;
     let log = write(dir.path(), "cut.log", &text[..at]);
     let out = replay(&log, &[]);
-    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v = json(&out);
     let c = comparison(&v);
     assert_eq!(c["setpoints_diverged"], 0);
@@ -294,16 +355,45 @@ fn a_log_cut_mid_line_replays_to_the_cut() {
 #[test]
 fn a_bad_config_or_an_unreadable_log_is_exit_2() {
     let dir = tempfile::tempdir().unwrap();
-    let log = write(dir.path(), "drive.log", &record(&settings(), 50, &Faults::default()));
-    let bad = write(dir.path(), "bad.toml", "interface = \"vcan0\"\n[timing]\nperiod_ms = -1\n");
+    let log = write(
+        dir.path(),
+        "drive.log",
+        &record(&settings(), 50, &Faults::default()),
+    );
+    let bad = write(
+        dir.path(),
+        "bad.toml",
+        "interface = \"vcan0\"\n[timing]\nperiod_ms = -1\n",
+    );
     let out = run(
         LAB,
-        ["replay", log.to_str().unwrap(), "--config", bad.to_str().unwrap(), "--json"],
+        [
+            "replay",
+            log.to_str().unwrap(),
+            "--config",
+            bad.to_str().unwrap(),
+            "--json",
+        ],
     );
-    assert_eq!(out.status.code(), Some(2), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let missing = dir.path().join("missing.log");
     let out = replay(&missing, &[]);
-    assert_eq!(out.status.code(), Some(2), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let out = replay(Path::new("/dev/zero"), &[]);
-    assert_eq!(out.status.code(), Some(2), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }

@@ -152,7 +152,9 @@ fn spawn_on_channel_bus(
     mpsc::UnboundedSender<RxFrame>,
     mpsc::UnboundedReceiver<(Instant, u32, Vec<u8>)>,
     mpsc::Sender<ControlRequest>,
-    tokio::task::JoinHandle<Result<damper_ecu::shell::ecu::RunSummary, damper_ecu::shell::ecu::ShellError>>,
+    tokio::task::JoinHandle<
+        Result<damper_ecu::shell::ecu::RunSummary, damper_ecu::shell::ecu::ShellError>,
+    >,
 ) {
     let (frames_tx, frames_rx) = mpsc::unbounded_channel();
     let (sent_tx, sent_rx) = mpsc::unbounded_channel();
@@ -209,7 +211,11 @@ async fn a_bad_reload_is_refused_and_the_loop_keeps_running() {
             switched_at = Some(at);
         }
         if switched_at.is_none() && id == 0x120 {
-            assert_eq!(data[0..2], 500u16.to_le_bytes(), "fail-safe 0.5 A until the reload");
+            assert_eq!(
+                data[0..2],
+                500u16.to_le_bytes(),
+                "fail-safe 0.5 A until the reload"
+            );
         }
     }
     let switched_at = switched_at.expect("the good reload took effect: fail-safe now 0.7 A");
@@ -566,7 +572,10 @@ fn run_by_hand_the_daemon_says_once_what_real_time_it_lacks_and_runs_anyway() {
         .unwrap()
         .contains("cannot open CAN interface")
     {
-        assert!(start.elapsed() < Duration::from_secs(10), "the daemon did not start its loop");
+        assert!(
+            start.elapsed() < Duration::from_secs(10),
+            "the daemon did not start its loop"
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
     let status_text = std::fs::read_to_string(format!("/proc/{}/status", child.id())).unwrap();
@@ -587,12 +596,18 @@ fn run_by_hand_the_daemon_says_once_what_real_time_it_lacks_and_runs_anyway() {
         assert!(!line.contains("not SCHED_FIFO"), "{line}");
     } else {
         assert!(line.contains("WARN"), "{line}");
-        assert!(line.contains(&format!("scheduled {policy}, not SCHED_FIFO")), "{line}");
+        assert!(
+            line.contains(&format!("scheduled {policy}, not SCHED_FIFO")),
+            "{line}"
+        );
     }
     if line.contains("memory not locked") {
         assert!(line.contains("WARN"), "{line}");
         assert_eq!(locked_kb, 0, "{line}");
     } else {
-        assert!(locked_kb > 0, "the line says nothing of memory, VmLck is 0: {line}");
+        assert!(
+            locked_kb > 0,
+            "the line says nothing of memory, VmLck is 0: {line}"
+        );
     }
 }

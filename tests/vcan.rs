@@ -2148,7 +2148,11 @@ fn fail_safe_and_status_keep_their_period_at_1_2_and_5_ms() {
         let (status, log) = daemon.stop();
         let frames = listener.finish();
         assert!(status.success(), "{status:?}: {log}");
-        let first = frames.iter().find(|f| f.1 == 0x108).expect("fail-safe frames").0;
+        let first = frames
+            .iter()
+            .find(|f| f.1 == 0x108)
+            .expect("fail-safe frames")
+            .0;
         let (from, to) = (first + 0.5, first + 2.5);
         let commands = times_of(&frames, 0x108, from, to);
         let statuses = times_of(&frames, 0x130, from, to);
@@ -2158,10 +2162,13 @@ fn fail_safe_and_status_keep_their_period_at_1_2_and_5_ms() {
         // On failure, what the intervals were and what the daemon counted.
         let mut histogram = std::collections::BTreeMap::new();
         for w in commands.windows(2) {
-            *histogram.entry(((w[1] - w[0]) * 4e3).round() as i64).or_insert(0) += 1;
+            *histogram
+                .entry(((w[1] - w[0]) * 4e3).round() as i64)
+                .or_insert(0) += 1;
         }
         let missed = last_log_counter(&log, "missed_deadlines");
-        let diagnosis = format!("intervals in 0.25 ms steps {histogram:?}, missed_deadlines {missed}");
+        let diagnosis =
+            format!("intervals in 0.25 ms steps {histogram:?}, missed_deadlines {missed}");
         // Every period of the run is either sent or counted missed: none
         // lost uncounted, none bunched (tokio's tick sent every other one).
         let all = times_of(&frames, 0x108, f64::MIN, f64::MAX);
@@ -2196,7 +2203,10 @@ fn fail_safe_and_status_keep_their_period_at_1_2_and_5_ms() {
             statuses.len()
         );
         assert!(
-            frames.iter().filter(|f| f.1 == 0x108).all(|f| f.2[5] >> 4 == 0b1010),
+            frames
+                .iter()
+                .filter(|f| f.1 == 0x108)
+                .all(|f| f.2[5] >> 4 == 0b1010),
             "every command fail-safe (modes FL..RR = 2)"
         );
     }
@@ -2240,7 +2250,10 @@ fn a_storm_of_sighups_costs_one_reload_per_status_period_and_no_cadence() {
         "{} ECU_STATUS in {seconds:.2} s",
         statuses.len()
     );
-    assert!(worst_status_gap < 0.2, "worst ECU_STATUS gap {worst_status_gap} s");
+    assert!(
+        worst_status_gap < 0.2,
+        "worst ECU_STATUS gap {worst_status_gap} s"
+    );
     let expected_commands = seconds / 0.01;
     assert!(
         commands.len() as f64 >= 0.9 * expected_commands,
@@ -2275,7 +2288,8 @@ fn a_reload_that_drops_a_corner_leaves_fail_safe_as_its_last_command() {
         let socket = socketcan::CanSocket::open("vcan0").unwrap();
         for counter in 0..12u8 {
             let frame = fr.encode(0.01, 0.2, counter);
-            let out = CanFrame::new(StandardId::new(fr.id as u16).unwrap(), frame.payload()).unwrap();
+            let out =
+                CanFrame::new(StandardId::new(fr.id as u16).unwrap(), frame.payload()).unwrap();
             socket.write_frame(&out).unwrap();
             std::thread::sleep(Duration::from_millis(5));
         }
@@ -2296,7 +2310,10 @@ fn a_reload_that_drops_a_corner_leaves_fail_safe_as_its_last_command() {
         .collect();
     assert!(fr.iter().any(|s| s.1 == 1), "FR was semi-active: {fr:?}");
     assert_eq!(fr.last(), Some(&(0.5, 2)), "FR's last command: {fr:?}");
-    assert!(log.contains("moved to the socket of the new configuration"), "{log}");
+    assert!(
+        log.contains("moved to the socket of the new configuration"),
+        "{log}"
+    );
     assert!(!log.contains("CAN interface reopened"), "{log}");
     // FL went on at its period through the switch.
     let fl = times_of(&frames, 0x120, f64::MIN, f64::MAX);
@@ -2322,7 +2339,11 @@ fn a_reload_of_a_file_cut_before_its_rear_corners_is_refused() {
     std::fs::write(&cfg, cut).unwrap();
     signal(&daemon, libc::SIGHUP);
     std::thread::sleep(Duration::from_millis(300));
-    std::fs::write(&cfg, full.replace("fail_safe_current_a = 0.5", "fail_safe_current_a = 0.6")).unwrap();
+    std::fs::write(
+        &cfg,
+        full.replace("fail_safe_current_a = 0.5", "fail_safe_current_a = 0.6"),
+    )
+    .unwrap();
     signal(&daemon, libc::SIGHUP);
     std::thread::sleep(Duration::from_millis(300));
     let (status, log) = daemon.stop();
@@ -2344,7 +2365,10 @@ fn a_reload_of_a_file_cut_before_its_rear_corners_is_refused() {
         }
     }
     let last = &frames.iter().rfind(|f| f.1 == 0x108).unwrap().2;
-    assert!((command.decode(last).unwrap().0 - 0.6).abs() < 1e-9, "the complete file applied");
+    assert!(
+        (command.decode(last).unwrap().0 - 0.6).abs() < 1e-9,
+        "the complete file applied"
+    );
 }
 
 /// Both LVDT messages of the packed layout at 1 kHz from a thread of the
@@ -2359,7 +2383,10 @@ fn feed_axles(
     use std::sync::atomic::Ordering;
     let front = config.settings.corners[0].lvdt;
     let rear = config.settings.corners[2].lvdt;
-    let (fr, rr) = (config.settings.corners[1].lvdt, config.settings.corners[3].lvdt);
+    let (fr, rr) = (
+        config.settings.corners[1].lvdt,
+        config.settings.corners[3].lvdt,
+    );
     std::thread::spawn(move || {
         let socket = socketcan::CanSocket::open("vcan0").unwrap();
         let mut counter = 0u8;
@@ -2377,7 +2404,8 @@ fn feed_axles(
                 a.write_signals(deflection, rate, &mut data);
                 b.write_signals(deflection, rate, &mut data);
                 a.seal(counter, &mut data);
-                let frame = CanFrame::new(StandardId::new(a.id as u16).unwrap(), &data[..8]).unwrap();
+                let frame =
+                    CanFrame::new(StandardId::new(a.id as u16).unwrap(), &data[..8]).unwrap();
                 if socket.write_frame(&frame).is_ok() {
                     sent.push(Instant::now());
                 }
@@ -2398,9 +2426,16 @@ fn commanded(config: &LoadedConfig, deflection: f64, rate: f64) -> f64 {
     let lvdt = config.settings.corners[0].lvdt;
     let mut data = [0u8; 8];
     lvdt.write_signals(deflection, rate, &mut data);
-    config.settings.corners[1].lvdt.write_signals(deflection, rate, &mut data);
+    config.settings.corners[1]
+        .lvdt
+        .write_signals(deflection, rate, &mut data);
     lvdt.seal(0, &mut data);
-    let out = ecu.on_frame_received(Duration::from_millis(1), Duration::from_millis(1), lvdt.id, &data);
+    let out = ecu.on_frame_received(
+        Duration::from_millis(1),
+        Duration::from_millis(1),
+        lvdt.id,
+        &data,
+    );
     let command = config.settings.corners[0].command;
     let frame = out.frames().first().copied();
     match frame {
@@ -2416,8 +2451,14 @@ fn commanded(config: &LoadedConfig, deflection: f64, rate: f64) -> f64 {
 /// Steps the wall clock by `seconds`, as `date -s` does, without a fork (a
 /// fork of this multi-threaded process would stall the feeder meanwhile).
 fn set_wall_clock_by(seconds: i64) {
-    let mut now = libc::timespec { tv_sec: 0, tv_nsec: 0 };
-    assert_eq!(unsafe { libc::clock_gettime(libc::CLOCK_REALTIME, &mut now) }, 0);
+    let mut now = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    assert_eq!(
+        unsafe { libc::clock_gettime(libc::CLOCK_REALTIME, &mut now) },
+        0
+    );
     now.tv_sec += seconds as libc::time_t;
     assert_eq!(
         unsafe { libc::clock_settime(libc::CLOCK_REALTIME, &now) },
@@ -2449,7 +2490,10 @@ fn wall_clock_steps_neither_freshen_stale_frames_nor_stale_fresh_ones() {
     let a = (0.01, 0.2);
     let b = (-0.01, -0.3);
     let (current_a, current_b) = (commanded(&config, a.0, a.1), commanded(&config, b.0, b.1));
-    assert!((current_a - current_b).abs() > 0.01, "{current_a} vs {current_b}");
+    assert!(
+        (current_a - current_b).abs() > 0.01,
+        "{current_a} vs {current_b}"
+    );
     let listener = listen(&[0x108]);
     let daemon = Daemon::start_realtime(&cfg, dir.path());
     let phase = std::sync::Arc::new(AtomicU8::new(0));
@@ -2498,13 +2542,20 @@ fn wall_clock_steps_neither_freshen_stale_frames_nor_stale_fresh_ones() {
     let first_fresh = heard
         .iter()
         .filter(|f| f.1 >= continued)
-        .find(|f| fl.decode(&f.3).is_some_and(|s| s.1 == 1 && (s.0 - current_b).abs() < 0.0015))
+        .find(|f| {
+            fl.decode(&f.3)
+                .is_some_and(|s| s.1 == 1 && (s.0 - current_b).abs() < 0.0015)
+        })
         .map(|f| f.1.duration_since(continued));
     // Running through a step, answers go on: the longest gap between two
     // fresh answers within 0.5 s of each running step, against the longest
     // gap in what the feeder sent (the guest may stall the feeder too).
     let worst = |times: Vec<Instant>| {
-        times.windows(2).map(|w| w[1] - w[0]).max().unwrap_or(Duration::MAX)
+        times
+            .windows(2)
+            .map(|w| w[1] - w[0])
+            .max()
+            .unwrap_or(Duration::MAX)
     };
     let answers_gap = |from: Instant, to: Instant| {
         worst(
@@ -2517,7 +2568,12 @@ fn wall_clock_steps_neither_freshen_stale_frames_nor_stale_fresh_ones() {
         )
     };
     let feed_gap = |from: Instant, to: Instant| {
-        worst(sent.iter().copied().filter(|t| *t >= from && *t < to).collect())
+        worst(
+            sent.iter()
+                .copied()
+                .filter(|t| *t >= from && *t < to)
+                .collect(),
+        )
     };
     let gap_forward = answers_gap(stepped_forward, stepped_back);
     let gap_back = answers_gap(stepped_back, end);
@@ -2529,10 +2585,22 @@ fn wall_clock_steps_neither_freshen_stale_frames_nor_stale_fresh_ones() {
         "{} LVDT frames; after SIGCONT across a backward step: {stale_answered} answers to stale A frames, {after_continue} to fresh B frames (the first {first_fresh:?} after SIGCONT); running through a forward step {after_forward} (worst gap {gap_forward:?}, feeder's {feed_forward:?}), through a backward step {after_back} (worst gap {gap_back:?}, feeder's {feed_back:?})",
         sent.len()
     );
-    assert_eq!(stale_answered, 0, "stale frames answered after the backward step");
-    assert!(after_continue >= 20, "{after_continue} fresh frames answered in the 0.5 s after SIGCONT");
-    assert!(after_forward >= 200, "{after_forward} fresh frames answered in the 0.5 s after the forward step");
-    assert!(after_back >= 200, "{after_back} fresh frames answered in the 0.5 s after the running backward step");
+    assert_eq!(
+        stale_answered, 0,
+        "stale frames answered after the backward step"
+    );
+    assert!(
+        after_continue >= 20,
+        "{after_continue} fresh frames answered in the 0.5 s after SIGCONT"
+    );
+    assert!(
+        after_forward >= 200,
+        "{after_forward} fresh frames answered in the 0.5 s after the forward step"
+    );
+    assert!(
+        after_back >= 200,
+        "{after_back} fresh frames answered in the 0.5 s after the running backward step"
+    );
     // Fresh frames judged stale after a step would cost a timeout and
     // recovery_frames answers; beyond what a stall of the feeder itself
     // explains (its own gap, the 3 ms timeout, 10 recovery frames), no gap.

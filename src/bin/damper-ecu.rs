@@ -66,7 +66,8 @@ fn main() -> ExitCode {
         return generate_man(&dir);
     }
     // A refused command line with --json: the shape of --check-config's refusal.
-    let args: Args = refusal::parse(serde_json::json!({"valid": false, "warnings": [], "bus": null}));
+    let args: Args =
+        refusal::parse(serde_json::json!({"valid": false, "warnings": [], "bus": null}));
     if args.check_config {
         return check_config(&args);
     }
@@ -174,10 +175,7 @@ fn check_config_report(args: &Args) -> (u8, String) {
     let fits = config.bus.as_ref().is_none_or(|b| b.fits());
     let refusal = (!fits).then(|| {
         let reason = config.bus.as_ref().map(|b| b.refusal()).unwrap_or_default();
-        format!(
-            "{}: bus.max_load: {reason}",
-            args.config.display()
-        )
+        format!("{}: bus.max_load: {reason}", args.config.display())
     });
     if let Some(r) = &refusal {
         say(format_args!("damper-ecu: invalid configuration: {r}"));
@@ -226,7 +224,9 @@ fn check_config_report(args: &Args) -> (u8, String) {
 fn write_bus_budget(out: &mut String, bus: &damper_ecu::files::config::BusReport) {
     use std::fmt::Write as _;
     let kind = match bus.data_bitrate {
-        Some(d) => format!("CAN FD, data phase {d} bit/s (frames over 8 bytes with bit-rate switch)"),
+        Some(d) => {
+            format!("CAN FD, data phase {d} bit/s (frames over 8 bytes with bit-rate switch)")
+        }
         None => "Classical CAN".to_string(),
     };
     let _ = writeln!(
@@ -261,7 +261,10 @@ fn write_bus_budget(out: &mut String, bus: &damper_ecu::files::config::BusReport
         100.0 * bus.load
     );
     if let Some(p) = bus.shortest_period_ms {
-        let _ = writeln!(out, "  shortest period that fits at this bit rate: {p:.3} ms");
+        let _ = writeln!(
+            out,
+            "  shortest period that fits at this bit rate: {p:.3} ms"
+        );
     }
     match (bus.bitrate_needed, bus.data_bitrate_needed) {
         (Some(b), Some(d)) => {
@@ -312,7 +315,10 @@ The systemd unit (Type=notify, watchdog; systemctl reload sends SIGHUP).\n\
     match man::generate("damper-ecu", Args::command(), "8", &extra, dir) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            say(format_args!("damper-ecu: writing the man pages into {}: {e}", dir.display()));
+            say(format_args!(
+                "damper-ecu: writing the man pages into {}: {e}",
+                dir.display()
+            ));
             ExitCode::from(1)
         }
     }

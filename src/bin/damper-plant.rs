@@ -13,13 +13,13 @@ use damper_ecu::files::config::LoadedConfig;
 use damper_ecu::sim::emulator::{DriverFallback, FaultPlan, PlantEmulator};
 #[path = "common/bounds.rs"]
 mod bounds;
+#[path = "common/bus.rs"]
+mod bus;
 #[cfg(feature = "man")]
 #[path = "common/man.rs"]
 mod man;
 #[path = "common/refusal.rs"]
 mod refusal;
-#[path = "common/bus.rs"]
-mod bus;
 #[path = "common/scenario.rs"]
 mod scenario;
 use damper_ecu::core::ecu::CornerConfig;
@@ -151,7 +151,10 @@ fn main() -> ExitCode {
         return match man::generate("damper-plant", Args::command(), "1", &extra, &dir) {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => {
-                eprintln!("damper-plant: writing the man pages into {}: {e}", dir.display());
+                eprintln!(
+                    "damper-plant: writing the man pages into {}: {e}",
+                    dir.display()
+                );
                 ExitCode::from(1)
             }
         };
@@ -187,20 +190,28 @@ fn main() -> ExitCode {
         .corners
         .unwrap_or(if args.full_car.full_car { 4 } else { 1 }) as usize;
     if corners > config.settings.corners.len() {
-        return refuse(2, format!("--corners {corners} but the config has {}",
-            config.settings.corners.len()
-        ));
+        return refuse(
+            2,
+            format!(
+                "--corners {corners} but the config has {}",
+                config.settings.corners.len()
+            ),
+        );
     }
     if args.full_car.full_car && (corners != 4 || config.settings.corners.len() != 4) {
-        return refuse(2, format!("{} (the config has {}{})",
-            EmulatorError::FullCarCorners(corners.min(config.settings.corners.len())),
-            config.settings.corners.len(),
-            if args.corners.is_some() {
-                format!(", --corners {corners}")
-            } else {
-                String::new()
-            }
-        ));
+        return refuse(
+            2,
+            format!(
+                "{} (the config has {}{})",
+                EmulatorError::FullCarCorners(corners.min(config.settings.corners.len())),
+                config.settings.corners.len(),
+                if args.corners.is_some() {
+                    format!(", --corners {corners}")
+                } else {
+                    String::new()
+                }
+            ),
+        );
     }
     match run(&args, &config, road, duration, corners) {
         Ok(()) => ExitCode::SUCCESS,

@@ -113,7 +113,10 @@ fn main() -> anyhow::Result<()> {
     #[cfg(feature = "man")]
     if let Some(dir) = man::requested() {
         use clap::CommandFactory;
-        let extra = man::exit_status(&[("0", "Success."), ("1", "Any failure (configuration, bus, timeout).")]);
+        let extra = man::exit_status(&[
+            ("0", "Success."),
+            ("1", "Any failure (configuration, bus, timeout)."),
+        ]);
         return man::generate("damper-probe", Cli::command(), "1", &extra, &dir)
             .with_context(|| format!("writing the man pages into {}", dir.display()));
     }

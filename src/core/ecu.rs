@@ -1101,7 +1101,8 @@ impl Ecu {
                 .saturating_add(self.settings.status_period);
             if self.next_status_at <= now {
                 self.missed_deadlines += periods_between(
-                    self.next_status_at.saturating_sub(self.settings.status_period),
+                    self.next_status_at
+                        .saturating_sub(self.settings.status_period),
                     now,
                     self.settings.status_period,
                 );
@@ -1284,7 +1285,10 @@ mod tests {
         for k in 0..3u8 {
             let frame = rr.lvdt.encode(0.01, 0.3, k);
             let out = ecu.on_frame(MS * (k as u32 + 1), rr.lvdt.id, frame.payload());
-            assert_eq!(rr.command.decode(out.frames()[0].payload()).unwrap().1, Mode::SemiActive as u8);
+            assert_eq!(
+                rr.command.decode(out.frames()[0].payload()).unwrap().1,
+                Mode::SemiActive as u8
+            );
         }
         let mut fewer = s.clone();
         fewer.corners.truncate(3);
@@ -1293,7 +1297,10 @@ mod tests {
         assert_eq!(frames.len(), 1, "one frame on the command id left behind");
         assert_eq!(frames[0].0, rr.command.id);
         let (current, mode, _) = rr.command.decode(frames[0].1).expect("valid CRC");
-        assert_eq!((current, mode), (s.fail_safe_current_a, Mode::FailSafe as u8));
+        assert_eq!(
+            (current, mode),
+            (s.fail_safe_current_a, Mode::FailSafe as u8)
+        );
         assert!(ecu.rx_ids().all(|id| id != rr.lvdt.id));
     }
 

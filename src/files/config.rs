@@ -795,10 +795,19 @@ impl LoadedConfig {
             // frame as itself within the setpoint resolution, and the
             // largest never above the limit: a setpoint signal too short,
             // too coarse or offset cannot carry the limits.
-            check_setpoint_signal(&command, l)
-                .map_err(|reason| corner_err("command_message", format!("{}.{setpoint_signal}: {reason}", entry.command_message)))?;
+            check_setpoint_signal(&command, l).map_err(|reason| {
+                corner_err(
+                    "command_message",
+                    format!("{}.{setpoint_signal}: {reason}", entry.command_message),
+                )
+            })?;
             for (role, signal) in [("setpoint", &setpoint_signal), ("mode", &mode_signal)] {
-                owned_command_signals.push((entry.command_message.clone(), signal.clone(), role, name));
+                owned_command_signals.push((
+                    entry.command_message.clone(),
+                    signal.clone(),
+                    role,
+                    name,
+                ));
             }
             corners.push(CornerConfig {
                 name,
@@ -1419,7 +1428,13 @@ mod bus_budget {
         let err = LoadedConfig::load(&path).unwrap_err();
         let text = err.to_string();
         assert_eq!(err.key.as_deref(), Some("corner.command_message"), "{text}");
-        for signal in ["DAMPER_CMD", "CurrentSetpoint_RL", "Mode_RL", "CurrentSetpoint_RR", "Mode_RR"] {
+        for signal in [
+            "DAMPER_CMD",
+            "CurrentSetpoint_RL",
+            "Mode_RL",
+            "CurrentSetpoint_RR",
+            "Mode_RR",
+        ] {
             assert!(text.contains(signal), "{signal} named: {text}");
         }
         assert!(err.line.is_some(), "{text}");
@@ -1430,7 +1445,11 @@ mod bus_budget {
     /// maximum, and the limits and fail-safe current within 1 mA.
     #[test]
     fn every_shipped_setpoint_signal_carries_the_limits() {
-        for name in ["damper-ecu.toml", "damper-ecu-per-corner.toml", "damper-ecu-fd.toml"] {
+        for name in [
+            "damper-ecu.toml",
+            "damper-ecu-per-corner.toml",
+            "damper-ecu-fd.toml",
+        ] {
             let (_dir, path) = shipped(name, |t| t);
             let config = LoadedConfig::load(&path).unwrap();
             let s = &config.settings;
@@ -1442,14 +1461,26 @@ mod bus_budget {
                     let (frame, fits) = command.encode(current, Mode::SemiActive, 0);
                     let back = command.decode(frame.payload()).unwrap().0;
                     assert!(fits, "{name} {}: {current} A", corner.name);
-                    assert!(back <= s.max_current_a + 1e-12, "{name} {}: {current} A encodes as {back}", corner.name);
-                    assert!((back - current).abs() <= step / 2.0 + 1e-9, "{name} {}: {current} A as {back}", corner.name);
+                    assert!(
+                        back <= s.max_current_a + 1e-12,
+                        "{name} {}: {current} A encodes as {back}",
+                        corner.name
+                    );
+                    assert!(
+                        (back - current).abs() <= step / 2.0 + 1e-9,
+                        "{name} {}: {current} A as {back}",
+                        corner.name
+                    );
                     current += 1e-4;
                 }
                 for limit in [s.min_current_a, s.max_current_a, s.fail_safe_current_a] {
                     let (frame, _) = command.encode(limit, Mode::FailSafe, 0);
                     let back = command.decode(frame.payload()).unwrap().0;
-                    assert!((back - limit).abs() <= 0.001, "{name} {}: {limit} A as {back}", corner.name);
+                    assert!(
+                        (back - limit).abs() <= 0.001,
+                        "{name} {}: {limit} A as {back}",
+                        corner.name
+                    );
                 }
             }
         }
@@ -1477,8 +1508,15 @@ mod bus_budget {
             });
             let err = LoadedConfig::load(&path).unwrap_err();
             let text = err.to_string();
-            assert_eq!(err.key.as_deref(), Some("corner.command_message"), "factor {factor}: {text}");
-            assert!(text.contains("CurrentSetpoint_FL"), "factor {factor}: {text}");
+            assert_eq!(
+                err.key.as_deref(),
+                Some("corner.command_message"),
+                "factor {factor}: {text}"
+            );
+            assert!(
+                text.contains("CurrentSetpoint_FL"),
+                "factor {factor}: {text}"
+            );
         }
     }
 
@@ -1516,10 +1554,23 @@ mod bus_budget {
 
     #[test]
     fn interface_names_are_checked_as_the_kernel_does() {
-        for bad in ["", "vcan0\u{0}x", "a/b", "vc an", ".", "..", "vcan0:1", "tab\tname", "sixteen_chars_xx"] {
+        for bad in [
+            "",
+            "vcan0\u{0}x",
+            "a/b",
+            "vc an",
+            ".",
+            "..",
+            "vcan0:1",
+            "tab\tname",
+            "sixteen_chars_xx",
+        ] {
             assert!(validate_interface_name(bad).is_err(), "{bad:?} accepted");
             let (_dir, path) = shipped("damper-ecu.toml", |t| {
-                t.replace("interface = \"vcan0\"", &format!("interface = {}", toml::Value::from(bad)))
+                t.replace(
+                    "interface = \"vcan0\"",
+                    &format!("interface = {}", toml::Value::from(bad)),
+                )
             });
             let err = LoadedConfig::load(&path).unwrap_err();
             assert_eq!(err.key.as_deref(), Some("interface"), "{bad:?}: {err}");

@@ -257,7 +257,10 @@ impl Replay {
         let now = self.now;
         self.report.frames += 1;
         if self.ecu.is_none() {
-            let settings = self.settings.take().expect("settings until the core starts");
+            let settings = self
+                .settings
+                .take()
+                .expect("settings until the core starts");
             self.ecu = Some(Ecu::new(settings, now));
         }
         self.timers_until(now, each);

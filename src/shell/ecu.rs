@@ -630,7 +630,9 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
         self.reload_pending = false;
         self.last_reload_at = Some(self.now());
         let path = self.config.path.clone();
-        self.loading = Some(tokio::task::spawn_blocking(move || LoadedConfig::load(&path)));
+        self.loading = Some(tokio::task::spawn_blocking(move || {
+            LoadedConfig::load(&path)
+        }));
     }
 
     /// Applies the configuration read on the blocking thread, once it is
@@ -793,7 +795,9 @@ pub async fn run_ecu_with_clock<O: BusOpener, C: LoopClock>(
     requests: mpsc::Receiver<ControlRequest>,
     clock: C,
 ) -> Result<RunSummary, ShellError> {
-    Daemon::with_clock(config, opener, clock).run(requests).await
+    Daemon::with_clock(config, opener, clock)
+        .run(requests)
+        .await
 }
 
 fn log_stats(ecu: &mut Ecu, summary: &RunSummary) {

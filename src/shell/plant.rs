@@ -6,8 +6,8 @@
 
 use crate::core::contract::Frame;
 use crate::shell::can::CanIo;
-use crate::sim::bus_link::PlantOnBus;
 use crate::shell::deadline::{DeadlineTimer, Monotonic};
+use crate::sim::bus_link::PlantOnBus;
 use std::io;
 use std::time::Duration;
 use tokio::time::Instant;
@@ -138,10 +138,9 @@ pub async fn run_plant(
                     while let Some((frame, _)) = link.poll(now) {
                         send(bus, &frame).await?;
                     }
-                    let wake = link
-                        .bus
-                        .next_event_ns()
-                        .map_or(period_end, |ns| (start + Duration::from_nanos(ns)).min(period_end));
+                    let wake = link.bus.next_event_ns().map_or(period_end, |ns| {
+                        (start + Duration::from_nanos(ns)).min(period_end)
+                    });
                     tokio::select! {
                         biased;
                         _ = timer.sleep_until(wake) => {

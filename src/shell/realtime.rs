@@ -137,10 +137,7 @@ impl RealtimeReport {
                 self.priority
             );
         } else {
-            tracing::warn!(
-                "real time: running without it: {}",
-                missing.join("; ")
-            );
+            tracing::warn!("real time: running without it: {}", missing.join("; "));
         }
     }
 }
@@ -186,7 +183,12 @@ fn raw_scheduling() -> (i32, i32) {
     // SAFETY: pid 0 is the caller; `param` is a valid, writable
     // `sched_param` for the duration of the call. Neither call keeps a
     // pointer.
-    let (policy, rc) = unsafe { (libc::sched_getscheduler(0), libc::sched_getparam(0, &mut param)) };
+    let (policy, rc) = unsafe {
+        (
+            libc::sched_getscheduler(0),
+            libc::sched_getparam(0, &mut param),
+        )
+    };
     let priority = if rc == 0 { param.sched_priority } else { 0 };
     (policy, priority)
 }
@@ -250,7 +252,9 @@ mod tests {
         };
         let missing = report.shortfalls();
         assert_eq!(missing.len(), 2, "{missing:?}");
-        assert!(missing[0].contains("SCHED_OTHER") && missing[0].contains("CPUSchedulingPolicy=fifo"));
+        assert!(
+            missing[0].contains("SCHED_OTHER") && missing[0].contains("CPUSchedulingPolicy=fifo")
+        );
         assert!(missing[1].contains("8192 KiB") && missing[1].contains("LimitMEMLOCK=infinity"));
         let failed = RealtimeReport {
             memory: MemoryLock::Failed("Operation not permitted".into()),

@@ -142,7 +142,10 @@ fn main() -> ExitCode {
         return match man::generate("damper-lab", Cli::command(), "1", &extra, &dir) {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => {
-                eprintln!("damper-lab: writing the man pages into {}: {e}", dir.display());
+                eprintln!(
+                    "damper-lab: writing the man pages into {}: {e}",
+                    dir.display()
+                );
                 ExitCode::from(1)
             }
         };

@@ -210,7 +210,10 @@ fn print_text(report: &ReplayReport, names: &[&str], tolerance_ma: f64) -> std::
         )?;
     }
     match &report.comparison {
-        None => writeln!(out, "no recorded command frames in the log: nothing compared")?,
+        None => writeln!(
+            out,
+            "no recorded command frames in the log: nothing compared"
+        )?,
         Some(c) => print_comparison(&mut out, c, names, tolerance_ma)?,
     }
     Ok(())
