@@ -439,19 +439,10 @@ async fn a_flood_of_valid_frames_starves_neither_the_silent_corner_nor_the_statu
 #[test]
 fn the_watchdog_is_fed_while_the_interface_cannot_be_opened() {
     let dir = tempfile::tempdir().unwrap();
-    let root = env!("CARGO_MANIFEST_DIR");
-    let text = std::fs::read_to_string(format!("{root}/config/damper-ecu-per-corner.toml"))
-        .unwrap()
-        .replace("interface = \"vcan0\"", "interface = \"nocan9\"")
-        .replace("dbc = \"../dbc/", &format!("dbc = \"{root}/dbc/"))
-        .replace(
-            "vehicle = \"vehicle.toml\"",
-            &format!("vehicle = \"{root}/config/vehicle.toml\""),
-        )
-        .replace(
-            "gain = \"gain.toml\"",
-            &format!("gain = \"{root}/config/gain.toml\""),
-        );
+    let text = common::shipped_config_text(
+        "damper-ecu-per-corner.toml",
+        &[("interface = \"vcan0\"", "interface = \"nocan9\"")],
+    );
     let cfg = dir.path().join("ecu.toml");
     std::fs::write(&cfg, text).unwrap();
     let socket_path = dir.path().join("notify.sock");
@@ -543,19 +534,10 @@ async fn an_invalid_interface_is_a_configuration_error_a_missing_one_is_waited_f
 #[test]
 fn run_by_hand_the_daemon_says_once_what_real_time_it_lacks_and_runs_anyway() {
     let dir = tempfile::tempdir().unwrap();
-    let root = env!("CARGO_MANIFEST_DIR");
-    let text = std::fs::read_to_string(format!("{root}/config/damper-ecu-per-corner.toml"))
-        .unwrap()
-        .replace("interface = \"vcan0\"", "interface = \"nocan9\"")
-        .replace("dbc = \"../dbc/", &format!("dbc = \"{root}/dbc/"))
-        .replace(
-            "vehicle = \"vehicle.toml\"",
-            &format!("vehicle = \"{root}/config/vehicle.toml\""),
-        )
-        .replace(
-            "gain = \"gain.toml\"",
-            &format!("gain = \"{root}/config/gain.toml\""),
-        );
+    let text = common::shipped_config_text(
+        "damper-ecu-per-corner.toml",
+        &[("interface = \"vcan0\"", "interface = \"nocan9\"")],
+    );
     let cfg = dir.path().join("ecu.toml");
     std::fs::write(&cfg, text).unwrap();
     let log = dir.path().join("ecu.log");

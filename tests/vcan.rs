@@ -3,6 +3,9 @@
 //! not fail for that reason; `scripts/test` runs them inside
 //! `scripts/vcan-run`, which provides vcan0 (directly or in a guest kernel).
 
+mod common;
+
+use common::shipped_config_text;
 use damper_ecu::files::config::LoadedConfig;
 use damper_ecu::offline::candump::parse_log;
 use damper_ecu::offline::lab::paper_bump;
@@ -27,27 +30,6 @@ fn require_vcan() {
         ok,
         "vcan0 is missing: run these tests through scripts/vcan-run (scripts/test does)"
     );
-}
-
-/// The text of a shipped config (`config/NAME`) with absolute paths and
-/// `edits` (each must apply).
-fn shipped_config_text(name: &str, edits: &[(&str, &str)]) -> String {
-    let mut text = std::fs::read_to_string(Path::new(ROOT).join("config").join(name)).unwrap();
-    text = text
-        .replace("dbc = \"../dbc/", &format!("dbc = \"{ROOT}/dbc/"))
-        .replace(
-            "vehicle = \"vehicle.toml\"",
-            &format!("vehicle = \"{ROOT}/config/vehicle.toml\""),
-        )
-        .replace(
-            "gain = \"gain.toml\"",
-            &format!("gain = \"{ROOT}/config/gain.toml\""),
-        );
-    for (from, to) in edits {
-        assert!(text.contains(from), "{from}");
-        text = text.replace(from, to);
-    }
-    text
 }
 
 /// A config derived from the shipped per-corner one, with absolute paths,
