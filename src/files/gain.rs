@@ -4,6 +4,7 @@
 
 use crate::core::control::OutputFeedbackGain;
 use crate::files::error::FileError;
+use crate::model::full_car::Axle;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -24,6 +25,77 @@ pub struct GainFile {
     /// What the gain was made from (absent for the paper's gain).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub design: Option<Design>,
+}
+
+/// What a gain file holds: one gain for every corner, or one per axle
+/// (`[front]` and `[rear]` tables, each a whole gain with its own
+/// certificate and design, made for that axle's corner of the full car:
+/// [`crate::model::vehicle::Vehicle::axle_corner`]).
+#[derive(Debug, Clone, PartialEq)]
+pub enum GainSet {
+    /// `k = [...]` at the top level: every corner runs this gain.
+    Shared(GainFile),
+    /// `[front]` and `[rear]`: each axle's corners run the axle's gain.
+    PerAxle(AxleGains),
+}
+
+/// The `[front]` and `[rear]` gains of a per-axle gain file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AxleGains {
+    /// The gain of FL and FR.
+    pub front: GainFile,
+    /// The gain of RL and RR.
+    pub rear: GainFile,
+}
+
+impl AxleGains {
+    /// The gain of `axle`.
+    pub fn for_axle(&self, axle: Axle) -> &GainFile {
+        match axle {
+            Axle::Front => &self.front,
+            Axle::Rear => &self.rear,
+        }
+    }
+}
+
+impl GainSet {
+    /// Reads a gain file of either form: `[front]`/`[rear]` tables make it
+    /// per axle, a top-level `k` shared. Each gain is checked as
+    /// [`GainFile::load`] checks one, with the line of its table.
+    pub fn load(path: &Path) -> Result<Self, FileError> {
+        let text = crate::files::read_bounded_text(path, crate::files::MAX_CONFIG_FILE_BYTES)
+            .map_err(|e| FileError::io(path, &e))?;
+        let raw: toml::Table =
+            toml::from_str(&text).map_err(|e| FileError::from_toml(path, &text, &e))?;
+        if raw.contains_key("front") || raw.contains_key("rear") {
+            let gains: AxleGains =
+                toml::from_str(&text).map_err(|e| FileError::from_toml(path, &text, &e))?;
+            for axle in Axle::BOTH {
+                let table = raw.get(axle.name()).and_then(|v| v.as_table());
+                GainFile::check_values(gains.for_axle(axle), table, path, &text, axle.name())?;
+            }
+            Ok(GainSet::PerAxle(gains))
+        } else {
+            GainFile::parse(path, &text).map(GainSet::Shared)
+        }
+    }
+
+    /// The gain a corner on `axle` runs.
+    pub fn for_axle(&self, axle: Axle) -> &GainFile {
+        match self {
+            GainSet::Shared(gain) => gain,
+            GainSet::PerAxle(gains) => gains.for_axle(axle),
+        }
+    }
+
+    /// The file as TOML text.
+    pub fn to_toml(&self) -> String {
+        match self {
+            GainSet::Shared(gain) => gain.to_toml(),
+            GainSet::PerAxle(gains) => toml::to_string(gains).expect("gain file serialises"),
+        }
+    }
 }
 
 /// What the independent checks found after solving ([`crate::offline::lmi::verify`]).
@@ -153,20 +225,39 @@ impl GainFile {
     pub fn load(path: &Path) -> Result<Self, FileError> {
         let text = crate::files::read_bounded_text(path, crate::files::MAX_CONFIG_FILE_BYTES)
             .map_err(|e| FileError::io(path, &e))?;
+        Self::parse(path, &text)
+    }
+
+    /// [`Self::load`] of text already read from `path`.
+    fn parse(path: &Path, text: &str) -> Result<Self, FileError> {
         let file: GainFile =
-            toml::from_str(&text).map_err(|e| FileError::from_toml(path, &text, &e))?;
-        // `k` is [K1, K2]: a longer array must not be cut to two silently.
+            toml::from_str(text).map_err(|e| FileError::from_toml(path, text, &e))?;
         let raw: toml::Table =
-            toml::from_str(&text).map_err(|e| FileError::from_toml(path, &text, &e))?;
+            toml::from_str(text).map_err(|e| FileError::from_toml(path, text, &e))?;
+        Self::check_values(&file, Some(&raw), path, text, "")?;
+        Ok(file)
+    }
+
+    /// The checks serde cannot make: `k` of exactly two finite entries below
+    /// 1e9, `td_s` in [1e-5, 1] s. `raw` is the gain's table as written and
+    /// `section` its name (`""` at the top level).
+    fn check_values(
+        file: &GainFile,
+        raw: Option<&toml::Table>,
+        path: &Path,
+        text: &str,
+        section: &str,
+    ) -> Result<(), FileError> {
+        // `k` is [K1, K2]: a longer array must not be cut to two silently.
         if raw
-            .get("k")
+            .and_then(|t| t.get("k"))
             .and_then(|k| k.as_array())
             .is_some_and(|k| k.len() != 2)
         {
             return Err(FileError::at_key(
                 path,
-                &text,
-                "",
+                text,
+                section,
                 "k",
                 "must have exactly two entries [K1 (N/m), K2 (N·s/m)]: the gain uses deflection and its rate",
             ));
@@ -174,8 +265,8 @@ impl GainFile {
         if !file.k.iter().all(|v| v.is_finite() && v.abs() < 1e9) {
             return Err(FileError::at_key(
                 path,
-                &text,
-                "",
+                text,
+                section,
                 "k",
                 "gain entries must be finite numbers below 1e9 in magnitude",
             ));
@@ -183,13 +274,13 @@ impl GainFile {
         if !(file.td_s >= 1e-5 && file.td_s <= 1.0) {
             return Err(FileError::at_key(
                 path,
-                &text,
-                "",
+                text,
+                section,
                 "td_s",
                 "must be a finite period in [1e-5, 1] s",
             ));
         }
-        Ok(file)
+        Ok(())
     }
 
     /// Checks the gain, without trusting its certificate, against the vehicle
@@ -291,5 +382,47 @@ mod tests {
         assert!(c.errors[0].contains("unstable"));
         let c = paper.check_against(&v, 2e-3);
         assert!(c.warnings.iter().any(|w| w.contains("Td")), "{c:?}");
+    }
+
+    #[test]
+    fn a_per_axle_file_gives_each_axle_its_gain_and_a_bad_entry_names_its_table() {
+        let dir = std::env::temp_dir().join(format!("gainset-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("axles.toml");
+        std::fs::write(
+            &path,
+            "[front]\nk = [1782.0, -304.0]\ntd_s = 0.001\nsource = \"synth\"\n\n[rear]\nk = [-7928.0, 239.0]\ntd_s = 0.001\nsource = \"synth\"\n",
+        )
+        .unwrap();
+        let set = GainSet::load(&path).unwrap();
+        assert_eq!(set.for_axle(Axle::Front).k, [1782.0, -304.0]);
+        assert_eq!(set.for_axle(Axle::Rear).k, [-7928.0, 239.0]);
+        // It writes back as it reads.
+        std::fs::write(&path, set.to_toml()).unwrap();
+        assert_eq!(GainSet::load(&path).unwrap(), set);
+
+        std::fs::write(
+            &path,
+            "[front]\nk = [1.0, 2.0]\ntd_s = 0.001\nsource = \"synth\"\n\n[rear]\nk = [1.0, 2.0, 3.0]\ntd_s = 0.001\nsource = \"synth\"\n",
+        )
+        .unwrap();
+        let e = GainSet::load(&path).unwrap_err().to_string();
+        assert!(e.contains("rear.k") && e.contains(":7"), "{e}");
+        // One axle only is not a gain set.
+        std::fs::write(
+            &path,
+            "[front]\nk = [1.0, 2.0]\ntd_s = 0.001\nsource = \"synth\"\n",
+        )
+        .unwrap();
+        let e = GainSet::load(&path).unwrap_err().to_string();
+        assert!(e.contains("rear"), "{e}");
+        // The shipped file is the shared form.
+        let shipped = GainSet::load(std::path::Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/config/gain.toml"
+        )))
+        .unwrap();
+        assert_eq!(shipped, GainSet::Shared(GainFile::paper()));
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

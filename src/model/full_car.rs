@@ -4,7 +4,7 @@
 //! dynamics are [`crate::sim::full_car`]; the values and their source are
 //! documented on [`FullCarParams::jazar`].
 
-use crate::model::vehicle::{Vehicle, GRAVITY_MPS2};
+use crate::model::vehicle::{QuarterCarParams, Vehicle, GRAVITY_MPS2};
 use serde::{Deserialize, Serialize};
 
 /// The four corners, in the order of every per-corner array of this module.
@@ -42,6 +42,47 @@ impl Corner {
     /// Short label: `"FL"`, `"FR"`, `"RL"` or `"RR"`.
     pub fn name(self) -> &'static str {
         ["FL", "FR", "RL", "RR"][self as usize]
+    }
+
+    /// The axle the corner is on.
+    pub fn axle(self) -> Axle {
+        if self.is_front() {
+            Axle::Front
+        } else {
+            Axle::Rear
+        }
+    }
+}
+
+/// The two axles: a per-axle gain is the same on both corners of an axle,
+/// because the car is symmetric left to right.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Axle {
+    /// FL and FR.
+    Front,
+    /// RL and RR.
+    Rear,
+}
+
+impl Axle {
+    /// Both axles, front first.
+    pub const BOTH: [Axle; 2] = [Axle::Front, Axle::Rear];
+
+    /// `"front"` or `"rear"`, as in gain files.
+    pub fn name(self) -> &'static str {
+        match self {
+            Axle::Front => "front",
+            Axle::Rear => "rear",
+        }
+    }
+
+    /// The axle's left corner (its parameters are the axle's).
+    pub fn left_corner(self) -> Corner {
+        match self {
+            Axle::Front => Corner::FrontLeft,
+            Axle::Rear => Corner::RearLeft,
+        }
     }
 }
 
@@ -191,6 +232,23 @@ impl FullCarParams {
         }
     }
 
+    /// The quarter car of one corner of `axle`: its static share of the body
+    /// as the sprung mass, its wheel, spring and tyre. The full car has no
+    /// tyre damping, so the corner model has none either; the travel limit
+    /// is the vehicle file's. This is the plant a per-axle gain is designed
+    /// and checked on.
+    pub fn axle_quarter_car(&self, axle: Axle, max_deflection_m: f64) -> QuarterCarParams {
+        let corner = axle.left_corner();
+        QuarterCarParams {
+            sprung_mass_kg: self.static_sprung_load_n(corner) / GRAVITY_MPS2,
+            unsprung_mass_kg: self.unsprung_mass_kg(corner),
+            spring_stiffness_n_per_m: self.spring_n_per_m(corner),
+            tyre_stiffness_n_per_m: self.tyre_stiffness_n_per_m(corner),
+            tyre_damping_ns_per_m: 0.0,
+            max_deflection_m,
+        }
+    }
+
     /// Tyre stiffness of one corner, N/m (its axle's value).
     pub fn tyre_stiffness_n_per_m(&self, corner: Corner) -> f64 {
         if corner.is_front() {
@@ -221,5 +279,45 @@ impl FullCarParams {
                 -half_track
             },
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_axle_corner_is_its_share_of_the_body_on_its_own_wheel_spring_and_tyre() {
+        let p = FullCarParams::jazar();
+        let front = p.axle_quarter_car(Axle::Front, 0.05);
+        let rear = p.axle_quarter_car(Axle::Rear, 0.05);
+        // 840 kg split b/(a+b) and a/(a+b), halved: 215.1 and 204.9 kg.
+        assert!((front.sprung_mass_kg - 840.0 * 1.47 / 2.87 / 2.0).abs() < 1e-9);
+        assert!((rear.sprung_mass_kg - 840.0 * 1.4 / 2.87 / 2.0).abs() < 1e-9);
+        assert!((front.sprung_mass_kg + rear.sprung_mass_kg - 420.0).abs() < 1e-9);
+        assert_eq!(
+            (
+                front.unsprung_mass_kg,
+                front.spring_stiffness_n_per_m,
+                front.tyre_stiffness_n_per_m
+            ),
+            (53.0, 10_000.0, 200_000.0)
+        );
+        assert_eq!(
+            (
+                rear.unsprung_mass_kg,
+                rear.spring_stiffness_n_per_m,
+                rear.tyre_stiffness_n_per_m
+            ),
+            (76.0, 13_000.0, 200_000.0)
+        );
+        let v = Vehicle::paper().axle_corner(Axle::Rear);
+        assert_eq!(v.quarter_car, rear);
+        assert!(v.validate().is_ok());
+        assert_ne!(
+            v.fingerprint(),
+            Vehicle::paper().axle_corner(Axle::Front).fingerprint()
+        );
+        assert_eq!(Corner::RearRight.axle(), Axle::Rear);
     }
 }

@@ -236,6 +236,20 @@ impl Vehicle {
         (self.quarter_car.sprung_mass_kg + self.quarter_car.unsprung_mass_kg) * GRAVITY_MPS2
     }
 
+    /// The vehicle a per-axle gain for `axle` is designed and checked on: the
+    /// quarter car of one of its corners in the full car (the `[full_car]`
+    /// table, or the default full car without one;
+    /// [`crate::model::full_car::FullCarParams::axle_quarter_car`]), with
+    /// this vehicle's damper and travel limit, and no full-car table.
+    pub fn axle_corner(&self, axle: crate::model::full_car::Axle) -> Vehicle {
+        let full_car = crate::model::full_car::FullCarParams::from_vehicle(self);
+        Vehicle {
+            quarter_car: full_car.axle_quarter_car(axle, self.quarter_car.max_deflection_m),
+            damper: self.damper,
+            full_car: None,
+        }
+    }
+
     /// A stable fingerprint of the parameters, written into gain files so a
     /// gain can be traced to the vehicle it was made for.
     pub fn fingerprint(&self) -> String {

@@ -645,7 +645,7 @@ mod tests {
                     &params,
                     &config.vehicle.damper,
                     tracks,
-                    &controller,
+                    &[controller; 4],
                     1e-3,
                     duration,
                     &FullCarSimOptions {

@@ -1090,8 +1090,9 @@ pub struct FullCarResult {
 }
 
 /// Runs the full car in closed loop: every control period each corner's
-/// LVDT reading goes through the *same* `controller` the quarter car and the
-/// daemon use (`Controller::SemiActive`: `u = K·y`, current by the inverse
+/// LVDT reading goes through its own controller (`controllers`, in
+/// [`Corner::ALL`] order: FL, FR, RL, RR), of the same type the quarter car
+/// and the daemon use (`Controller::SemiActive`: `u = K·y`, current by the inverse
 /// model saturated to the damper's range; `Active`: ideal force `u`;
 /// `Passive`: constant current), and the four commands act from the next
 /// period (`actuation_delay_steps`, default 1, as over CAN).
@@ -1099,7 +1100,7 @@ pub fn simulate_full_car(
     params: &FullCarParams,
     damper: &MrDamperParams,
     tracks: &RoadTracks,
-    controller: &Controller,
+    controllers: &[Controller; 4],
     td_s: f64,
     duration_s: f64,
     options: &FullCarSimOptions,
@@ -1114,16 +1115,19 @@ pub fn simulate_full_car(
     );
     car.trace = FullCarTrace::with_capacity(steps);
     let q = &options.quantisation;
-    let initial = crate::sim::initial_input(controller);
+    let initial = controllers.map(|c| crate::sim::initial_input(&c));
     let mut pending: VecDeque<[DamperInput; 4]> =
         VecDeque::with_capacity(options.actuation_delay_steps + 1);
     for _ in 0..options.actuation_delay_steps {
-        pending.push_back([initial; 4]);
+        pending.push_back(initial);
     }
     for _ in 0..steps {
         let y = car.measure();
-        pending
-            .push_back(y.map(|m| quantise_output(controller.step(&quantise_measurement(m, q)), q)));
+        let mut commands = initial;
+        for (command, (controller, m)) in commands.iter_mut().zip(controllers.iter().zip(y)) {
+            *command = quantise_output(controller.step(&quantise_measurement(m, q)), q);
+        }
+        pending.push_back(commands);
         let commanded = pending.pop_front().expect("queue holds delay + 1 entries");
         car.step(tracks, &commanded);
     }
@@ -1408,7 +1412,7 @@ mod tests {
                 &p,
                 &paper_damper(),
                 &tracks,
-                &controller,
+                &[controller; 4],
                 1e-3,
                 2.0,
                 &options,
@@ -1442,7 +1446,7 @@ mod tests {
             &p,
             &paper_damper(),
             &tracks,
-            &semi_active(),
+            &[semi_active(); 4],
             1e-3,
             2.0,
             &options,
@@ -1516,7 +1520,7 @@ mod tests {
             &p,
             &paper_damper(),
             &tracks,
-            &Controller::Passive { current_a: 0.0 },
+            &[Controller::Passive { current_a: 0.0 }; 4],
             1e-3,
             2.0,
             &o,
@@ -1527,7 +1531,7 @@ mod tests {
             &p,
             &paper_damper(),
             &tracks,
-            &Controller::Passive { current_a: 1.0 },
+            &[Controller::Passive { current_a: 1.0 }; 4],
             1e-3,
             2.0,
             &o,
@@ -1537,9 +1541,9 @@ mod tests {
             &p,
             &paper_damper(),
             &tracks,
-            &Controller::Active {
+            &[Controller::Active {
                 gain: OutputFeedbackGain::PAPER,
-            },
+            }; 4],
             1e-3,
             2.0,
             &o,

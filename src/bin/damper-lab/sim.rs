@@ -304,7 +304,7 @@ fn sim_full_car(args: &SimArgs) -> anyhow::Result<()> {
             &params,
             &vehicle.damper,
             tracks,
-            &controller,
+            &[controller; 4],
             args.td,
             duration,
             &options,
