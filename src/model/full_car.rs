@@ -4,7 +4,7 @@
 //! dynamics are [`crate::sim::full_car`]; the values and their source are
 //! documented on [`FullCarParams::jazar`].
 
-use crate::model::vehicle::{QuarterCarParams, Vehicle, GRAVITY_MPS2};
+use crate::model::GRAVITY_MPS2;
 use serde::{Deserialize, Serialize};
 
 /// The four corners, in the order of every per-corner array of this module.
@@ -148,11 +148,6 @@ impl FullCarParams {
         }
     }
 
-    /// The vehicle file's `[full_car]` table, or the default set without one.
-    pub fn from_vehicle(vehicle: &Vehicle) -> Self {
-        vehicle.full_car.unwrap_or_default()
-    }
-
     /// Wheelbase `a + b`, m.
     pub fn wheelbase_m(&self) -> f64 {
         self.cg_to_front_axle_m + self.cg_to_rear_axle_m
@@ -232,23 +227,6 @@ impl FullCarParams {
         }
     }
 
-    /// The quarter car of one corner of `axle`: its static share of the body
-    /// as the sprung mass, its wheel, spring and tyre. The full car has no
-    /// tyre damping, so the corner model has none either; the travel limit
-    /// is the vehicle file's. This is the plant a per-axle gain is designed
-    /// and checked on.
-    pub fn axle_quarter_car(&self, axle: Axle, max_deflection_m: f64) -> QuarterCarParams {
-        let corner = axle.left_corner();
-        QuarterCarParams {
-            sprung_mass_kg: self.static_sprung_load_n(corner) / GRAVITY_MPS2,
-            unsprung_mass_kg: self.unsprung_mass_kg(corner),
-            spring_stiffness_n_per_m: self.spring_n_per_m(corner),
-            tyre_stiffness_n_per_m: self.tyre_stiffness_n_per_m(corner),
-            tyre_damping_ns_per_m: 0.0,
-            max_deflection_m,
-        }
-    }
-
     /// Tyre stiffness of one corner, N/m (its axle's value).
     pub fn tyre_stiffness_n_per_m(&self, corner: Corner) -> f64 {
         if corner.is_front() {
@@ -285,6 +263,7 @@ impl FullCarParams {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::vehicle::Vehicle;
 
     #[test]
     fn an_axle_corner_is_its_share_of_the_body_on_its_own_wheel_spring_and_tyre() {

@@ -5,8 +5,8 @@
 
 use serde::{Deserialize, Serialize};
 
-/// Standard gravity used for the normalised dynamic tyre load.
-pub const GRAVITY_MPS2: f64 = 9.81;
+use crate::model::full_car::{Axle, FullCarParams};
+pub use crate::model::GRAVITY_MPS2;
 
 /// Upper bounds of the vehicle file's numbers (see [`Vehicle::validate`]):
 /// each one well above any road vehicle, so only a typo meets it.
@@ -79,7 +79,7 @@ pub struct Vehicle {
     pub damper: MrDamperParams,
     /// Optional `[full_car]` table for the 7-DOF plant ([`crate::model::full_car`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub full_car: Option<crate::model::full_car::FullCarParams>,
+    pub full_car: Option<FullCarParams>,
 }
 
 impl Vehicle {
@@ -239,10 +239,10 @@ impl Vehicle {
     /// The vehicle a per-axle gain for `axle` is designed and checked on: the
     /// quarter car of one of its corners in the full car (the `[full_car]`
     /// table, or the default full car without one;
-    /// [`crate::model::full_car::FullCarParams::axle_quarter_car`]), with
+    /// [`FullCarParams::axle_quarter_car`]), with
     /// this vehicle's damper and travel limit, and no full-car table.
-    pub fn axle_corner(&self, axle: crate::model::full_car::Axle) -> Vehicle {
-        let full_car = crate::model::full_car::FullCarParams::from_vehicle(self);
+    pub fn axle_corner(&self, axle: Axle) -> Vehicle {
+        let full_car = FullCarParams::from_vehicle(self);
         Vehicle {
             quarter_car: full_car.axle_quarter_car(axle, self.quarter_car.max_deflection_m),
             damper: self.damper,
@@ -273,4 +273,31 @@ pub struct Vertex {
     pub name: String,
     /// The whole parameter set: the base vehicle with the vertex's overrides.
     pub vehicle: Vehicle,
+}
+
+/// What the full car's parameters give with a vehicle file around them: the
+/// vehicle composes the full car, so these live here and the full-car
+/// module needs nothing of the vehicle's.
+impl FullCarParams {
+    /// The vehicle file's `[full_car]` table, or the default set without one.
+    pub fn from_vehicle(vehicle: &Vehicle) -> Self {
+        vehicle.full_car.unwrap_or_default()
+    }
+
+    /// The quarter car of one corner of `axle`: its static share of the body
+    /// as the sprung mass, its wheel, spring and tyre. The full car has no
+    /// tyre damping, so the corner model has none either; the travel limit
+    /// is the vehicle file's. This is the plant a per-axle gain is designed
+    /// and checked on.
+    pub fn axle_quarter_car(&self, axle: Axle, max_deflection_m: f64) -> QuarterCarParams {
+        let corner = axle.left_corner();
+        QuarterCarParams {
+            sprung_mass_kg: self.static_sprung_load_n(corner) / GRAVITY_MPS2,
+            unsprung_mass_kg: self.unsprung_mass_kg(corner),
+            spring_stiffness_n_per_m: self.spring_n_per_m(corner),
+            tyre_stiffness_n_per_m: self.tyre_stiffness_n_per_m(corner),
+            tyre_damping_ns_per_m: 0.0,
+            max_deflection_m,
+        }
+    }
 }
