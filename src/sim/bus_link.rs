@@ -21,8 +21,9 @@
 //!
 //! Without a bit rate the bus is ideal (vcan): every frame takes no time.
 
-use crate::core::bus::{ArbitrationId, BusArbiter, BusBitrates, FrameSpec};
+use crate::core::bus::{BusBitrates, FrameSpec};
 use crate::core::contract::Frame;
+use crate::sim::arbiter::{ArbitrationId, BusArbiter};
 use crate::sim::emulator::PlantEmulator;
 use serde::Serialize;
 

@@ -3,6 +3,7 @@
 //! core. Deterministic:
 //! seeded roads, fixed-step integration, time as an argument.
 
+pub mod arbiter;
 pub mod bus_link;
 pub mod closed_loop;
 pub mod emulator;
