@@ -331,6 +331,295 @@ impl RoadProfile for Road {
     }
 }
 
+// ---------------------------------------------------------------------------
+// Two road tracks
+// ---------------------------------------------------------------------------
+//
+// The two-track random road
+//
+// [`RoadTracks::iso8608`]: the left track is exactly the single-track
+// [`Iso8608`] profile (same seed, same phase stream, same inverse FFT). The
+// right track has, bin by bin, `Z_R = A·(γ·e^{iφ_L} + √(1−γ²)·e^{iφ_R})`
+// with `φ_R` from an independent ChaCha8 stream (stream 1 of the same seed):
+// both tracks have the ISO 8608 PSD and their cross-spectrum is `γ(n)·Gd(n)`.
+// The coherence `γ(n)` is that of an **isotropic** road surface (the
+// isotropy hypothesis of K. M. A. Kamash and J. D. Robson, "The application
+// of isotropy in road surface modelling", J. Sound Vib. 57(1), 89–100,
+// 1978). For the ISO 8608 slope w = 2 the 2-D spectrum of an isotropic
+// surface is ∝ κ⁻³ and the cross-spectrum of two parallel lines a distance B
+// apart, divided by the line spectrum, is in closed form
+// `γ(n) = x·K1(x)`, `x = 2π·n·B`, with K1 the modified Bessel function of the
+// second kind (from `∫cos(2πmB)(n²+m²)^(-3/2)dm = 2(2πB/n)K1(2πnB)`). It is
+// real (the cross-spectrum of an isotropic surface has no phase), 1 at long
+// wavelengths and falls off above n ≈ 1/B. P. Kropáč and P. Múčka ("Model
+// of coherence function of road unevenness in parallel tracks for vehicle
+// simulation", Vehicle System Dynamics) compare this isotropic model with
+// measured coherence of 3492 road records and find empirical fits
+// (Ammon–Bormann) closer; isotropy is kept here because it is parameter-free.
+
+/// Which track(s) an obstacle lies on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Side {
+    /// The left track only.
+    Left,
+    /// The right track only.
+    Right,
+    /// Both tracks.
+    Both,
+}
+
+/// A pothole: the mirror image of the eq. (25) bump, a smooth (C¹) dip
+/// `zr = −D/2·(1 − cos(2π·V·τ/L))` for `0 ≤ τ = t − t0 ≤ L/V`, deepest (−D)
+/// in the middle. The tyre is a point follower: it does not bridge the hole,
+/// so short deep holes are harsher here than on a real tyre.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pothole {
+    /// D: pothole depth, m (positive; the road dips by up to D).
+    pub depth_m: f64,
+    /// L: pothole length, m.
+    pub length_m: f64,
+    /// V: vehicle speed, m/s.
+    pub speed_mps: f64,
+    /// t0: when the front tyre reaches the pothole, s.
+    pub start_time_s: f64,
+}
+
+impl RoadProfile for Pothole {
+    #[inline]
+    fn sample(&self, t_s: f64) -> RoadSample {
+        let bump = Bump {
+            height_m: self.depth_m,
+            length_m: self.length_m,
+            speed_mps: self.speed_mps,
+            start_time_s: self.start_time_s,
+        }
+        .sample(t_s);
+        RoadSample {
+            elevation_m: -bump.elevation_m,
+            rate_mps: -bump.rate_mps,
+        }
+    }
+}
+
+impl Side {
+    /// The name the command line uses: `left`, `right`, `both`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Side::Left => "left",
+            Side::Right => "right",
+            Side::Both => "both",
+        }
+    }
+}
+
+/// The profile under one track, as a function of time at the front wheel.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Track {
+    /// Flat road (zero elevation).
+    Flat,
+    /// The bump of eq. (25).
+    Bump(Bump),
+    /// A pothole.
+    Pothole(Pothole),
+    /// A sampled profile (e.g. ISO 8608 or a CSV road).
+    Sampled(SampledRoad),
+}
+
+impl RoadProfile for Track {
+    #[inline]
+    fn sample(&self, t_s: f64) -> RoadSample {
+        match self {
+            Track::Flat => RoadSample::default(),
+            Track::Bump(b) => b.sample(t_s),
+            Track::Pothole(p) => p.sample(t_s),
+            Track::Sampled(s) => s.sample(t_s),
+        }
+    }
+}
+
+/// Left and right road tracks. `left`/`right` give the road under the
+/// *front* wheels; the rear wheel of each side meets the same road
+/// `rear_delay_s = (a + b)/V` later: its input at `t` is the front's at
+/// `t − (a+b)/V`, exactly (the same profile evaluated at that time).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RoadTracks {
+    /// Road under the front-left wheel (the rear-left follows it).
+    pub left: Track,
+    /// Road under the front-right wheel (the rear-right follows it).
+    pub right: Track,
+    /// Delay of the rear wheels behind the front ones, s.
+    pub rear_delay_s: f64,
+}
+
+impl RoadTracks {
+    /// Two tracks, the rear delay `wheelbase_m / speed_mps`.
+    pub fn new(left: Track, right: Track, wheelbase_m: f64, speed_mps: f64) -> Self {
+        RoadTracks {
+            left,
+            right,
+            rear_delay_s: wheelbase_m / speed_mps,
+        }
+    }
+
+    /// A flat road (both tracks at zero).
+    pub fn flat() -> Self {
+        RoadTracks {
+            left: Track::Flat,
+            right: Track::Flat,
+            rear_delay_s: 0.0,
+        }
+    }
+
+    /// The bump of eq. (25) on one or both tracks (front wheels reach it at
+    /// `bump.start_time_s`, speed `bump.speed_mps`).
+    pub fn bump(bump: Bump, side: Side, wheelbase_m: f64) -> Self {
+        Self::obstacle(Track::Bump(bump), side, wheelbase_m, bump.speed_mps)
+    }
+
+    /// A pothole under one or both tracks.
+    pub fn pothole(pothole: Pothole, side: Side, wheelbase_m: f64) -> Self {
+        Self::obstacle(
+            Track::Pothole(pothole),
+            side,
+            wheelbase_m,
+            pothole.speed_mps,
+        )
+    }
+
+    fn obstacle(track: Track, side: Side, wheelbase_m: f64, speed_mps: f64) -> Self {
+        let (left, right) = match side {
+            Side::Left => (track, Track::Flat),
+            Side::Right => (Track::Flat, track),
+            Side::Both => (track.clone(), track),
+        };
+        Self::new(left, right, wheelbase_m, speed_mps)
+    }
+
+    /// ISO 8608 random road on two parallel tracks `track_width_m` apart,
+    /// with the isotropic left/right coherence of the module documentation.
+    /// The left track's elevations are those of `spec.generate()` (for the
+    /// same FFT length); deterministic for a given seed.
+    pub fn iso8608(
+        spec: &Iso8608,
+        track_width_m: f64,
+        wheelbase_m: f64,
+    ) -> Result<Self, RoadError> {
+        if !(spec.speed_mps > 0.0) || !(spec.duration_s > 0.0) {
+            return Err(RoadError::Invalid(
+                "ISO 8608 road needs speed > 0 and duration > 0".into(),
+            ));
+        }
+        if !(track_width_m > 0.0) || !(wheelbase_m >= 0.0) {
+            return Err(RoadError::Invalid(
+                "two-track road needs a track width > 0 and a wheelbase >= 0".into(),
+            ));
+        }
+        let delay = wheelbase_m / spec.speed_mps;
+        // The rear wheels start a wheelbase behind the front ones: the tracks
+        // begin there (time −delay at the front wheel).
+        let length_m = spec.speed_mps * spec.duration_s + wheelbase_m + 1.0;
+        let (left, right) = iso8608_two_track_heights(spec, length_m, track_width_m);
+        let dx = ISO8608_SPACING_M;
+        let times: Vec<f64> = (0..left.len())
+            .map(|i| i as f64 * dx / spec.speed_mps - delay)
+            .collect();
+        Ok(RoadTracks {
+            left: Track::Sampled(SampledRoad::new(times.clone(), left)?),
+            right: Track::Sampled(SampledRoad::new(times, right)?),
+            rear_delay_s: delay,
+        })
+    }
+
+    /// Road under each corner at `t_s`, corner order FL, FR, RL, RR.
+    #[inline]
+    pub fn corners(&self, t_s: f64) -> [RoadSample; 4] {
+        let rear_t = t_s - self.rear_delay_s;
+        [
+            self.left.sample(t_s),
+            self.right.sample(t_s),
+            self.left.sample(rear_t),
+            self.right.sample(rear_t),
+        ]
+    }
+}
+
+/// Coherence of an isotropic road with ISO 8608 slope w = 2 between two
+/// tracks `track_width_m` apart: `γ(n) = x·K1(x)`, `x = 2π·n·B`.
+pub fn isotropic_coherence(freq_cycles_per_m: f64, track_width_m: f64) -> f64 {
+    let x = std::f64::consts::TAU * freq_cycles_per_m.abs() * track_width_m;
+    x_bessel_k1(x)
+}
+
+/// `x·K1(x)` for `x ≥ 0` (1 at 0), from `K1(x) = ∫₀^∞ e^{−x·cosh t}·cosh t dt`
+/// by the trapezoidal rule, which converges geometrically for this analytic,
+/// doubly-exponentially decaying integrand (error < 1e-12 for the step used).
+pub fn x_bessel_k1(x: f64) -> f64 {
+    if !(x > 0.0) {
+        return 1.0;
+    }
+    if x > 700.0 {
+        return 0.0;
+    }
+    // Beyond t_max the integrand is below e^{-60}·cosh(t) ≪ K1(x).
+    let t_max = (1.0 + 60.0 / x).acosh();
+    let h = 0.01;
+    let steps = (t_max / h).ceil() as usize;
+    let h = t_max / steps as f64;
+    let f = |t: f64| (-x * t.cosh()).exp() * t.cosh();
+    let mut sum = 0.5 * (f(0.0) + f(t_max));
+    for k in 1..steps {
+        sum += f(k as f64 * h);
+    }
+    x * sum * h
+}
+
+/// Left and right elevations on the ISO 8608 1 cm grid, `length_m` long.
+fn iso8608_two_track_heights(
+    spec: &Iso8608,
+    length_m: f64,
+    track_width_m: f64,
+) -> (Vec<f64>, Vec<f64>) {
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+    use rustfft::{num_complex::Complex, FftPlanner};
+    let dx = ISO8608_SPACING_M;
+    // Grid as in `Iso8608::generate`: at least two periods of the longest
+    // wavelength.
+    let needed = (length_m / dx).max(2.0 / (ISO8608_BAND_CYCLES_PER_M.0 * dx)) as usize;
+    let n = needed.next_power_of_two();
+    let dn = 1.0 / (n as f64 * dx);
+    let n0 = 0.1;
+    let gd0 = spec.class.reference_psd_m3();
+    // The left phases are the single-track generator's stream; the right
+    // track's independent part has its own stream of the same seed.
+    let mut rng_left = ChaCha8Rng::seed_from_u64(spec.seed);
+    let mut rng_right = ChaCha8Rng::seed_from_u64(spec.seed);
+    rng_right.set_stream(1);
+    let mut left = vec![Complex::new(0.0, 0.0); n];
+    let mut right = vec![Complex::new(0.0, 0.0); n];
+    for k in 1..n / 2 {
+        let freq = k as f64 * dn;
+        let phase_left: f64 = rng_left.gen::<f64>() * std::f64::consts::TAU;
+        let phase_right: f64 = rng_right.gen::<f64>() * std::f64::consts::TAU;
+        if freq < ISO8608_BAND_CYCLES_PER_M.0 || freq > ISO8608_BAND_CYCLES_PER_M.1 {
+            continue;
+        }
+        let amplitude = (2.0 * gd0 * (freq / n0).powi(-2) * dn).sqrt();
+        let gamma = isotropic_coherence(freq, track_width_m).clamp(0.0, 1.0);
+        left[k] = Complex::from_polar(amplitude, phase_left);
+        right[k] = Complex::from_polar(amplitude * gamma, phase_left)
+            + Complex::from_polar(amplitude * (1.0 - gamma * gamma).sqrt(), phase_right);
+    }
+    let fft = FftPlanner::new().plan_fft_inverse(n);
+    fft.process(&mut left);
+    fft.process(&mut right);
+    let samples = ((length_m / dx).ceil() as usize + 1).min(n);
+    (
+        left.iter().take(samples).map(|c| c.re).collect(),
+        right.iter().take(samples).map(|c| c.re).collect(),
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
