@@ -1,11 +1,12 @@
 //! The laptop's engineering room: gain synthesis (Theorem 1, LMI (14)),
-//! damper identification, the paper's reproduction tables, plots and candump
-//! decoding. Never linked into the daemon.
+//! damper identification, the paper's reproduction tables, the full-car
+//! scorecard, plots and candump decoding. Never linked into the daemon.
 
 #[cfg(feature = "synth")]
 pub mod budget;
 pub mod candump;
 pub mod decoded;
+pub mod evaluate;
 pub mod fit;
 pub mod lab;
 pub mod lmi;
