@@ -93,6 +93,7 @@ const TOOLS: &[Tool] = &[
             "fit",
             "decode",
             "budget",
+            "evaluate",
         ],
     },
 ];

@@ -664,3 +664,142 @@ where
     root.present().map_err(e)?;
     Ok(())
 }
+
+/// The scorecard's fronts (`damper-lab evaluate --plot`): one panel per
+/// road, Wk-weighted heave against max stroke (bumps, potholes) or max NDTL
+/// (ISO roads), the damper at fixed currents as a line of points from 0 A
+/// to 1.8 A, and each scored controller as a marker of its own colour.
+pub fn scorecard_fronts(
+    path: &Path,
+    title: &str,
+    card: &crate::offline::evaluate::Scorecard,
+) -> Result<(), String> {
+    let cols = 3usize;
+    let rows = card.roads.len().div_ceil(cols).max(1);
+    let size = (1500, 40 + 380 * rows as u32);
+    render!(path, size, |root| draw_fronts(
+        &root, title, card, cols, rows
+    ))
+}
+
+fn draw_fronts<DB: DrawingBackend>(
+    root: &DrawingArea<DB, plotters::coord::Shift>,
+    title: &str,
+    card: &crate::offline::evaluate::Scorecard,
+    cols: usize,
+    rows: usize,
+) -> Result<(), String>
+where
+    DB::ErrorType: 'static,
+{
+    use crate::offline::evaluate::SecondAxis;
+    let e = |err: DrawingAreaErrorKind<DB::ErrorType>| err.to_string();
+    root.fill(&WHITE).map_err(e)?;
+    let root = root.titled(title, ("sans-serif", 24)).map_err(e)?;
+    let panels = root.split_evenly((rows, cols));
+    const MARKERS: [RGBColor; 6] = [
+        RGBColor(200, 40, 40),
+        RGBColor(30, 90, 200),
+        RGBColor(40, 150, 60),
+        RGBColor(150, 60, 180),
+        RGBColor(230, 140, 20),
+        RGBColor(20, 170, 190),
+    ];
+    for (r, (road, panel)) in card.roads.iter().zip(panels.iter()).enumerate() {
+        let axis = road.second_axis;
+        let front: Vec<(f64, f64, f64)> = card
+            .fixed
+            .iter()
+            .map(|f| {
+                let s = f.roads[r].score;
+                (f.current_a, s.second(axis), s.wk_rms_heave_accel)
+            })
+            .collect();
+        let points: Vec<(&str, f64, f64)> = card
+            .candidates
+            .iter()
+            .map(|c| {
+                let s = c.roads[r].score;
+                (c.name.as_str(), s.second(axis), s.wk_rms_heave_accel)
+            })
+            .collect();
+        let xs = front.iter().map(|p| p.1).chain(points.iter().map(|p| p.1));
+        let ys = front.iter().map(|p| p.2).chain(points.iter().map(|p| p.2));
+        let span = |v: Vec<f64>| {
+            let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
+            let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let pad = (0.08 * (hi - lo)).max(1e-6 * hi.abs().max(1e-9));
+            (lo - pad)..(hi + pad)
+        };
+        let (x_desc, x_unit) = match axis {
+            SecondAxis::MaxStroke => ("max stroke", "m"),
+            SecondAxis::MaxNdtl => ("max NDTL", "-"),
+        };
+        let mut chart = ChartBuilder::on(panel)
+            .caption(&road.name, ("sans-serif", 16))
+            .margin(8)
+            .x_label_area_size(32)
+            .y_label_area_size(56)
+            .build_cartesian_2d(span(xs.collect()), span(ys.collect()))
+            .map_err(e)?;
+        chart
+            .configure_mesh()
+            .x_desc(format!("{x_desc} [{x_unit}]"))
+            .y_desc("Wk heave [m/s²]")
+            .label_style(("sans-serif", 11))
+            .draw()
+            .map_err(e)?;
+        let grey = COLOURS[0];
+        chart
+            .draw_series(LineSeries::new(
+                front.iter().map(|p| (p.1, p.2)),
+                grey.stroke_width(1),
+            ))
+            .map_err(e)?
+            .label("fixed current 0–1.8 A")
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 18, y)], grey.stroke_width(2)));
+        chart
+            .draw_series(
+                front
+                    .iter()
+                    .map(|p| Circle::new((p.1, p.2), 3, grey.filled())),
+            )
+            .map_err(e)?;
+        // The ends and the middle of the front named by their current.
+        for p in front.iter().filter(|p| [0.0, 0.5, 1.0, 1.8].contains(&p.0)) {
+            chart
+                .draw_series(std::iter::once(Text::new(
+                    format!("{:.1} A", p.0),
+                    (p.1, p.2),
+                    ("sans-serif", 11).into_font(),
+                )))
+                .map_err(e)?;
+        }
+        for (i, (name, x, y)) in points.iter().enumerate() {
+            let colour = MARKERS[i % MARKERS.len()];
+            chart
+                .draw_series(std::iter::once(TriangleMarker::new(
+                    (*x, *y),
+                    7,
+                    colour.filled(),
+                )))
+                .map_err(e)?
+                .label(*name)
+                .legend(move |(x, y)| TriangleMarker::new((x + 9, y), 6, colour.filled()));
+        }
+        // One legend, on the first panel (the same series on every panel).
+        if r > 0 {
+            continue;
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 11))
+            .draw()
+            .map_err(e)?;
+    }
+    root.present().map_err(e)?;
+    Ok(())
+}

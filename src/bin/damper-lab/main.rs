@@ -3,7 +3,8 @@
 //! and `analyze` make and check a gain, `rig` and `fit` identify a damper,
 //! `decode` reads candump logs through the DBC, `replay` runs a recorded
 //! log through the daemon's core, `budget` weighs bus load
-//! against control period and comfort.
+//! against control period and comfort, `evaluate` scores controllers on the
+//! full car over a matrix of roads against the damper at fixed currents.
 //!
 //! Every default file is built in (the paper's vehicle, damper and gain, the
 //! DBCs: `decode` reads the shipped config's packed dbc/damper-packed.dbc,
@@ -20,6 +21,7 @@ mod budget;
 #[path = "../common/bus.rs"]
 mod bus;
 mod decode;
+mod evaluate;
 mod fit;
 #[cfg(feature = "man")]
 #[path = "../common/man.rs"]
@@ -128,6 +130,17 @@ enum Command {
     /// load of a DBC's schedule, the gain Theorem 1 certifies at that period
     /// and the semi-active comfort on the 30 km/h bump.
     Budget(budget::BudgetArgs),
+    /// The full-car scorecard: the paper's K, skyhook and any gain files on
+    /// bumps, a pothole and ISO 8608 B and C roads, against the MR damper at
+    /// fixed currents 0–1.8 A, with two verdicts per controller.
+    ///
+    /// Ratios are to the damper at 0 A. Verdict (a): never worse than the soft
+    /// damper (rms heave, Wk heave, rms pitch and rms roll at most ×1.000 on
+    /// every road). Verdict (b): beyond the fixed-setting front (on no road
+    /// is a fixed current at least as good on both Wk heave and max stroke,
+    /// on the ISO roads Wk heave and max NDTL). Td = 1 ms with one period of
+    /// delay, as over CAN.
+    Evaluate(evaluate::EvaluateArgs),
 }
 
 fn main() -> ExitCode {
@@ -166,6 +179,7 @@ fn main() -> ExitCode {
             Err(e) => Err(e),
         },
         Command::Budget(args) => budget::budget(args),
+        Command::Evaluate(args) => evaluate::evaluate(args),
         Command::Synth(args) => synth::synth(args),
         Command::Rig {
             model,
