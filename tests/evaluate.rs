@@ -268,6 +268,10 @@ fn json_is_one_document_with_the_scorecard_and_a_soft_controller_is_ratio_one() 
     assert_eq!(doc["td_s"], 0.001);
     assert_eq!(doc["actuation_delay_steps"], 1);
     assert_eq!(doc["roads"].as_array().unwrap().len(), 3);
+    // The axis beside Wk heave, by the name of its field in `score`.
+    assert_eq!(doc["roads"][0]["second_axis"], "max_stroke_m");
+    assert_eq!(doc["roads"][2]["second_axis"], "max_ndtl");
+    assert_eq!(doc["roads"][2]["seeds"], serde_json::json!([1]));
     assert_eq!(doc["fixed"].as_array().unwrap().len(), 19);
     assert_eq!(doc["fixed"][18]["current_a"], 1.8);
     let names: Vec<&str> = doc["candidates"]

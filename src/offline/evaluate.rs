@@ -77,16 +77,17 @@ pub enum Matrix {
 
 /// The two axes a road's front is drawn on besides Wk heave.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
 pub enum SecondAxis {
     /// Max stroke, m (bumps and potholes).
+    #[serde(rename = "max_stroke_m")]
     MaxStroke,
     /// Max NDTL (ISO roads).
+    #[serde(rename = "max_ndtl")]
     MaxNdtl,
 }
 
 impl SecondAxis {
-    /// The field name in [`Score`].
+    /// The field name in [`Score`] (and in JSON).
     pub fn name(self) -> &'static str {
         match self {
             SecondAxis::MaxStroke => "max_stroke_m",

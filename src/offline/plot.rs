@@ -746,6 +746,7 @@ where
             .configure_mesh()
             .x_desc(format!("{x_desc} [{x_unit}]"))
             .y_desc("Wk heave [m/s²]")
+            .light_line_style(WHITE)
             .label_style(("sans-serif", 11))
             .draw()
             .map_err(e)?;
