@@ -237,8 +237,9 @@ pub struct EcuSettings {
     pub recovery_frames: u32,
     /// Period of the status frame.
     pub status_period: Duration,
-    /// Longest wait, after the first fresh setpoint for a command message
-    /// that carries several corners, for the fresh data of the others (their
+    /// Longest wait, from the receive time of the data of the first fresh
+    /// setpoint for a command message that carries several corners, for the
+    /// fresh data of the others (their
     /// LVDT frames come in other messages): then the message goes with the
     /// last setpoint of the corners still missing. One-corner messages never wait.
     pub command_holdoff: Duration,
@@ -315,7 +316,8 @@ struct CommandMessage {
     id: u32,
     carried: Carried,
     tx_counter: u8,
-    /// When the first fresh setpoint of the frame being gathered came.
+    /// When the data of the first fresh setpoint of the frame being
+    /// gathered was received (the kernel's stamp on the core's clock).
     gathering_since: Option<Duration>,
 }
 
@@ -902,8 +904,12 @@ impl Ecu {
                     &mut out,
                 );
             } else {
+                // The hold-off runs from when the first data arrived, not
+                // from when the loop got to it: a frame handled late does
+                // not add its lateness to the wait, and the decision depends
+                // on the receive stamps alone (which a candump log holds).
                 let message = &mut self.command_messages[index];
-                message.gathering_since.get_or_insert(now);
+                message.gathering_since.get_or_insert(received_at);
             }
         }
         out
@@ -1773,6 +1779,33 @@ mod shared_messages {
         assert_eq!(stats[0].1.wrong_crc, 1);
         assert_eq!(stats[1].1.wrong_crc, 1);
         assert_eq!(stats[2].1.wrong_crc, 0);
+    }
+
+    #[test]
+    fn the_holdoff_runs_from_the_receive_time_of_the_first_axle_not_its_handling() {
+        let s = packed();
+        let mut ecu = Ecu::new(s.clone(), Duration::ZERO);
+        assert_eq!(both_axles(&mut ecu, &s, 3), [1, 1, 1]);
+        // The front frame of the fourth period is handled 0.4 ms after it
+        // arrived: the hold-off ends 0.5 ms after its arrival all the same.
+        let received = MS * 4;
+        let handled = received + Duration::from_micros(400);
+        let front = axle(&s, 0, 1, [0.011, -0.011], 3);
+        assert!(ecu
+            .on_frame_received(handled, received, front.id, front.payload())
+            .is_empty());
+        assert_eq!(ecu.next_deadline(), received + s.command_holdoff);
+        // The rear frame that arrived inside the hold-off completes it.
+        let rear = axle(&s, 2, 3, [0.021, -0.021], 3);
+        let out = ecu.on_frame_received(
+            handled + Duration::from_micros(10),
+            received + Duration::from_micros(450),
+            rear.id,
+            rear.payload(),
+        );
+        assert_eq!(out.len(), 1);
+        let stats: Vec<CornerStats> = ecu.corner_stats().map(|(_, _, st)| st).collect();
+        assert!(stats.iter().all(|st| st.held_sent == 0), "{stats:?}");
     }
 
     #[test]

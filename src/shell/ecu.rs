@@ -39,6 +39,10 @@ pub const TX_FAILING_REOPEN_AFTER: Duration = Duration::from_millis(500);
 const CLOCK_SAMPLE_MAX_GAP: Duration = Duration::from_micros(250);
 /// Readings per offset sample, at most.
 const CLOCK_SAMPLE_TRIES: usize = 4;
+/// Frames received before a due deadline that are handled ahead of it, at
+/// most: a flood delays the deadline's timers by this many frames' handling
+/// (microseconds each), never more.
+pub const MAX_FRAMES_AHEAD_OF_A_DEADLINE: usize = 8;
 
 /// What the binary's signal handlers tell the loop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -494,19 +498,66 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
 
     /// Serves one socket. Time first: before each frame, whatever deadline
     /// is due is handled, so a flood of input can delay a timeout, a
-    /// fail-safe repeat, a status frame or the watchdog by one frame's
-    /// handling at most, never starve them.
+    /// fail-safe repeat, a status frame or the watchdog by a few frames'
+    /// handling at most, never starve them. Time is the kernel's: a frame
+    /// already waiting in the socket that was received at or before the due
+    /// deadline is handled before it (up to [`MAX_FRAMES_AHEAD_OF_A_DEADLINE`]
+    /// of them), so a loop that got to the deadline late decides as one that
+    /// was on time would have, from the receive stamps alone.
     async fn serve(
         &mut self,
         bus: &O::Bus,
         timer: &mut C::Timer,
         requests: &mut mpsc::Receiver<ControlRequest>,
     ) -> Served<O::Bus> {
+        // A frame taken from the socket while a deadline was due, with its
+        // handling and receive times: received after the deadline, it waits
+        // for the deadline's timers.
+        let mut ahead: Option<(RxFrame, (Duration, Duration))> = None;
+        let mut taken_ahead = 0usize;
         loop {
-            if self.now() >= self.next_deadline() {
-                if let Some(served) = self.on_timer(bus).await {
+            let deadline = self.next_deadline();
+            if self.now() >= deadline {
+                if ahead.is_none() && taken_ahead < MAX_FRAMES_AHEAD_OF_A_DEADLINE {
+                    match try_recv(bus).await {
+                        Some(Ok(frame)) => {
+                            taken_ahead += 1;
+                            let times = self.frame_times(&frame);
+                            ahead = Some((frame, times));
+                        }
+                        Some(Err(e)) => {
+                            warn!(error = %e, "CAN receive failed; reopening");
+                            return Served::Reopen;
+                        }
+                        None => {}
+                    }
+                }
+                match ahead.take() {
+                    Some((frame, times)) if times.1 <= deadline => {
+                        if let Some(served) = self.on_received(bus, &frame, times).await {
+                            return served;
+                        }
+                        continue;
+                    }
+                    later => {
+                        // The timers due up to the next frame's receive time.
+                        let at = later.as_ref().map_or(self.now(), |(_, (_, received_at))| {
+                            (*received_at).min(self.now())
+                        });
+                        ahead = later;
+                        taken_ahead = 0;
+                        if let Some(served) = self.on_timer(bus, at).await {
+                            return served;
+                        }
+                        continue;
+                    }
+                }
+            }
+            if let Some((frame, times)) = ahead.take() {
+                if let Some(served) = self.on_received(bus, &frame, times).await {
                     return served;
                 }
+                continue;
             }
             let failing_too_long = self
                 .tx_failing_since
@@ -515,7 +566,6 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
                 warn!("sends keep failing; reopening the interface");
                 return Served::Reopen;
             }
-            let deadline = self.next_deadline();
             tokio::select! {
                 biased;
                 request = requests.recv() => match request {
@@ -527,25 +577,61 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
                     Some(ControlRequest::Shutdown) => return Served::Shutdown,
                     None => return Served::SignalsLost,
                 },
-                _ = timer.sleep_until(deadline) => {
-                    if let Some(served) = self.on_timer(bus).await {
-                        return served;
-                    }
-                }
+                _ = timer.sleep_until(deadline) => {}
                 received = bus.recv() => match received {
-                    Ok(frame) if frame.error => {
-                        let now = self.now();
-                        if self.ecu.on_error_frame(now, frame.id(), frame.payload()) == BusAction::Reopen {
-                            info!("CAN controller restarted after bus-off; reopening");
-                            return Served::Reopen;
+                    Ok(frame) => {
+                        let times = self.frame_times(&frame);
+                        if let Some(served) = self.on_received(bus, &frame, times).await {
+                            return served;
                         }
                     }
-                    Ok(frame) => self.on_frame(bus, &frame).await,
                     Err(e) => {
                         warn!(error = %e, "CAN receive failed; reopening");
                         return Served::Reopen;
                     }
                 },
+            }
+        }
+    }
+
+    /// A received frame, data or error, handled at `times` (see
+    /// [`Daemon::frame_times`]).
+    async fn on_received(
+        &mut self,
+        bus: &O::Bus,
+        frame: &RxFrame,
+        times: (Duration, Duration),
+    ) -> Option<Served<O::Bus>> {
+        if frame.error {
+            if self
+                .ecu
+                .on_error_frame(times.0, frame.id(), frame.payload())
+                == BusAction::Reopen
+            {
+                info!("CAN controller restarted after bus-off; reopening");
+                return Some(Served::Reopen);
+            }
+            return None;
+        }
+        self.on_frame(bus, frame, times).await;
+        None
+    }
+
+    /// When a frame is handled and when it was received, on the loop's
+    /// clock: the receive time from the kernel's stamp, mapped onto the
+    /// monotonic clock, so a frame that waited in the socket through a stall
+    /// is judged by when it arrived, whatever the wall clock did since.
+    /// Error frames (and frames without a stamp) count as received now.
+    fn frame_times(&mut self, frame: &RxFrame) -> (Duration, Duration) {
+        match frame.rx_time {
+            Some(stamp) if !frame.error && self.clock.is_monotonic() => {
+                let now = self.sample_clocks();
+                let at = self.rx_clock.map(unix_ns(stamp), now).unwrap_or(now);
+                (now, at)
+            }
+            _ => {
+                let now = self.now();
+                (now, now)
             }
         }
     }
@@ -572,7 +658,7 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
         self.now()
     }
 
-    async fn on_frame(&mut self, bus: &O::Bus, frame: &RxFrame) {
+    async fn on_frame(&mut self, bus: &O::Bus, frame: &RxFrame, times: (Duration, Duration)) {
         #[cfg(feature = "fault-injection")]
         if let Some(n) = self.panic_after_frames.as_mut() {
             *n = n.saturating_sub(1);
@@ -581,20 +667,7 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
             }
         }
         self.backoff = REOPEN_BACKOFF_MIN;
-        // The frame's age from the kernel's receive stamp, mapped onto the
-        // monotonic clock: a frame that waited in the socket through a stall
-        // is judged by when it arrived, whatever the wall clock did since.
-        let (now, received_at) = match frame.rx_time {
-            Some(stamp) if self.clock.is_monotonic() => {
-                let now = self.sample_clocks();
-                let at = self.rx_clock.map(unix_ns(stamp), now).unwrap_or(now);
-                (now, at)
-            }
-            _ => {
-                let now = self.now();
-                (now, now)
-            }
-        };
+        let (now, received_at) = times;
         let out = self
             .ecu
             .on_frame_received(now, received_at, frame.id(), frame.payload());
@@ -606,9 +679,11 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
         }
     }
 
-    /// The core's timers, the watchdog, the stats line and a pending reload.
-    async fn on_timer(&mut self, bus: &O::Bus) -> Option<Served<O::Bus>> {
-        let out = self.ecu.on_timer(self.now());
+    /// The core's timers due at `at` (now, or the receive time of a frame
+    /// waiting to be handled after them), the watchdog, the stats line and
+    /// a pending reload.
+    async fn on_timer(&mut self, bus: &O::Bus, at: Duration) -> Option<Served<O::Bus>> {
+        let out = self.ecu.on_timer(at);
         let failures = self.send(bus, &out).await;
         if failures == 0 && !out.is_empty() {
             self.backoff = REOPEN_BACKOFF_MIN;
@@ -767,6 +842,15 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
     fn stopped(&self) -> RunSummary {
         systemd_notify(&[sd_notify::NotifyState::Stopping]);
         self.summary.clone()
+    }
+}
+
+/// The next frame if one is already waiting in the socket, without waiting.
+async fn try_recv(bus: &impl crate::shell::can::CanIo) -> Option<io::Result<RxFrame>> {
+    tokio::select! {
+        biased;
+        received = bus.recv() => Some(received),
+        _ = std::future::ready(()) => None,
     }
 }
 
