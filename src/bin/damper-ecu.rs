@@ -38,6 +38,11 @@ struct Args {
     /// With --check-config: the bus budget as JSON on stdout (also when refused).
     #[arg(long, requires = "check_config")]
     json: bool,
+    /// When the daemon stops on SIGTERM or SIGINT: write the run's counters
+    /// (per corner, and the loop's: reopens, reloads, missed deadlines,
+    /// unknown frames, bus errors) to FILE as one JSON document.
+    #[arg(long, value_name = "FILE", conflicts_with = "check_config")]
+    counters_json: Option<PathBuf>,
 }
 
 /// Writes a line to stderr, ignoring failure: a log reader that went away
@@ -120,13 +125,40 @@ fn main() -> ExitCode {
     // not hold the exit: fail-safe is already on the bus.
     runtime.shutdown_timeout(std::time::Duration::from_millis(200));
     match result {
-        Ok(_) => ExitCode::SUCCESS,
+        Ok(summary) => match &args.counters_json {
+            Some(path) => write_counters(path, &summary),
+            None => ExitCode::SUCCESS,
+        },
         Err(e) if e.is_configuration() => {
             say(format_args!("damper-ecu: invalid configuration: {e}"));
             ExitCode::from(2)
         }
         Err(e) => {
             say(format_args!("damper-ecu: {e:#}"));
+            ExitCode::from(1)
+        }
+    }
+}
+
+/// `--counters-json FILE`: the run's counters, once the loop has stopped
+/// (fail-safe is on the bus by then); a file that cannot be written is a
+/// failure (exit 1).
+fn write_counters(path: &std::path::Path, summary: &damper_ecu::shell::ecu::RunSummary) -> ExitCode {
+    let mut text = match serde_json::to_string_pretty(summary) {
+        Ok(t) => t,
+        Err(e) => {
+            say(format_args!("damper-ecu: the counters as JSON: {e}"));
+            return ExitCode::from(1);
+        }
+    };
+    text.push('\n');
+    match std::fs::write(path, text) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            say(format_args!(
+                "damper-ecu: cannot write the counters to {}: {e}",
+                path.display()
+            ));
             ExitCode::from(1)
         }
     }

@@ -175,8 +175,9 @@ fn systemd_notify(state: &[sd_notify::NotifyState]) {
     let _ = sd_notify::notify(false, state);
 }
 
-/// Summary of a daemon run, returned on shutdown (for tests and logs).
-#[derive(Debug, Clone, Default)]
+/// Summary of a daemon run, returned on shutdown (for tests and logs, and
+/// written as JSON by `damper-ecu --counters-json FILE`).
+#[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct RunSummary {
     /// Times the interface was reopened after a failure.
     pub reopened: u64,
@@ -192,6 +193,30 @@ pub struct RunSummary {
     pub coalesced_reloads: u64,
     /// Steps of the wall clock seen.
     pub clock_steps: u64,
+    /// Deadlines handled a period or more late (their cadence restarted).
+    pub missed_deadlines: u64,
+    /// Frames on ids no corner listens to (the kernel filter keeps this 0).
+    pub unknown_frames: u64,
+    /// Sends that failed.
+    pub tx_errors: u64,
+    /// The longest receive-to-send latency since start, in µs.
+    pub max_latency_us: u64,
+    /// Error frames per kind.
+    pub bus_errors: crate::core::ecu::BusErrorCounts,
+    /// Each corner's state and counters when the loop stopped.
+    pub corners: Vec<CornerCounters>,
+}
+
+/// One corner's state and counters since start, as [`RunSummary`] carries them.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct CornerCounters {
+    /// The corner's name in the configuration.
+    pub name: &'static str,
+    /// Its state (`Startup`, `Ok`, `FailSafe`, `Recovering`).
+    pub state: String,
+    /// Its counters.
+    #[serde(flatten)]
+    pub stats: crate::core::ecu::CornerStats,
 }
 
 /// Fail-safe frames kept ready for a process that is about to die: the panic
@@ -766,7 +791,23 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
 
     fn stopped(&self) -> RunSummary {
         systemd_notify(&[sd_notify::NotifyState::Stopping]);
-        self.summary.clone()
+        RunSummary {
+            missed_deadlines: self.ecu.missed_deadlines,
+            unknown_frames: self.ecu.unknown_frames,
+            tx_errors: self.ecu.tx_errors,
+            max_latency_us: self.ecu.latency.max_us,
+            bus_errors: self.ecu.bus_errors,
+            corners: self
+                .ecu
+                .corner_stats()
+                .map(|(name, state, stats)| CornerCounters {
+                    name,
+                    state: format!("{state:?}"),
+                    stats,
+                })
+                .collect(),
+            ..self.summary.clone()
+        }
     }
 }
 
