@@ -5,7 +5,7 @@
 mod common;
 
 use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 const ECU: &str = env!("CARGO_BIN_EXE_damper-ecu");
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
@@ -104,54 +104,34 @@ fn check_config_fails_when_its_answer_cannot_be_written() {
 #[test]
 fn signals_during_start_up_are_handled_not_fatal() {
     let dir = tempfile::tempdir().unwrap();
-    let text = common::shipped_config_text(
+    let text = common::shipped_config(
         "damper-ecu.toml",
         &[("interface = \"vcan0\"", "interface = \"nocan7\"")],
     );
     let fifo = dir.path().join("ecu.toml");
     let name = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
     assert_eq!(unsafe { libc::mkfifo(name.as_ptr(), 0o600) }, 0);
-    let log = dir.path().join("ecu.log");
-    let mut child = Command::new(ECU)
-        .args(["--config", fifo.to_str().unwrap()])
-        .env("RUST_LOG", "info")
-        .stderr(std::fs::File::create(&log).unwrap())
-        .spawn()
-        .unwrap();
+    let mut daemon = common::DaemonUnderTest::with_config(&fifo).spawn();
     // The daemon is past main and blocked reading the config.
     std::thread::sleep(Duration::from_millis(500));
-    unsafe { libc::kill(child.id() as i32, libc::SIGHUP) };
+    daemon.signal(libc::SIGHUP);
     std::thread::sleep(Duration::from_millis(200));
     assert!(
-        child.try_wait().unwrap().is_none(),
+        daemon.is_running(),
         "the daemon died of a SIGHUP during start-up"
     );
     std::fs::write(&fifo, &text).unwrap();
     // Configured and running: the SIGHUP was kept, not fatal (with no
     // interface to open here, the reload waits for the first socket).
     std::thread::sleep(Duration::from_millis(500));
-    if let Some(status) = child.try_wait().unwrap() {
-        panic!(
-            "the daemon ended: {status:?}: {}",
-            std::fs::read_to_string(&log).unwrap()
-        );
-    }
-    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
-    let asked = Instant::now();
-    let status = loop {
-        if let Some(status) = child.try_wait().unwrap() {
-            break status;
-        }
-        assert!(
-            asked.elapsed() < Duration::from_secs(10),
-            "no exit after SIGTERM"
-        );
-        std::thread::sleep(Duration::from_millis(10));
-    };
-    let log = std::fs::read_to_string(&log).unwrap();
-    assert!(status.success(), "{status:?}: {log}");
+    assert!(daemon.is_running(), "the daemon ended: {}", daemon.log());
+    let stopped = daemon.stop();
+    stopped.assert_success();
     assert!(
-        log.contains("cannot open CAN interface"),
-        "the loop ran: {log}"
+        stopped.log.contains("cannot open CAN interface"),
+        "the loop ran: {}",
+        stopped.log
     );
+    // The kept reload waited for a socket that never came.
+    assert_eq!(stopped.counters().get("reloads"), 0, "{}", stopped.log);
 }

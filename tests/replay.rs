@@ -227,7 +227,7 @@ fn another_gain_diverges_at_the_first_setpoint_it_changes() {
 
     // Without --gain, the same divergence is a failure: a config whose
     // gain differs from the one the log was recorded with.
-    let cfg = common::shipped_config_text(
+    let cfg = common::shipped_config(
         "damper-ecu.toml",
         &[(
             &format!("gain = \"{ROOT}/config/gain.toml\""),

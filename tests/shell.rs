@@ -174,7 +174,7 @@ fn spawn_on_channel_bus(
 
 /// The per-corner shipped config with absolute paths, written to `dir`.
 fn per_corner_config(dir: &Path) -> (std::path::PathBuf, String) {
-    let text = common::shipped_config_text("damper-ecu-per-corner.toml", &[]);
+    let text = common::shipped_config("damper-ecu-per-corner.toml", &[]);
     let path = dir.join("ecu.toml");
     std::fs::write(&path, &text).unwrap();
     (path, text)
@@ -435,49 +435,34 @@ async fn a_flood_of_valid_frames_starves_neither_the_silent_corner_nor_the_statu
 /// does not exist): the daemon waits out its back-off (growing to 1 s) and
 /// keeps pinging at half the watchdog interval, so systemd does not kill a
 /// daemon that is alive and only waiting for its interface. The test plays
-/// systemd's notify socket, as `tests/vcan.rs` does under vcan.
+/// systemd's notify socket through `common::DaemonUnderTest`, as the vcan
+/// tests do.
 #[test]
 fn the_watchdog_is_fed_while_the_interface_cannot_be_opened() {
     let dir = tempfile::tempdir().unwrap();
-    let text = common::shipped_config_text(
+    let text = common::shipped_config(
         "damper-ecu-per-corner.toml",
         &[("interface = \"vcan0\"", "interface = \"nocan9\"")],
     );
     let cfg = dir.path().join("ecu.toml");
     std::fs::write(&cfg, text).unwrap();
-    let socket_path = dir.path().join("notify.sock");
-    let socket = std::os::unix::net::UnixDatagram::bind(&socket_path).unwrap();
-    socket
-        .set_read_timeout(Some(Duration::from_secs(10)))
-        .unwrap();
-    let log = dir.path().join("ecu.log");
-    let mut child = std::process::Command::new("sh")
-        .args(["-c", "WATCHDOG_PID=$$ exec \"$0\" --config \"$1\""])
-        .arg(env!("CARGO_BIN_EXE_damper-ecu"))
-        .arg(&cfg)
-        .env("NOTIFY_SOCKET", &socket_path)
-        .env("WATCHDOG_USEC", "400000")
-        .env("RUST_LOG", "info")
-        .stderr(std::fs::File::create(&log).unwrap())
-        .spawn()
-        .unwrap();
-    let mut buf = [0u8; 256];
+    let daemon = common::DaemonUnderTest::with_config(&cfg)
+        .watchdog(Duration::from_millis(400))
+        .spawn();
     let mut pings = Vec::new();
     let start = std::time::Instant::now();
     // 3 s: the back-off has grown to its 1 s maximum by then.
     while start.elapsed() < Duration::from_secs(3) {
-        let n = socket.recv(&mut buf).expect("a watchdog ping");
-        let message = String::from_utf8_lossy(&buf[..n]).to_string();
+        let (at, message) = daemon.next_notify();
         assert!(message.contains("WATCHDOG=1"), "{message}");
-        pings.push(std::time::Instant::now());
+        pings.push(at);
     }
-    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
-    let status = child.wait().unwrap();
-    let text = std::fs::read_to_string(&log).unwrap();
-    assert!(status.success(), "{status:?}: {text}");
+    let stopped = daemon.stop();
+    stopped.assert_success();
     assert!(
-        text.matches("cannot open CAN interface").count() >= 5,
-        "the open kept failing, with back-off: {text}"
+        stopped.log.matches("cannot open CAN interface").count() >= 5,
+        "the open kept failing, with back-off: {}",
+        stopped.log
     );
     let worst = pings.windows(2).map(|w| w[1] - w[0]).max().unwrap();
     assert!(
@@ -534,42 +519,26 @@ async fn an_invalid_interface_is_a_configuration_error_a_missing_one_is_waited_f
 #[test]
 fn run_by_hand_the_daemon_says_once_what_real_time_it_lacks_and_runs_anyway() {
     let dir = tempfile::tempdir().unwrap();
-    let text = common::shipped_config_text(
+    let text = common::shipped_config(
         "damper-ecu-per-corner.toml",
         &[("interface = \"vcan0\"", "interface = \"nocan9\"")],
     );
     let cfg = dir.path().join("ecu.toml");
     std::fs::write(&cfg, text).unwrap();
-    let log = dir.path().join("ecu.log");
-    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_damper-ecu"))
-        .arg("--config")
-        .arg(&cfg)
-        .env("RUST_LOG", "info")
-        .stderr(std::fs::File::create(&log).unwrap())
-        .spawn()
-        .unwrap();
+    let mut daemon = common::DaemonUnderTest::with_config(&cfg)
+        .without_systemd()
+        .spawn();
     // Running: it has tried the interface at least once.
-    let start = std::time::Instant::now();
-    while !std::fs::read_to_string(&log)
-        .unwrap()
-        .contains("cannot open CAN interface")
-    {
-        assert!(
-            start.elapsed() < Duration::from_secs(10),
-            "the daemon did not start its loop"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let status_text = std::fs::read_to_string(format!("/proc/{}/status", child.id())).unwrap();
+    daemon.wait_for_log("cannot open CAN interface", Duration::from_secs(10));
+    let status_text = std::fs::read_to_string(format!("/proc/{}/status", daemon.pid())).unwrap();
     let locked_kb: u64 = status_text
         .lines()
         .find_map(|l| l.strip_prefix("VmLck:"))
         .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
         .unwrap();
-    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
-    let status = child.wait().unwrap();
-    let text = std::fs::read_to_string(&log).unwrap();
-    assert!(status.success(), "{status:?}: {text}");
+    let stopped = daemon.stop();
+    stopped.assert_success();
+    let text = stopped.log;
     let lines: Vec<&str> = text.lines().filter(|l| l.contains("real time:")).collect();
     assert_eq!(lines.len(), 1, "one real-time line: {text}");
     let line = lines[0];

@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::shipped_config_text;
+use common::shipped_config;
 use damper_ecu::files::config::LoadedConfig;
 use damper_ecu::offline::candump::parse_log;
 use damper_ecu::offline::lab::paper_bump;
@@ -35,7 +35,7 @@ fn require_vcan() {
 /// A config derived from the shipped per-corner one, with absolute paths,
 /// edits and its first `corners` corners.
 fn config(dir: &Path, edits: &[(&str, &str)], corners: usize) -> PathBuf {
-    let text = shipped_config_text("damper-ecu-per-corner.toml", edits);
+    let text = shipped_config("damper-ecu-per-corner.toml", edits);
     // Keep the first `corners` [[corner]] tables.
     let parts: Vec<&str> = text.split("[[corner]]").collect();
     let mut out = parts[0].to_string();
@@ -782,7 +782,7 @@ fn the_shipped_packed_layout_decodes_with_its_silence_and_crc_errors_marked() {
     let cfg = dir.path().join("damper-ecu.toml");
     std::fs::write(
         &cfg,
-        shipped_config_text(
+        shipped_config(
             "damper-ecu.toml",
             &[("period_ms = 1.0", "period_ms = 10.0")],
         ),
@@ -1832,7 +1832,7 @@ fn a_deleted_interface_keeps_the_watchdog_fed_and_is_reopened_when_it_comes_back
 fn shipped_lockstep_config(dir: &Path, name: &str, edits: &[(&str, &str)]) -> PathBuf {
     let relaxed = [("lvdt_timeout_periods = 3", "lvdt_timeout_periods = 5000")];
     let edits: Vec<(&str, &str)> = relaxed.iter().chain(edits).copied().collect();
-    let text = shipped_config_text(name, &edits);
+    let text = shipped_config(name, &edits);
     let path = dir.join(name);
     std::fs::write(&path, text).unwrap();
     path
@@ -2093,7 +2093,7 @@ fn fd_layout_runs_end_to_end_through_fd_sockets() {
 /// paths and `edits`, written to `dir`.
 fn packed_config(dir: &Path, edits: &[(&str, &str)]) -> PathBuf {
     let path = dir.join("ecu.toml");
-    std::fs::write(&path, shipped_config_text("damper-ecu.toml", edits)).unwrap();
+    std::fs::write(&path, shipped_config("damper-ecu.toml", edits)).unwrap();
     path
 }
 

@@ -1,6 +1,9 @@
 //! Helpers shared by the integration tests that drive the binaries.
 #![allow(dead_code)]
 
+mod daemon;
+pub use daemon::*;
+
 use std::ffi::OsStr;
 use std::path::Path;
 use std::process::{Command, Output};
@@ -102,8 +105,9 @@ where
 
 /// The text of a shipped config (`config/NAME`) with absolute paths to the
 /// DBC, vehicle and gain files, and `edits` applied (each must apply), so
-/// that it can be written anywhere.
-pub fn shipped_config_text(name: &str, edits: &[(&str, &str)]) -> String {
+/// that it can be written anywhere. Every test that builds a config from a
+/// shipped one starts here.
+pub fn shipped_config(name: &str, edits: &[(&str, &str)]) -> String {
     let mut text = std::fs::read_to_string(Path::new(ROOT).join("config").join(name)).unwrap();
     text = text
         .replace("dbc = \"../dbc/", &format!("dbc = \"{ROOT}/dbc/"))
@@ -120,4 +124,22 @@ pub fn shipped_config_text(name: &str, edits: &[(&str, &str)]) -> String {
         text = text.replace(from, to);
     }
     text
+}
+
+/// `text` (a config) with only its first `corners` `[[corner]]` tables.
+pub fn keep_corners(text: &str, corners: usize) -> String {
+    let parts: Vec<&str> = text.split("[[corner]]").collect();
+    let mut out = parts[0].to_string();
+    for p in parts.iter().skip(1).take(corners) {
+        out.push_str("[[corner]]");
+        out.push_str(p);
+    }
+    out
+}
+
+/// Writes `text` to `dir/name` and returns the path.
+pub fn write_config(dir: &Path, name: &str, text: &str) -> std::path::PathBuf {
+    let path = dir.join(name);
+    std::fs::write(&path, text).unwrap();
+    path
 }
