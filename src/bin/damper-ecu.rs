@@ -143,7 +143,10 @@ fn main() -> ExitCode {
 /// `--counters-json FILE`: the run's counters, once the loop has stopped
 /// (fail-safe is on the bus by then); a file that cannot be written is a
 /// failure (exit 1).
-fn write_counters(path: &std::path::Path, summary: &damper_ecu::shell::ecu::RunSummary) -> ExitCode {
+fn write_counters(
+    path: &std::path::Path,
+    summary: &damper_ecu::shell::ecu::RunSummary,
+) -> ExitCode {
     let mut text = match serde_json::to_string_pretty(summary) {
         Ok(t) => t,
         Err(e) => {

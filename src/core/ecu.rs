@@ -1188,13 +1188,7 @@ impl BusState {
 /// the tests of every module below.
 #[cfg(test)]
 fn shipped_settings(name: &str) -> EcuSettings {
-    crate::files::config::LoadedConfig::load(
-        &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("config")
-            .join(name),
-    )
-    .unwrap()
-    .settings
+    crate::files::config::test_support::load_shipped(name).settings
 }
 
 #[cfg(test)]

@@ -1197,6 +1197,69 @@ fn bus_report(table: &BusTable, settings: &EcuSettings, db: &Database) -> BusRep
     }
 }
 
+/// The shipped configurations for the unit tests of every room (core,
+/// files, sim, shell): the one place that finds `config/NAME`, edits it and
+/// makes the paths it names absolute so it can be written anywhere.
+#[cfg(test)]
+pub(crate) mod test_support {
+    use super::LoadedConfig;
+    use std::path::{Path, PathBuf};
+
+    /// `config/NAME` in the repository.
+    pub(crate) fn shipped_path(name: &str) -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("config")
+            .join(name)
+    }
+
+    /// `config/NAME` loaded where it is.
+    pub(crate) fn load_shipped(name: &str) -> LoadedConfig {
+        LoadedConfig::load(&shipped_path(name)).unwrap()
+    }
+
+    /// The text of `config/NAME` with `edit` applied (to the text as
+    /// shipped), then the DBC, vehicle and gain it names made absolute.
+    pub(crate) fn shipped_text(name: &str, edit: impl FnOnce(String) -> String) -> String {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let text = std::fs::read_to_string(shipped_path(name)).unwrap();
+        edit(text)
+            .replace(
+                "dbc = \"../dbc/",
+                &format!("dbc = \"{}/dbc/", root.display()),
+            )
+            .replace(
+                "vehicle = \"vehicle.toml\"",
+                &format!("vehicle = \"{}/config/vehicle.toml\"", root.display()),
+            )
+            .replace(
+                "gain = \"gain.toml\"",
+                &format!("gain = \"{}/config/gain.toml\"", root.display()),
+            )
+    }
+
+    /// [`shipped_text`] written to `NAME` in a temporary directory.
+    pub(crate) fn write_shipped(
+        name: &str,
+        edit: impl FnOnce(String) -> String,
+    ) -> (tempfile::TempDir, PathBuf) {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join(name);
+        std::fs::write(&path, shipped_text(name, edit)).unwrap();
+        (dir, path)
+    }
+
+    /// `text` (a config) with only its first `corners` `[[corner]]` tables.
+    pub(crate) fn keep_corners(text: &str, corners: usize) -> String {
+        let parts: Vec<&str> = text.split("[[corner]]").collect();
+        let mut out = parts[0].to_string();
+        for p in parts.iter().skip(1).take(corners) {
+            out.push_str("[[corner]]");
+            out.push_str(p);
+        }
+        out
+    }
+}
+
 #[cfg(test)]
 mod bus_budget {
     use super::*;
@@ -1208,39 +1271,15 @@ mod bus_budget {
         corners: usize,
         period_ms: f64,
     ) -> (tempfile::TempDir, PathBuf) {
-        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-        let text = std::fs::read_to_string(root.join("config/damper-ecu-per-corner.toml")).unwrap();
-        let text = text
-            .replace(
-                "[limits]",
-                &format!("[bus]\nbitrate = {bitrate}\nmax_load = {max_load}\n\n[limits]"),
-            )
-            .replace("period_ms = 1.0", &format!("period_ms = {period_ms}"))
-            .replace(
-                "dbc = \"../dbc/damper.dbc\"",
-                &format!("dbc = \"{}\"", root.join("dbc/damper.dbc").display()),
-            )
-            .replace(
-                "vehicle = \"vehicle.toml\"",
-                &format!(
-                    "vehicle = \"{}\"",
-                    root.join("config/vehicle.toml").display()
-                ),
-            )
-            .replace(
-                "gain = \"gain.toml\"",
-                &format!("gain = \"{}\"", root.join("config/gain.toml").display()),
-            );
-        let parts: Vec<&str> = text.split("[[corner]]").collect();
-        let mut out = parts[0].to_string();
-        for p in parts.iter().skip(1).take(corners) {
-            out.push_str("[[corner]]");
-            out.push_str(p);
-        }
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("ecu.toml");
-        std::fs::write(&path, out).unwrap();
-        (dir, path)
+        test_support::write_shipped("damper-ecu-per-corner.toml", |text| {
+            let text = text
+                .replace(
+                    "[limits]",
+                    &format!("[bus]\nbitrate = {bitrate}\nmax_load = {max_load}\n\n[limits]"),
+                )
+                .replace("period_ms = 1.0", &format!("period_ms = {period_ms}"));
+            test_support::keep_corners(&text, corners)
+        })
     }
 
     #[test]
@@ -1285,36 +1324,14 @@ mod bus_budget {
     /// A shipped config (paths relative to config/), with `edit` applied,
     /// in a temporary directory next to copies of what it names.
     fn shipped(name: &str, edit: impl Fn(String) -> String) -> (tempfile::TempDir, PathBuf) {
-        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-        let text = std::fs::read_to_string(root.join("config").join(name)).unwrap();
-        let text = edit(text)
-            .replace(
-                "dbc = \"../dbc/",
-                &format!("dbc = \"{}/dbc/", root.display()),
-            )
-            .replace(
-                "vehicle = \"vehicle.toml\"",
-                &format!("vehicle = \"{}/config/vehicle.toml\"", root.display()),
-            )
-            .replace(
-                "gain = \"gain.toml\"",
-                &format!("gain = \"{}/config/gain.toml\"", root.display()),
-            );
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join(name);
-        std::fs::write(&path, text).unwrap();
-        (dir, path)
+        test_support::write_shipped(name, edit)
     }
 
     #[test]
     fn the_packed_layout_fits_1_mbit_at_1_ms_and_not_500_kbit() {
         // Three classic 8-byte frames of 135 bits (kernel length.h) per ms,
         // ECU_STATUS at 10 Hz: 406 350 bit/s.
-        let loaded = LoadedConfig::load(Path::new(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/config/damper-ecu.toml"
-        )))
-        .unwrap();
+        let loaded = test_support::load_shipped("damper-ecu.toml");
         let report = loaded.bus.as_ref().unwrap();
         assert!((report.load - 0.40635).abs() < 1e-12, "{}", report.load);
         let names: Vec<&str> = report.messages.iter().map(|m| m.name.as_str()).collect();
@@ -1335,11 +1352,7 @@ mod bus_budget {
 
     #[test]
     fn the_fd_layout_fits_500_kbit_2_mbit_at_1_ms_and_opens_fd_sockets() {
-        let loaded = LoadedConfig::load(Path::new(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/config/damper-ecu-fd.toml"
-        )))
-        .unwrap();
+        let loaded = test_support::load_shipped("damper-ecu-fd.toml");
         assert!(loaded.uses_fd());
         let report = loaded.bus.as_ref().unwrap();
         assert_eq!(report.data_bitrate, Some(2_000_000.0));

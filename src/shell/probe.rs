@@ -490,14 +490,9 @@ pub fn frame_path_ns(settings: &crate::core::ecu::EcuSettings, frames: usize) ->
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::files::config::LoadedConfig;
-    use std::path::Path;
 
     fn corner() -> (LvdtLayout, CommandLayout) {
-        let config = LoadedConfig::load(
-            &Path::new(env!("CARGO_MANIFEST_DIR")).join("config/damper-ecu-per-corner.toml"),
-        )
-        .unwrap();
+        let config = crate::files::config::test_support::load_shipped("damper-ecu-per-corner.toml");
         let c = &config.settings.corners[0];
         (c.lvdt, c.command)
     }
@@ -520,10 +515,7 @@ mod tests {
 
     #[test]
     fn the_paced_signal_gives_32_distinct_setpoints_with_the_shipped_gain() {
-        let config = LoadedConfig::load(
-            &Path::new(env!("CARGO_MANIFEST_DIR")).join("config/damper-ecu-per-corner.toml"),
-        )
-        .unwrap();
+        let config = crate::files::config::test_support::load_shipped("damper-ecu-per-corner.toml");
         let s = &config.settings;
         let mut currents: Vec<f64> = (0..32)
             .map(|k| {

@@ -399,14 +399,11 @@ mod tests {
     use super::*;
     use crate::files::config::LoadedConfig;
     use crate::sim::road::{Bump, Road};
-    use std::path::Path;
 
     fn config(name: &str) -> LoadedConfig {
-        LoadedConfig::load_without_bus_check(
-            &Path::new(env!("CARGO_MANIFEST_DIR"))
-                .join("config")
-                .join(name),
-        )
+        LoadedConfig::load_without_bus_check(&crate::files::config::test_support::shipped_path(
+            name,
+        ))
         .unwrap()
     }
 

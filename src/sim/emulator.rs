@@ -558,14 +558,9 @@ mod tests {
     use crate::sim::full_car::{simulate_full_car, FullCarSimOptions, Side};
     use crate::sim::road::{Bump, Iso8608, Iso8608Class};
     use crate::sim::Quantisation;
-    use std::path::Path;
 
     fn shipped_config() -> LoadedConfig {
-        LoadedConfig::load(Path::new(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/config/damper-ecu-per-corner.toml"
-        )))
-        .unwrap()
+        crate::files::config::test_support::load_shipped("damper-ecu-per-corner.toml")
     }
 
     fn layouts(config: &LoadedConfig) -> Vec<(LvdtLayout, CommandLayout)> {
