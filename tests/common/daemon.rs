@@ -84,7 +84,10 @@ impl DaemonBuilder {
     /// interface and its loop runs); fails the test, with the log, when
     /// the daemon ends first or is not ready within [`READY_WITHIN`].
     pub fn start(self) -> DaemonUnderTest {
-        assert!(self.systemd, "without systemd there is no READY=1 to wait for");
+        assert!(
+            self.systemd,
+            "without systemd there is no READY=1 to wait for"
+        );
         let mut daemon = self.spawn();
         daemon.wait_ready();
         daemon
@@ -144,6 +147,7 @@ impl DaemonBuilder {
         DaemonUnderTest {
             child: Some(child),
             notify,
+            before_ready: Vec::new(),
             log,
             counters,
             _dir: dir,
@@ -171,6 +175,7 @@ fn local_tempdir() -> tempfile::TempDir {
 pub struct DaemonUnderTest {
     child: Option<Child>,
     notify: UnixDatagram,
+    before_ready: Vec<String>,
     log: PathBuf,
     counters: PathBuf,
     _dir: tempfile::TempDir,
@@ -273,6 +278,11 @@ impl DaemonUnderTest {
             .unwrap_or_else(|| panic!("no notify message in 30 s: {}", self.log()))
     }
 
+    /// The notify messages that came before `READY=1`.
+    pub fn before_ready(&self) -> &[String] {
+        &self.before_ready
+    }
+
     fn wait_ready(&mut self) {
         let started = Instant::now();
         loop {
@@ -280,6 +290,7 @@ impl DaemonUnderTest {
                 if message.lines().any(|l| l == "READY=1") {
                     return;
                 }
+                self.before_ready.push(message);
             }
             if let Some(status) = self.child().try_wait().unwrap() {
                 panic!("the daemon ended before READY=1 ({status}): {}", self.log());
@@ -294,7 +305,7 @@ impl DaemonUnderTest {
 
     /// SIGTERM, then how the daemon ended; fails the test, with the log,
     /// when it is still running after [`STOP_WITHIN`].
-    pub fn stop(mut self) -> Stopped {
+    pub fn stop(self) -> Stopped {
         self.signal(libc::SIGTERM);
         self.wait(STOP_WITHIN)
     }
@@ -365,7 +376,12 @@ pub struct Stopped {
 impl Stopped {
     /// Fails the test, with the log, unless the daemon exited 0.
     pub fn assert_success(&self) {
-        assert!(self.status.success(), "exit {:?}: {}", self.status, self.log);
+        assert!(
+            self.status.success(),
+            "exit {:?}: {}",
+            self.status,
+            self.log
+        );
     }
 
     /// The counters; fails the test, with the log, when there are none.
