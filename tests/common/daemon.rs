@@ -2,14 +2,19 @@
 //! owns the notify socket (`NOTIFY_SOCKET`, a unix datagram socket it binds),
 //! waits for `READY=1` on it, keeps the daemon's stderr in a file for the
 //! failure messages, and reads the counters from the JSON document the
-//! daemon writes on stopping (`--counters-json`). Dropped, it ends the
-//! daemon: SIGTERM, then SIGKILL after [`KILL_AFTER`].
+//! daemon writes on stopping (`--counters-json`). The daemon runs without
+//! the capabilities to load kernel modules, as the unit runs it. Dropped,
+//! the harness ends the daemon: SIGTERM, then SIGKILL after [`KILL_AFTER`].
 
 use std::ffi::OsString;
 use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStderr, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
+
+/// `CAP_NET_ADMIN` and `CAP_SYS_MODULE` (linux/capability.h).
+const CAP_NET_ADMIN: libc::c_ulong = 12;
+const CAP_SYS_MODULE: libc::c_ulong = 16;
 
 /// How long a dropped daemon has between SIGTERM and SIGKILL.
 pub const KILL_AFTER: Duration = Duration::from_secs(5);
@@ -134,6 +139,27 @@ impl DaemonBuilder {
         command.env("RUST_LOG", "info");
         for (key, value) in &self.env {
             command.env(key, value);
+        }
+        // As the unit runs it (`CapabilityBoundingSet=` empty): without the
+        // capabilities to load modules. With them, the kernel runs modprobe
+        // for the name of an interface that is missing on every open the
+        // daemon tries (`dev_load` of SIOCGIFINDEX), which stalls its loop
+        // for as long as modprobe takes (about 0.4 s twice in the emulated
+        // guest). Dropped from the bounding set in the child, before exec.
+        use std::os::unix::process::CommandExt;
+        unsafe {
+            command.pre_exec(|| {
+                for cap in [CAP_NET_ADMIN, CAP_SYS_MODULE] {
+                    if libc::prctl(libc::PR_CAPBSET_DROP, cap, 0, 0, 0) != 0 {
+                        let e = std::io::Error::last_os_error();
+                        // EINVAL: no such capability; EPERM: not ours to drop.
+                        if !matches!(e.raw_os_error(), Some(libc::EINVAL | libc::EPERM)) {
+                            return Err(e);
+                        }
+                    }
+                }
+                Ok(())
+            });
         }
         command.stdin(Stdio::null());
         if self.piped_stderr {

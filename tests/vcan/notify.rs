@@ -124,8 +124,10 @@ fn a_deleted_interface_keeps_the_watchdog_fed_and_is_reopened_when_it_comes_back
         (Duration::from_millis(2500).as_secs_f64() / (WATCHDOG_SEC / 2).as_secs_f64()) as usize;
     assert!(
         worst < WATCHDOG_SEC && pets.len() + 1 >= expected,
-        "{} pets in 2.5 s ({expected} at WatchdogSec/2), worst gap {worst:?} (WatchdogSec {WATCHDOG_SEC:?}) while the interface was gone",
-        pets.len()
+        "{} pets in 2.5 s ({expected} at WatchdogSec/2), worst gap {worst:?} (WatchdogSec {WATCHDOG_SEC:?}) while the interface was gone; gaps {:?}: {}",
+        pets.len(),
+        pets.windows(2).map(|w| w[1] - w[0]).collect::<Vec<_>>(),
+        stopped.log
     );
     // Back-off at most 1 s: not deaf for long once the interface is back.
     assert!(
