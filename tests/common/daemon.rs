@@ -26,7 +26,7 @@ pub const STOP_WITHIN: Duration = Duration::from_secs(30);
 
 /// The daemon binary cargo built for this test.
 pub fn ecu_binary() -> &'static str {
-    option_env!("CARGO_BIN_EXE_damper-ecu").expect("damper-ecu is built with the daemon feature")
+    env!("CARGO_BIN_EXE_damper-ecu")
 }
 
 /// How to start the daemon: [`DaemonUnderTest::with_config`], then

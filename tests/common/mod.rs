@@ -2,6 +2,7 @@
 #![allow(dead_code)]
 
 mod daemon;
+#[allow(unused_imports)]
 pub use daemon::*;
 
 use std::ffi::OsStr;

@@ -304,7 +304,7 @@ fn plant_silence_gives_fail_safe_within_the_timeout_then_recovery_and_the_log_de
         fail_safe_rows >= in_gap.len(),
         "{fail_safe_rows} fail-safe rows"
     );
-    let figure = std::fs::read(&png).unwrap();
+    let figure = std::fs::read(png).unwrap();
     assert!(
         figure.starts_with(b"\x89PNG") && figure.len() > 20_000,
         "a PNG figure, {} bytes",
@@ -447,7 +447,7 @@ fn the_shipped_packed_layout_decodes_with_its_silence_and_crc_errors_marked() {
             "{corner}: counter gaps {gaps:?}, silence {last}..{resumed} s"
         );
     }
-    let figure = std::fs::read(&png).unwrap();
+    let figure = std::fs::read(png).unwrap();
     assert!(
         figure.starts_with(b"\x89PNG") && figure.len() > 20_000,
         "a PNG figure, {} bytes",

@@ -881,16 +881,6 @@ fn wall_clock_steps_neither_freshen_stale_frames_nor_stale_fresh_ones() {
     let after_continue = semi_active(continued, stepped_forward, current_b);
     let after_forward = semi_active(stepped_forward, stepped_back, current_b);
     let after_back = semi_active(stepped_back, end, current_b);
-    // The first fresh answer after SIGCONT: the backlog of the stop is read
-    // first (each frame stale), then recovery_frames valid frames.
-    let first_fresh = heard
-        .iter()
-        .filter(|f| f.1 >= continued)
-        .find(|f| {
-            fl.decode(&f.3)
-                .is_some_and(|s| s.1 == 1 && (s.0 - current_b).abs() < 0.0015)
-        })
-        .map(|f| f.1.duration_since(continued));
     // Running through a step, answers go on: the longest gap between two
     // fresh answers within 0.5 s of each running step, against the longest
     // gap in what the feeder sent (the guest may stall the feeder too).
@@ -926,8 +916,7 @@ fn wall_clock_steps_neither_freshen_stale_frames_nor_stale_fresh_ones() {
         feed_gap(stepped_back, end),
     );
     eprintln!(
-        "{} LVDT frames; after SIGCONT across a backward step: {stale_answered} answers to stale A frames, {after_continue} to fresh B frames (the first {first_fresh:?} after SIGCONT); running through a forward step {after_forward} (worst gap {gap_forward:?}, feeder's {feed_forward:?}), through a backward step {after_back} (worst gap {gap_back:?}, feeder's {feed_back:?})",
-        sent.len()
+        "after SIGCONT across a backward step: {stale_answered} answers to stale A frames, {after_continue} to fresh B frames; running through a forward step {after_forward} (worst gap {gap_forward:?}, feeder's {feed_forward:?}), through a backward step {after_back} (worst gap {gap_back:?}, feeder's {feed_back:?})"
     );
     assert_eq!(
         stale_answered, 0,
