@@ -47,6 +47,10 @@ async fn wait_for_ecu(
     let deadline = Instant::now() + timeout;
     while link.awaiting_ecu() {
         tokio::select! {
+            // An answer already received wins over the timeout: woken late
+            // (the emulator descheduled past the deadline), the step still
+            // takes the answer that came in time, never counts it missing.
+            biased;
             r = bus.recv() => {
                 let frame = r?;
                 if !frame.error {
