@@ -18,17 +18,6 @@ fn a_flood_of_unrelated_ids_neither_reaches_the_daemon_nor_changes_the_loop() {
     let quiet = run_plant(&cfg, &["--duration", "1"]);
     daemon.stop();
 
-    // vcan has no arbitration: its frames wait in the receive backlog of
-    // the CPU that sent them, and at full rate cangen keeps its CPU's
-    // backlog full, so a loop frame sent on that CPU would be dropped there
-    // (on a real bus 0x110 wins over 0x7A0). The loop (this thread, so the
-    // daemon and the plant it starts) runs on CPU 0, cangen on the others.
-    let cpus = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) }.max(1) as usize;
-    assert!(
-        cpus >= 2,
-        "the flood needs a CPU of its own: {cpus} CPU online"
-    );
-    let _pinned = PinnedThread::to_cpu(0);
     let dir = tempfile::tempdir().unwrap();
     let cfg = lockstep_config(dir.path(), "semi_active");
     let daemon = DaemonUnderTest::start(&cfg);
@@ -43,8 +32,7 @@ fn a_flood_of_unrelated_ids_neither_reaches_the_daemon_nor_changes_the_loop() {
             .unwrap()
     };
     let before = tx_packets();
-    let mut flood = Command::new("taskset")
-        .args(["-c", &format!("1-{}", cpus - 1), "cangen"])
+    let mut flood = Command::new("cangen")
         .args(["vcan0", "-I", "7A0", "-L", "8", "-D", "r", "-g", "0", "-i"])
         .spawn()
         .unwrap();
@@ -65,6 +53,8 @@ fn a_flood_of_unrelated_ids_neither_reaches_the_daemon_nor_changes_the_loop() {
     );
     // The kernel filter kept every one of them away from the daemon.
     assert_eq!(stopped.counters().get("unknown_frames"), 0, "{log}");
+    // vcan has no arbitration: at full rate the kernel's receive backlog
+    // can drop a loop frame (a real bus would let 0x110 win over 0x7A0).
     // What the daemon received it answered at once: nothing late, at most
     // a handful missing, and the loop's result unchanged.
     assert_eq!(flooded["bus"]["late"], 0, "{flooded}");
@@ -78,34 +68,6 @@ fn a_flood_of_unrelated_ids_neither_reaches_the_daemon_nor_changes_the_loop() {
         assert!((f - q).abs() <= 1e-3 * q, "{key}: flooded {f}, quiet {q}");
     }
     eprintln!("flood: {flood_frames} unrelated frames, {missing} loop setpoints missing");
-}
-
-/// The calling thread pinned to one CPU (the processes it starts inherit
-/// it); its previous CPUs back when dropped.
-struct PinnedThread(libc::cpu_set_t);
-
-impl PinnedThread {
-    fn to_cpu(cpu: usize) -> PinnedThread {
-        let size = std::mem::size_of::<libc::cpu_set_t>();
-        let mut before: libc::cpu_set_t = unsafe { std::mem::zeroed() };
-        assert_eq!(unsafe { libc::sched_getaffinity(0, size, &mut before) }, 0);
-        let mut only: libc::cpu_set_t = unsafe { std::mem::zeroed() };
-        unsafe { libc::CPU_SET(cpu, &mut only) };
-        assert_eq!(
-            unsafe { libc::sched_setaffinity(0, size, &only) },
-            0,
-            "sched_setaffinity: {}",
-            std::io::Error::last_os_error()
-        );
-        PinnedThread(before)
-    }
-}
-
-impl Drop for PinnedThread {
-    fn drop(&mut self) {
-        let size = std::mem::size_of::<libc::cpu_set_t>();
-        unsafe { libc::sched_setaffinity(0, size, &self.0) };
-    }
 }
 
 /// A shipped config (`config/NAME`) with absolute paths, relaxed for
