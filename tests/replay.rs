@@ -162,11 +162,14 @@ fn another_gain_diverges_at_the_first_setpoint_it_changes() {
     // first live one (every corner semi-active) that differs from the
     // recording by more than 1 mA.
     let mut other = base.clone();
-    match &mut other.controller {
-        damper_ecu::core::control::Controller::SemiActive { gain: k, .. } => {
-            *k = damper_ecu::files::gain::GainFile::load(&gain)
-                .unwrap()
-                .gain()
+    match other.corners[0].controller {
+        damper_ecu::core::control::Controller::SemiActive { damper, .. } => {
+            other.set_controller(damper_ecu::core::control::Controller::SemiActive {
+                gain: damper_ecu::files::gain::GainFile::load(&gain)
+                    .unwrap()
+                    .gain(),
+                damper,
+            })
         }
         _ => panic!("the shipped config is semi-active"),
     }

@@ -349,7 +349,7 @@ fn closed_loop_over_can_matches_offline_simulation_and_beats_passive() {
     let offline = simulate(
         &loaded.vehicle,
         &paper_bump(30.0),
-        &loaded.settings.controller,
+        &loaded.settings.corners[0].controller,
         &sim_cfg,
     )
     .metrics(1000.0);

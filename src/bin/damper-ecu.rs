@@ -180,18 +180,27 @@ fn check_config_report(args: &Args) -> (u8, String) {
     if let Some(r) = &refusal {
         say(format_args!("damper-ecu: invalid configuration: {r}"));
     }
-    let k = config.gain.k;
-    let summary = format!(
-        "{}: ok ({} corner(s) on {}, K = [{}, {}], current {}..{} A, fail-safe {} A)",
+    // One K for every corner is said as before; gains per axle or per
+    // corner are listed, one line per corner, after the summary.
+    let gains = &config.corner_gains;
+    let one_k = gains.windows(2).all(|w| w[0].gain.k == w[1].gain.k);
+    let k_text = match gains.first() {
+        Some(g) if one_k => format!("K = [{}, {}]", g.gain.k[0], g.gain.k[1]),
+        _ => "K per corner".to_string(),
+    };
+    let mut summary = format!(
+        "{}: ok ({} corner(s) on {}, {k_text}, current {}..{} A, fail-safe {} A)",
         args.config.display(),
         config.settings.corners.len(),
         config.file.interface,
-        k[0],
-        k[1],
         config.settings.min_current_a,
         config.settings.max_current_a,
         config.settings.fail_safe_current_a
     );
+    for g in gains {
+        summary.push_str(&format!("\n  {}", g.describe()));
+    }
+    let gain_reports: Vec<_> = gains.iter().map(|g| g.report()).collect();
     if args.json {
         let _ = writeln!(
             out,
@@ -203,6 +212,8 @@ fn check_config_report(args: &Args) -> (u8, String) {
                 "bus": config.bus,
                 "corners": config.settings.corners.len(),
                 "interface": config.file.interface,
+                "controller": config.file.controller,
+                "gains": gain_reports,
             })
         );
         if fits {

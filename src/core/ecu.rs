@@ -210,6 +210,9 @@ pub struct CornerConfig {
     pub lvdt: LvdtLayout,
     /// The corner's damper command message.
     pub command: CommandLayout,
+    /// The control law run on each valid frame of this corner while it is
+    /// trusted (its own gain: one per axle or per corner, or the shared one).
+    pub controller: Controller,
 }
 
 /// Everything the core needs, resolved and validated at start-up.
@@ -219,8 +222,6 @@ pub struct EcuSettings {
     pub corners: Vec<CornerConfig>,
     /// The `ECU_STATUS` layout; `None`: no status frame is sent.
     pub status: Option<StatusLayout>,
-    /// The control law run on each valid frame of a trusted corner.
-    pub controller: Controller,
     /// Lowest current ever commanded, A.
     pub min_current_a: f64,
     /// Highest current ever commanded, A.
@@ -440,6 +441,25 @@ pub enum BusAction {
     Reopen,
 }
 
+impl EcuSettings {
+    /// Every corner runs `controller` (a study of another law, or a replay
+    /// with another gain).
+    pub fn set_controller(&mut self, controller: Controller) {
+        for corner in self.corners.iter_mut() {
+            corner.controller = controller;
+        }
+    }
+
+    /// The control law of the corner at `position` (0 = FL … 3 = RR), if
+    /// it is configured.
+    pub fn controller_at(&self, position: usize) -> Option<&Controller> {
+        self.corners
+            .iter()
+            .find(|c| c.position == position)
+            .map(|c| &c.controller)
+    }
+}
+
 /// The daemon's state machine.
 #[derive(Debug, Clone)]
 pub struct Ecu {
@@ -578,7 +598,6 @@ impl Ecu {
                 leaving.send_command(index, None, &mut out);
             }
         }
-        let controller_changed = settings.controller != self.settings.controller;
         let period_kept = settings.period == self.settings.period;
         let status_kept = settings.status_period == self.settings.status_period
             && settings.status.map(|s| s.id) == self.settings.status.map(|s| s.id);
@@ -590,6 +609,10 @@ impl Ecu {
                 .iter()
                 .find(|c| c.config.position == new.config.position)
             {
+                // A setpoint of another control law (another gain, or
+                // another kind of controller) is not repeated as this
+                // one's: the corner is held at fail-safe until fresh.
+                let controller_changed = new.config.controller != old.config.controller;
                 let (new, old) = (&mut new.runtime, &old.runtime);
                 new.stats = old.stats;
                 new.state = old.state;
@@ -600,8 +623,6 @@ impl Ecu {
                 if period_kept {
                     new.next_fail_safe_at = old.next_fail_safe_at;
                 }
-                // A setpoint of another control law is not repeated as
-                // this one's: the corner is held at fail-safe until fresh.
                 if !controller_changed {
                     new.held = old.held;
                 }
@@ -976,8 +997,8 @@ impl Ecu {
             deflection_rate_mps: rate,
             body_velocity_mps: None,
         };
-        let control = settings.controller.step(&y);
-        let mode = match settings.controller {
+        let control = corner.config.controller.step(&y);
+        let mode = match corner.config.controller {
             Controller::Passive { .. } => Mode::Passive,
             _ => Mode::SemiActive,
         };
@@ -1740,7 +1761,7 @@ mod shared_messages {
             (2, 0.02, 0.1),
             (3, -0.02, -0.1),
         ] {
-            let want = s
+            let want = s.corners[c]
                 .controller
                 .step(&Measurement {
                     deflection_m: d,
@@ -1795,6 +1816,80 @@ mod shared_messages {
         let stats: Vec<CornerStats> = ecu.corner_stats().map(|(_, _, st)| st).collect();
         assert_eq!(stats[0].setpoints_sent, 4);
         assert_eq!(stats[2].setpoints_sent, 3);
+    }
+
+    #[test]
+    fn a_reload_that_changes_the_rear_gain_holds_only_the_rear_setpoints_back() {
+        let s = packed();
+        // The rear axle's corners get another K; the front's stays.
+        let mut other = s.clone();
+        for c in other.corners.iter_mut().filter(|c| c.position >= 2) {
+            if let Controller::SemiActive { damper, .. } = c.controller {
+                c.controller = Controller::SemiActive {
+                    gain: crate::core::control::OutputFeedbackGain {
+                        deflection_n_per_m: -1800.0,
+                        deflection_rate_ns_per_m: 700.0,
+                    },
+                    damper,
+                };
+            }
+        }
+        let run = |new: &EcuSettings| {
+            let mut ecu = Ecu::new(s.clone(), Duration::ZERO);
+            assert_eq!(both_axles(&mut ecu, &s, 3), [1, 1, 1]);
+            let held_rear = decoded(&s, &{
+                // The setpoints the rear corners were last sent.
+                let front = axle(&s, 0, 1, [0.01, -0.01], 3);
+                let rear = axle(&s, 2, 3, [0.02, -0.02], 3);
+                ecu.on_frame(MS * 4, front.id, front.payload());
+                ecu.on_frame(MS * 4, rear.id, rear.payload()).frames()[0]
+            });
+            assert!(ecu.reconfigure(new.clone(), MS * 4).is_empty());
+            // Only the front axle's frame of the next period comes: the
+            // hold-off sends the frame with the rear corners' held setpoint.
+            let t = MS * 5;
+            let front = axle(new, 0, 1, [0.011, -0.011], 4);
+            assert!(ecu.on_frame(t, front.id, front.payload()).is_empty());
+            let out = ecu.on_timer(t + new.command_holdoff);
+            assert_eq!(out.len(), 1);
+            (held_rear, decoded(new, &out.frames()[0]))
+        };
+        // The same gains: the rear's last setpoints are repeated.
+        let (held, same) = run(&s);
+        assert_eq!(&same[2..], &held[2..]);
+        assert!(same.iter().all(|&(_, m)| m == Mode::SemiActive as u8));
+        // The rear gain changed: the rear corners' setpoints of the old law
+        // are not repeated as the new one's (fail-safe until fresh data);
+        // the front corners, whose gain is the same, are not touched.
+        let (_, changed) = run(&other);
+        assert_eq!(&changed[..2], &same[..2]);
+        for c in 2..4 {
+            assert_eq!(changed[c], (s.fail_safe_current_a, Mode::FailSafe as u8));
+        }
+        // And fresh rear data runs the rear's new K, the front's its own.
+        let mut ecu = Ecu::new(other.clone(), Duration::ZERO);
+        let front = axle(&other, 0, 1, [0.01, -0.01], 0);
+        // (-0.01 m at 0.1 m/s: about 0.6 A with the paper's K, inside the limits.)
+        let rear = axle(&other, 2, 3, [-0.01, -0.02], 0);
+        ecu.on_frame(MS, front.id, front.payload());
+        let setpoints = decoded(&other, &ecu.on_frame(MS, rear.id, rear.payload()).frames()[0]);
+        for (c, d, r) in [(0, 0.01, 0.1), (2, -0.01, 0.1)] {
+            let want = |settings: &EcuSettings| {
+                settings.corners[c]
+                    .controller
+                    .step(&Measurement {
+                        deflection_m: d,
+                        deflection_rate_mps: r,
+                        body_velocity_mps: None,
+                    })
+                    .current_a()
+                    .clamp(s.min_current_a, s.max_current_a)
+            };
+            assert!((setpoints[c].0 - want(&other)).abs() <= 0.0005 + 1e-9);
+            if c == 2 {
+                assert!((want(&other) - want(&s)).abs() > 0.01, "the rear K differs");
+            }
+        }
     }
 
     #[test]

@@ -7,8 +7,9 @@ use crate::core::control::Controller;
 use crate::core::ecu::{CornerConfig, EcuSettings};
 use crate::files::dbc::{corner_signal_name, Database};
 use crate::files::error::FileError;
-use crate::files::gain::GainFile;
+use crate::files::gain::{GainFile, GainSet};
 use crate::model::damper::MrDamper;
+use crate::model::full_car::Axle;
 use crate::model::vehicle::Vehicle;
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
@@ -25,7 +26,9 @@ pub struct EcuFile {
     pub dbc: PathBuf,
     /// The vehicle file (parameters the gain is checked against).
     pub vehicle: PathBuf,
-    /// A gain file; give exactly one of `gain` and `inline_gain`.
+    /// A gain file: one shared gain (`k = [...]`) or one per axle
+    /// (`[front]` and `[rear]` tables). Give exactly one of `gain` and
+    /// `inline_gain`, unless every `[[corner]]` names its own.
     #[serde(default)]
     pub gain: Option<PathBuf>,
     /// An inline gain `[K1 (N/m), K2 (N·s/m)]`, taken as made for `period_ms`.
@@ -204,6 +207,118 @@ pub struct CornerEntry {
     /// The corner's mode signal; default `Mode` or `Mode_<name>`.
     #[serde(default)]
     pub mode_signal: Option<String>,
+    /// The corner's own gain file (shared or per axle: a per-axle file
+    /// gives the corner its axle's gain), in place of the top-level one.
+    #[serde(default)]
+    pub gain: Option<PathBuf>,
+    /// The corner's own inline gain `[K1, K2]`, in place of the top-level one.
+    #[serde(default)]
+    pub inline_gain: Option<[f64; 2]>,
+}
+
+/// Where the gain a corner runs comes from, and what it was checked on.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CornerGain {
+    /// `FL`, `FR`, `RL` or `RR`.
+    pub corner: &'static str,
+    /// The corner's axle (from its name).
+    pub axle: Axle,
+    /// The config key that gave it: `gain` or `inline_gain` at the top
+    /// level, `corner.gain` or `corner.inline_gain` for the corner's own.
+    pub key: &'static str,
+    /// The gain file, as resolved (none for an inline gain).
+    pub file: Option<PathBuf>,
+    /// The table of a per-axle gain file the gain is (`[front]`, `[rear]`).
+    pub table: Option<Axle>,
+    /// The gain.
+    pub gain: GainFile,
+    /// Spectral radius of the Euler closed loop on the plant it was
+    /// checked on, recomputed at load.
+    pub spectral_radius: f64,
+}
+
+impl CornerGain {
+    /// The plant the gain was checked on: the vehicle's quarter car for a
+    /// shared gain, the axle's corner of the full car for a per-axle one.
+    pub fn checked_on(&self) -> &'static str {
+        match self.table {
+            None => "vehicle",
+            Some(Axle::Front) => "front axle corner",
+            Some(Axle::Rear) => "rear axle corner",
+        }
+    }
+
+    /// Where it came from, in a few words: `inline`, `gain.toml`,
+    /// `axles.toml [rear]`, with `(corner)` for a corner's own.
+    pub fn origin(&self) -> String {
+        let mut text = match &self.file {
+            None => "inline".to_string(),
+            Some(f) => f.display().to_string(),
+        };
+        if let Some(axle) = self.table {
+            text.push_str(&format!(" [{}]", axle.name()));
+        }
+        if self.key.starts_with("corner.") {
+            text.push_str(" (the corner's own)");
+        }
+        text
+    }
+
+    /// One line: `FL: K = [-2303.97, 955.7] (paper) from gain.toml, spectral radius 0.998 on the vehicle`.
+    pub fn describe(&self) -> String {
+        format!(
+            "{}: K = [{}, {}] ({}) from {}, spectral radius {:.6} on the {}",
+            self.corner,
+            self.gain.k[0],
+            self.gain.k[1],
+            self.gain.source,
+            self.origin(),
+            self.spectral_radius,
+            self.checked_on()
+        )
+    }
+
+    /// What `--check-config --json` prints of it.
+    pub fn report(&self) -> CornerGainReport {
+        CornerGainReport {
+            corner: self.corner,
+            axle: self.axle.name(),
+            k: self.gain.k,
+            td_s: self.gain.td_s,
+            source: self.gain.source.clone(),
+            key: self.key,
+            file: self.file.clone(),
+            table: self.table.map(Axle::name),
+            checked_on: self.checked_on(),
+            spectral_radius: self.spectral_radius,
+        }
+    }
+}
+
+/// [`CornerGain`] as reported: the gain's K, Td and source, where it came
+/// from and what it was checked on.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct CornerGainReport {
+    /// `FL`, `FR`, `RL` or `RR`.
+    pub corner: &'static str,
+    /// `front` or `rear`.
+    pub axle: &'static str,
+    /// K = [K1 (N/m), K2 (N·s/m)].
+    pub k: [f64; 2],
+    /// Td the gain was made for, s.
+    pub td_s: f64,
+    /// The gain's `source` (`paper`, `synth`, `inline`).
+    pub source: String,
+    /// The config key that gave it ([`CornerGain::key`]).
+    pub key: &'static str,
+    /// The gain file, if any.
+    pub file: Option<PathBuf>,
+    /// The table of a per-axle file (`front`, `rear`), if any.
+    pub table: Option<&'static str>,
+    /// [`CornerGain::checked_on`].
+    pub checked_on: &'static str,
+    /// Recomputed spectral radius on that plant.
+    pub spectral_radius: f64,
 }
 
 /// `[bus]`: the CAN bus the daemon's schedule must fit.
@@ -298,10 +413,13 @@ pub struct LoadedConfig {
     pub file: EcuFile,
     /// What the core runs with.
     pub settings: EcuSettings,
-    /// The vehicle file the gain was checked against.
+    /// The vehicle file the gains were checked against.
     pub vehicle: Vehicle,
-    /// The gain, from its file or inline.
-    pub gain: GainFile,
+    /// The top-level gain, from its file (shared or per axle) or inline;
+    /// none when every corner names its own.
+    pub gain: Option<GainSet>,
+    /// The gain each corner runs, in the order of `settings.corners`.
+    pub corner_gains: Vec<CornerGain>,
     /// How often the counters are logged.
     pub stats_log_period: Duration,
     /// The bus budget, when the config has a `[bus]` table.
@@ -378,6 +496,25 @@ impl LoadedConfig {
     /// Whether the daemon opens a CAN FD socket ([`EcuFile::uses_fd`]).
     pub fn uses_fd(&self) -> bool {
         self.file.uses_fd()
+    }
+
+    /// The gain of every corner on one line, for the start-up and reload
+    /// log: `FL K=[-2303.97, 955.7] gain.toml; FR ...` (with the table of a
+    /// per-axle file, and `(the corner's own)` for an override).
+    pub fn gains_summary(&self) -> String {
+        self.corner_gains
+            .iter()
+            .map(|g| {
+                format!(
+                    "{} K=[{}, {}] {}",
+                    g.corner,
+                    g.gain.k[0],
+                    g.gain.k[1],
+                    g.origin()
+                )
+            })
+            .collect::<Vec<_>>()
+            .join("; ")
     }
 
     /// Reads and validates the config at `path` and the vehicle, gain and
@@ -590,46 +727,57 @@ impl LoadedConfig {
                 ),
             ));
         }
-        let gain = match (&file.gain, &file.inline_gain) {
-            (Some(g), None) => GainFile::load(&resolve(g))?,
-            (None, Some(k)) if k.iter().all(|v| v.is_finite() && v.abs() < 1e9) => GainFile {
-                k: *k,
-                td_s: t.period_ms / 1000.0,
-                source: "inline".into(),
-                certificate: None,
-                design: None,
-            },
-            (None, Some(_)) => {
-                return Err(at("", "inline_gain", "gain entries must be finite".into()))
-            }
-            _ => {
-                return Err(at(
-                    "",
-                    "gain",
-                    "give exactly one of `gain` (a gain file) or `inline_gain`".into(),
-                ))
-            }
+        let td_s = t.period_ms / 1000.0;
+        let inline = |k: [f64; 2]| GainFile {
+            k,
+            td_s,
+            source: "inline".into(),
+            certificate: None,
+            design: None,
         };
-        // The gain is checked against the vehicle it will run on, whatever
-        // its file claims: an unstable linear loop stops start-up.
-        let gain_key = if file.gain.is_some() {
-            "gain"
-        } else {
-            "inline_gain"
-        };
-        let check = gain.check_against(&vehicle, t.period_ms / 1000.0);
-        if let Some(e) = check.errors.first() {
-            return Err(at("", gain_key, e.clone()));
+        let every_corner_has_its_own = !file.corner.is_empty()
+            && file
+                .corner
+                .iter()
+                .all(|c| c.gain.is_some() || c.inline_gain.is_some());
+        let top_gain: Option<(GainSet, &'static str, Option<PathBuf>)> =
+            match (&file.gain, &file.inline_gain) {
+                (Some(g), None) => {
+                    let resolved = resolve(g);
+                    Some((GainSet::load(&resolved)?, "gain", Some(resolved)))
+                }
+                (None, Some(k)) if k.iter().all(|v| v.is_finite() && v.abs() < 1e9) => {
+                    Some((GainSet::Shared(inline(*k)), "inline_gain", None))
+                }
+                (None, Some(_)) => {
+                    return Err(at("", "inline_gain", "gain entries must be finite".into()))
+                }
+                (None, None) if every_corner_has_its_own => None,
+                _ => {
+                    return Err(at(
+                        "",
+                        "gain",
+                        "give exactly one of `gain` (a gain file) or `inline_gain`".into(),
+                    ))
+                }
+            };
+        // The gains are checked against the plant they will run on,
+        // whatever their files claim: an unstable linear loop stops start-up.
+        let mut warnings = Vec::new();
+        let mut top_radius = [0.0; 2];
+        if let Some((set, key, gain_file)) = &top_gain {
+            top_radius = check_gain_set(set, &vehicle, td_s, gain_file.as_deref(), None)
+                .map_err(|e| at("", key, e))
+                .map(|(radius, w)| {
+                    warnings.extend(w);
+                    radius
+                })?;
         }
-        let mut warnings = check.warnings;
         let mut damper_params = vehicle.damper;
         damper_params.min_current_a = l.min_current_a;
         damper_params.max_current_a = l.max_current_a;
-        let controller = match file.controller.as_str() {
-            "semi_active" => Controller::SemiActive {
-                gain: gain.gain(),
-                damper: MrDamper::new(damper_params),
-            },
+        let semi_active = match file.controller.as_str() {
+            "semi_active" => true,
             "passive" => {
                 if file.passive_current_a < l.min_current_a
                     || file.passive_current_a > l.max_current_a
@@ -640,9 +788,7 @@ impl LoadedConfig {
                         "must lie within the limits".into(),
                     ));
                 }
-                Controller::Passive {
-                    current_a: file.passive_current_a,
-                }
+                false
             }
             other => {
                 return Err(at(
@@ -652,6 +798,19 @@ impl LoadedConfig {
                 ))
             }
         };
+        let controller_for = |gain: &GainFile| {
+            if semi_active {
+                Controller::SemiActive {
+                    gain: gain.gain(),
+                    damper: MrDamper::new(damper_params),
+                }
+            } else {
+                Controller::Passive {
+                    current_a: file.passive_current_a,
+                }
+            }
+        };
+        let mut corner_gains: Vec<CornerGain> = Vec::with_capacity(file.corner.len());
 
         let db = Database::load(&resolve(&file.dbc))?;
         if file.corner.is_empty() || file.corner.len() > MAX_CORNERS {
@@ -809,11 +968,97 @@ impl LoadedConfig {
                     name,
                 ));
             }
+            // The corner's gain: its own, or the top-level one; a per-axle
+            // file gives it its axle's (the axle from its name).
+            let axle = crate::model::full_car::Corner::ALL[position].axle();
+            let key_line = |key: &str| {
+                let from = corner_headers.get(entry_index).copied().unwrap_or(0);
+                let to = corner_headers
+                    .get(entry_index + 1)
+                    .copied()
+                    .unwrap_or(usize::MAX);
+                text.lines()
+                    .enumerate()
+                    .skip(from)
+                    .take_while(|(i, _)| *i < to)
+                    .find(|(_, l)| {
+                        l.trim()
+                            .strip_prefix(key)
+                            .is_some_and(|rest| rest.trim_start().starts_with('='))
+                    })
+                    .map(|(i, _)| i + 1)
+                    .or_else(|| corner_headers.get(entry_index).map(|h| h + 1))
+            };
+            let gain_err = |key: &str, reason: String| {
+                FileError::new(path, key_line(key), Some(&format!("corner.{key}")), reason)
+            };
+            let own: Option<(GainSet, &'static str, Option<PathBuf>)> =
+                match (&entry.gain, &entry.inline_gain) {
+                    (Some(_), Some(_)) => {
+                        return Err(gain_err(
+                            "gain",
+                            format!(
+                                "corner {name}: give at most one of `gain` (a gain file) or `inline_gain`"
+                            ),
+                        ))
+                    }
+                    (Some(g), None) => {
+                        let resolved = resolve(g);
+                        Some((GainSet::load(&resolved)?, "corner.gain", Some(resolved)))
+                    }
+                    (None, Some(k)) => {
+                        let raw_len = raw_corner_inline_len(&text, entry_index);
+                        if raw_len.is_some_and(|n| n != 2) {
+                            return Err(gain_err(
+                                "inline_gain",
+                                "must have exactly two entries [K1 (N/m), K2 (N·s/m)]".into(),
+                            ));
+                        }
+                        if !k.iter().all(|v| v.is_finite() && v.abs() < 1e9) {
+                            return Err(gain_err(
+                                "inline_gain",
+                                "gain entries must be finite numbers below 1e9 in magnitude"
+                                    .into(),
+                            ));
+                        }
+                        Some((GainSet::Shared(inline(*k)), "corner.inline_gain", None))
+                    }
+                    (None, None) => None,
+                };
+            let (set, key, gain_file, radius) = match own {
+                Some((set, key, gain_file)) => {
+                    let short = key.trim_start_matches("corner.");
+                    let (radius, w) =
+                        check_gain_set(&set, &vehicle, td_s, gain_file.as_deref(), Some(name))
+                            .map_err(|e| gain_err(short, e))?;
+                    warnings.extend(w);
+                    (set, key, gain_file, radius)
+                }
+                None => {
+                    let (set, key, gain_file) = top_gain
+                        .clone()
+                        .expect("a corner without its own gain has the top-level one");
+                    (set, key, gain_file, top_radius)
+                }
+            };
+            let table = matches!(set, GainSet::PerAxle(_)).then_some(axle);
+            let gain = set.for_axle(axle).clone();
+            let controller = controller_for(&gain);
+            corner_gains.push(CornerGain {
+                corner: name,
+                axle,
+                key,
+                file: gain_file,
+                table,
+                spectral_radius: radius[axle as usize],
+                gain,
+            });
             corners.push(CornerConfig {
                 name,
                 position,
                 lvdt,
                 command,
+                controller,
             });
         }
         // Within a message every corner's signals are its own and none is
@@ -947,10 +1192,16 @@ impl LoadedConfig {
         let lvdt_timeout = period
             .checked_mul(t.lvdt_timeout_periods)
             .ok_or_else(|| at("timing", "lvdt_timeout_periods", "timeout too long".into()))?;
+        // The same warning (a shared gain made for another Td, say) once.
+        let mut seen = Vec::new();
+        warnings.retain(|w: &String| {
+            let first = !seen.contains(w);
+            seen.push(w.clone());
+            first
+        });
         let settings = EcuSettings {
             corners,
             status,
-            controller,
             min_current_a: l.min_current_a,
             max_current_a: l.max_current_a,
             fail_safe_current_a: l.fail_safe_current_a,
@@ -1009,10 +1260,88 @@ impl LoadedConfig {
             file,
             settings,
             vehicle,
-            gain,
+            gain: top_gain.map(|(set, _, _)| set),
+            corner_gains,
             warnings,
         })
     }
+}
+
+/// Checks every gain of `set` against the plant it runs on at `td_s`: a
+/// shared gain against `vehicle` (its quarter car), each gain of a per-axle
+/// set against that axle's corner of the full car
+/// ([`Vehicle::axle_corner`]). Returns the spectral radius per axle (front,
+/// rear) and the warnings, each saying whose gain it is unless it is the
+/// top-level shared one; or the first error.
+fn check_gain_set(
+    set: &GainSet,
+    vehicle: &Vehicle,
+    td_s: f64,
+    file: Option<&Path>,
+    corner: Option<&str>,
+) -> Result<([f64; 2], Vec<String>), String> {
+    let whose = |axle: Option<Axle>| {
+        let mut text = String::new();
+        if let Some(c) = corner {
+            text.push_str(&format!("corner {c}'s gain"));
+        }
+        if let Some(a) = axle {
+            if !text.is_empty() {
+                text.push_str(", ");
+            }
+            text.push_str(&format!("the [{}] gain", a.name()));
+        }
+        if let (Some(f), false) = (file, text.is_empty()) {
+            text.push_str(&format!(" of {}", f.display()));
+        }
+        text
+    };
+    let mut radius = [0.0; 2];
+    let mut warnings = Vec::new();
+    for axle in Axle::BOTH {
+        if matches!(set, GainSet::Shared(_)) && axle == Axle::Rear {
+            radius[1] = radius[0];
+            break;
+        }
+        let (gain, plant, label) = match set {
+            GainSet::Shared(gain) => (gain, *vehicle, whose(None)),
+            GainSet::PerAxle(gains) => (
+                gains.for_axle(axle),
+                vehicle.axle_corner(axle),
+                whose(Some(axle)),
+            ),
+        };
+        let check = gain.check_against(&plant, td_s);
+        let say = |text: &str| {
+            if label.is_empty() {
+                text.to_string()
+            } else {
+                format!("{label}: {text}")
+            }
+        };
+        if let Some(e) = check.errors.first() {
+            let on = match set {
+                GainSet::Shared(_) => String::new(),
+                GainSet::PerAxle(_) => format!(" (checked on the {} axle's corner of the full car)", axle.name()),
+            };
+            return Err(format!("{}{on}", say(e)));
+        }
+        warnings.extend(check.warnings.iter().map(|w| say(w)));
+        radius[axle as usize] = check.spectral_radius;
+    }
+    Ok((radius, warnings))
+}
+
+/// The length of `inline_gain` in the `index`-th `[[corner]]` as written
+/// (an array longer than two must not be cut to two silently).
+fn raw_corner_inline_len(text: &str, index: usize) -> Option<usize> {
+    let raw: toml::Table = toml::from_str(text).ok()?;
+    raw.get("corner")?
+        .as_array()?
+        .get(index)?
+        .get("inline_gain")?
+        .as_array()
+        .map(Vec::len)
 }
 
 /// The worst-case budget of the schedule `settings` puts on the bus: each
@@ -1594,5 +1923,223 @@ mod bus_budget {
             Some("timing.command_holdoff_periods"),
             "{err}"
         );
+    }
+
+    /// A per-axle gain file in `dir`: `front` and `rear` K at 1 ms.
+    fn per_axle_gain(dir: &Path, front: [f64; 2], rear: [f64; 2]) -> PathBuf {
+        let path = dir.join("axles.toml");
+        std::fs::write(
+            &path,
+            format!(
+                "[front]\nk = [{}, {}]\ntd_s = 0.001\nsource = \"synth\"\n\n[rear]\nk = [{}, {}]\ntd_s = 0.001\nsource = \"synth\"\n",
+                front[0], front[1], rear[0], rear[1]
+            ),
+        )
+        .unwrap();
+        path
+    }
+
+    const FRONT_K: [f64; 2] = [-2303.97, 955.7];
+    const REAR_K: [f64; 2] = [-1800.0, 700.0];
+
+    /// The K a corner's controller runs.
+    fn k_of(c: &CornerConfig) -> [f64; 2] {
+        match c.controller {
+            Controller::SemiActive { gain, .. } => gain.as_array(),
+            other => panic!("{}: {other:?}", c.name),
+        }
+    }
+
+    #[test]
+    fn every_shipped_config_runs_the_shared_paper_gain_at_every_corner() {
+        for name in [
+            "damper-ecu.toml",
+            "damper-ecu-per-corner.toml",
+            "damper-ecu-fd.toml",
+        ] {
+            let (_dir, path) = shipped(name, |t| t);
+            let config = LoadedConfig::load(&path).unwrap();
+            let radius = GainFile::paper()
+                .check_against(&config.vehicle, 1e-3)
+                .spectral_radius;
+            assert!(matches!(config.gain, Some(GainSet::Shared(_))), "{name}");
+            assert_eq!(config.corner_gains.len(), config.settings.corners.len());
+            for (g, c) in config.corner_gains.iter().zip(&config.settings.corners) {
+                assert_eq!(g.corner, c.name);
+                assert_eq!((g.key, g.table), ("gain", None), "{name}");
+                assert_eq!(g.gain.k, GainFile::paper().k);
+                assert_eq!(k_of(c), GainFile::paper().k);
+                assert_eq!(g.spectral_radius, radius);
+                assert_eq!(g.checked_on(), "vehicle");
+            }
+        }
+    }
+
+    #[test]
+    fn a_per_axle_gain_file_gives_each_axle_its_k_checked_on_its_own_corner() {
+        let dir = tempfile::tempdir().unwrap();
+        let gains = per_axle_gain(dir.path(), FRONT_K, REAR_K);
+        for name in ["damper-ecu.toml", "damper-ecu-per-corner.toml"] {
+            let (_d, path) = shipped(name, |t| {
+                t.replace(
+                    "gain = \"gain.toml\"",
+                    &format!("gain = \"{}\"", gains.display()),
+                )
+            });
+            let config = LoadedConfig::load(&path).unwrap();
+            assert!(matches!(config.gain, Some(GainSet::PerAxle(_))));
+            for (g, c) in config.corner_gains.iter().zip(&config.settings.corners) {
+                let (axle, k) = if c.position < 2 {
+                    (Axle::Front, FRONT_K)
+                } else {
+                    (Axle::Rear, REAR_K)
+                };
+                assert_eq!((g.axle, g.table), (axle, Some(axle)), "{}", c.name);
+                assert_eq!(k_of(c), k, "{}", c.name);
+                assert_eq!(g.gain.k, k);
+                let on_axle = g.gain.check_against(&config.vehicle.axle_corner(axle), 1e-3);
+                assert_eq!(g.spectral_radius, on_axle.spectral_radius, "{}", c.name);
+                assert!(g.describe().contains(&format!("[{}]", axle.name())), "{}", g.describe());
+            }
+            // FL and FR are one axle's, RL and RR the other's: two K.
+            assert_ne!(
+                config.corner_gains[0].spectral_radius,
+                config.corner_gains[3].spectral_radius
+            );
+        }
+    }
+
+    #[test]
+    fn a_corner_may_name_its_own_gain_and_the_others_keep_the_shared_one() {
+        let (_d, path) = shipped("damper-ecu-per-corner.toml", |t| {
+            t.replace(
+                "name = \"RL\"\nlvdt_message = \"LVDT_RL\"",
+                &format!(
+                    "name = \"RL\"\nlvdt_message = \"LVDT_RL\"\ninline_gain = [{}, {}]",
+                    REAR_K[0], REAR_K[1]
+                ),
+            )
+        });
+        let config = LoadedConfig::load(&path).unwrap();
+        let ks: Vec<[f64; 2]> = config.settings.corners.iter().map(k_of).collect();
+        assert_eq!(ks, [FRONT_K, FRONT_K, REAR_K, FRONT_K]);
+        let rl = &config.corner_gains[2];
+        assert_eq!((rl.key, rl.gain.source.as_str()), ("corner.inline_gain", "inline"));
+        assert!(rl.origin().contains("the corner's own"), "{}", rl.origin());
+        // A corner's own per-axle file: the corner takes its axle's gain.
+        let dir = tempfile::tempdir().unwrap();
+        let gains = per_axle_gain(dir.path(), REAR_K, FRONT_K);
+        let (_d, path) = shipped("damper-ecu-per-corner.toml", |t| {
+            t.replace(
+                "name = \"FR\"\nlvdt_message = \"LVDT_FR\"",
+                &format!("name = \"FR\"\nlvdt_message = \"LVDT_FR\"\ngain = \"{}\"", gains.display()),
+            )
+        });
+        let config = LoadedConfig::load(&path).unwrap();
+        let ks: Vec<[f64; 2]> = config.settings.corners.iter().map(k_of).collect();
+        assert_eq!(ks, [FRONT_K, REAR_K, FRONT_K, FRONT_K]);
+        assert_eq!(config.corner_gains[1].table, Some(Axle::Front));
+        // Every corner with its own gain: no top-level one is needed.
+        let (_d, path) = shipped("damper-ecu-per-corner.toml", |t| {
+            t.replace("gain = \"gain.toml\"\n", "").replace(
+                "lvdt_message = \"LVDT_",
+                "inline_gain = [-2303.97, 955.7]\nlvdt_message = \"LVDT_",
+            )
+        });
+        let config = LoadedConfig::load(&path).unwrap();
+        assert_eq!(config.gain, None);
+        assert!(config.corner_gains.iter().all(|g| g.key == "corner.inline_gain"));
+        // One corner without: the top-level gain is asked for, as always.
+        let (_d, path) = shipped("damper-ecu-per-corner.toml", |t| {
+            t.replace("gain = \"gain.toml\"\n", "").replace(
+                "name = \"RL\"\nlvdt_message",
+                "name = \"RL\"\ninline_gain = [-2303.97, 955.7]\nlvdt_message",
+            )
+        });
+        let err = LoadedConfig::load(&path).unwrap_err();
+        assert_eq!(err.key.as_deref(), Some("gain"), "{err}");
+    }
+
+    /// The 1-based line of the first line of `path` that starts with `start`
+    /// after the line holding `after`.
+    fn line_after(path: &Path, after: &str, start: &str) -> usize {
+        let text = std::fs::read_to_string(path).unwrap();
+        let from = text.lines().position(|l| l.contains(after)).unwrap();
+        from + 1 + text.lines().skip(from).position(|l| l.starts_with(start)).unwrap()
+    }
+
+    #[test]
+    fn a_bad_corner_gain_is_refused_at_its_own_line() {
+        let corner = |extra: &str| {
+            shipped("damper-ecu-per-corner.toml", |t| {
+                t.replace(
+                    "name = \"RR\"\nlvdt_message = \"LVDT_RR\"",
+                    &format!("name = \"RR\"\nlvdt_message = \"LVDT_RR\"\n{extra}"),
+                )
+            })
+        };
+        for (extra, key, start, reason) in [
+            (
+                "gain = \"gain.toml\"\ninline_gain = [1.0, 2.0]",
+                "corner.gain",
+                "gain",
+                "at most one",
+            ),
+            (
+                "inline_gain = [-2303.97, -1911.4]",
+                "corner.inline_gain",
+                "inline_gain",
+                "unstable",
+            ),
+            (
+                "inline_gain = [-2303.97, 955.7, 1.0]",
+                "corner.inline_gain",
+                "inline_gain",
+                "exactly two",
+            ),
+        ] {
+            let (_d, path) = corner(extra);
+            let err = LoadedConfig::load(&path).unwrap_err();
+            assert_eq!(err.key.as_deref(), Some(key), "{extra}: {err}");
+            assert_eq!(err.line, Some(line_after(&path, "name = \"RR\"", start)), "{extra}: {err}");
+            assert!(err.reason.contains(reason), "{extra}: {err}");
+            assert!(err.reason.contains("RR") || reason != "unstable", "{err}");
+        }
+    }
+
+    #[test]
+    fn a_per_axle_gain_unstable_on_its_axle_is_refused_naming_the_axle() {
+        let dir = tempfile::tempdir().unwrap();
+        let gains = per_axle_gain(dir.path(), FRONT_K, [-2303.97, -1911.4]);
+        let (_d, path) = shipped("damper-ecu.toml", |t| {
+            t.replace(
+                "gain = \"gain.toml\"",
+                &format!("gain = \"{}\"", gains.display()),
+            )
+        });
+        let err = LoadedConfig::load(&path).unwrap_err();
+        assert_eq!(err.key.as_deref(), Some("gain"), "{err}");
+        assert!(err.line.is_some(), "{err}");
+        for word in ["[rear]", "unstable", "rear axle's corner"] {
+            assert!(err.reason.contains(word), "{word}: {err}");
+        }
+    }
+
+    #[test]
+    fn a_per_axle_gain_made_for_another_period_warns_once_per_axle() {
+        let dir = tempfile::tempdir().unwrap();
+        let gains = per_axle_gain(dir.path(), FRONT_K, REAR_K);
+        let text = std::fs::read_to_string(&gains).unwrap();
+        std::fs::write(&gains, text.replace("td_s = 0.001", "td_s = 0.002")).unwrap();
+        let (_d, path) = shipped("damper-ecu.toml", |t| {
+            t.replace(
+                "gain = \"gain.toml\"",
+                &format!("gain = \"{}\"", gains.display()),
+            )
+        });
+        let config = LoadedConfig::load(&path).unwrap();
+        let td: Vec<&String> = config.warnings.iter().filter(|w| w.contains("Td")).collect();
+        assert_eq!(td.len(), 2, "{td:?}");
+        assert!(td[0].contains("[front]") && td[1].contains("[rear]"), "{td:?}");
     }
 }

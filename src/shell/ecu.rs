@@ -477,7 +477,7 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
         // an interface that is down still opens, and would otherwise be
         // reopened every few milliseconds for as long as it stays down.
         if !self.ready_sent {
-            info!(interface = %self.config.file.interface, corners = self.ecu.settings().corners.len(), "damper-ecu running");
+            info!(interface = %self.config.file.interface, corners = self.ecu.settings().corners.len(), gains = %self.config.gains_summary(), "damper-ecu running");
             systemd_notify(&[sd_notify::NotifyState::Ready]);
             self.ready_sent = true;
         } else if switched {
@@ -713,7 +713,7 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
                 self.config = new;
                 arm_fail_safe(&self.config.file.interface, &self.ecu);
                 self.summary.reloads += 1;
-                info!("configuration reloaded");
+                info!(gains = %self.config.gains_summary(), "configuration reloaded");
                 new_socket
             }
             Err(e) => {

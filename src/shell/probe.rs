@@ -327,7 +327,7 @@ const SETPOINT_MATCH_A: f64 = 0.0015;
 /// waiting for answers (the LVDTs' schedule, not the responder's), and times
 /// each answer from the send of its frame. Echo and gateway answers are
 /// matched to their frame by content; setpoints by their current: the probe
-/// computes the current `settings`' controller commands for each frame
+/// computes the current each corner's controller in `settings` commands for each frame
 /// (clamped to the limits, as the daemon does), and an answer is the oldest
 /// outstanding frame of its corner with that current. An answer to a later
 /// frame makes the earlier unanswered ones lost (every responder here
@@ -348,9 +348,10 @@ pub async fn paced(
         .iter()
         .map(|c| (c.lvdt, c.command))
         .collect();
-    let expected_current = |k: u64| {
+    // Each corner's own law (its own gain with a per-axle config).
+    let expected_current = |corner: usize, k: u64| {
         let (deflection_m, deflection_rate_mps) = paced_signal(k);
-        let out = settings.controller.step(&Measurement {
+        let out = settings.corners[corner].controller.step(&Measurement {
             deflection_m,
             deflection_rate_mps,
             body_velocity_mps: None,
@@ -385,8 +386,8 @@ pub async fn paced(
                     overruns += 1;
                 }
                 let (deflection, rate) = paced_signal(k);
-                let current = expected_current(k);
                 for (i, (lvdt, _)) in layouts.iter().enumerate() {
+                    let current = expected_current(i, k);
                     let data = lvdt.encode(deflection, rate, (k % 16) as u8);
                     let at = Instant::now();
                     bus.send(lvdt.id, data.payload()).await?;
@@ -528,7 +529,8 @@ mod tests {
         let mut currents: Vec<f64> = (0..32)
             .map(|k| {
                 let (d, r) = paced_signal(k);
-                s.controller
+                s.corners[0]
+                    .controller
                     .step(&crate::core::control::Measurement {
                         deflection_m: d,
                         deflection_rate_mps: r,

@@ -587,7 +587,7 @@ mod tests {
         duration_s: f64,
     ) -> PlantEmulator {
         let mut settings = config.settings.clone();
-        settings.controller = controller;
+        settings.set_controller(controller);
         let td = settings.period;
         let plant = PlantEmulator::new_full_car(
             FullCar::from_vehicle(&config.vehicle),
@@ -635,7 +635,7 @@ mod tests {
         ];
         for tracks in &roads {
             for controller in [
-                config.settings.controller,
+                config.settings.corners[0].controller,
                 Controller::Passive { current_a: 0.0 },
             ] {
                 let duration = 1.5;

@@ -58,8 +58,14 @@ pub(crate) fn replay(args: ReplayArgs) -> anyhow::Result<bool> {
         for w in &check.warnings {
             eprintln!("damper-lab: warning: {}: {w}", path.display());
         }
-        match &mut settings.controller {
-            Controller::SemiActive { gain: k, .. } => *k = gain.gain(),
+        // --gain replaces the gain of every corner.
+        match settings.corners.first().map(|c| c.controller) {
+            Some(Controller::SemiActive { damper, .. }) => {
+                settings.set_controller(Controller::SemiActive {
+                    gain: gain.gain(),
+                    damper,
+                })
+            }
             _ => {
                 return Err(crate::InvalidInput(format!(
                     "--gain: {} runs the `{}` controller, which has no gain",

@@ -475,7 +475,7 @@ fn sim_layout(args: &SimArgs, layout: &Path) -> anyhow::Result<()> {
                 "duration_s": duration,
                 "td_s": td.as_secs_f64(),
                 "layout": layout,
-                "controller": config.settings.controller.name(),
+                "controller": config.file.controller,
                 "corners": corners,
                 "metrics": first,
                 "per_corner": per_corner,
@@ -489,7 +489,7 @@ fn sim_layout(args: &SimArgs, layout: &Path) -> anyhow::Result<()> {
             scenario.speed_kmh(),
             layout.display(),
             corners,
-            config.settings.controller.name(),
+            config.file.controller,
             td.as_secs_f64()
         );
         println!(
