@@ -264,17 +264,21 @@ impl CornerGain {
         text
     }
 
-    /// One line: `FL: K = [-2303.97, 955.7] (paper) from gain.toml, spectral radius 0.998 on the vehicle`.
+    /// One line: `FL: K = [-2303.97, 955.7] (paper) from gain.toml,
+    /// spectral radius 0.998639 on the vehicle's quarter car`.
     pub fn describe(&self) -> String {
+        let plant = match self.table {
+            None => "the vehicle's quarter car".to_string(),
+            Some(axle) => format!("the {} axle's corner of the full car", axle.name()),
+        };
         format!(
-            "{}: K = [{}, {}] ({}) from {}, spectral radius {:.6} on the {}",
+            "{}: K = [{}, {}] ({}) from {}, spectral radius {:.6} on {plant}",
             self.corner,
             self.gain.k[0],
             self.gain.k[1],
             self.gain.source,
             self.origin(),
             self.spectral_radius,
-            self.checked_on()
         )
     }
 
