@@ -1531,7 +1531,7 @@ fn bus_report(table: &BusTable, settings: &EcuSettings, db: &Database) -> BusRep
 }
 
 #[cfg(test)]
-mod bus_budget {
+pub(crate) mod bus_budget {
     use super::*;
 
     /// The shipped config with a `[bus]` table, `corners` corners and `period_ms`.
@@ -1617,7 +1617,7 @@ mod bus_budget {
 
     /// A shipped config (paths relative to config/), with `edit` applied,
     /// in a temporary directory next to copies of what it names.
-    fn shipped(name: &str, edit: impl Fn(String) -> String) -> (tempfile::TempDir, PathBuf) {
+    pub(crate) fn shipped(name: &str, edit: impl Fn(String) -> String) -> (tempfile::TempDir, PathBuf) {
         let root = Path::new(env!("CARGO_MANIFEST_DIR"));
         let text = std::fs::read_to_string(root.join("config").join(name)).unwrap();
         let text = edit(text)
@@ -1930,7 +1930,7 @@ mod bus_budget {
     }
 
     /// A per-axle gain file in `dir`: `front` and `rear` K at 1 ms.
-    fn per_axle_gain(dir: &Path, front: [f64; 2], rear: [f64; 2]) -> PathBuf {
+    pub(crate) fn per_axle_gain(dir: &Path, front: [f64; 2], rear: [f64; 2]) -> PathBuf {
         let path = dir.join("axles.toml");
         std::fs::write(
             &path,

@@ -345,6 +345,41 @@ pub fn quarter_cars_on_bus(
     PlantOnBus::new(plant, bus, settings.period.as_nanos() as u64)
 }
 
+/// The emulator's full car at rest on `tracks`, its corners FL, FR, RL, RR
+/// on the messages of the `settings` corners of those names (whatever order
+/// the config lists them in), stepped every period in `substeps` RK4 steps
+/// (coil lag `current_lag_s`), behind `bus`, the drivers falling back as
+/// [`quarter_cars_on_bus`]'s do: what `damper-lab sim --full-car --layout`
+/// runs and `damper-plant --full-car` runs over vcan.
+pub fn full_car_on_bus(
+    vehicle: &crate::model::vehicle::Vehicle,
+    settings: &crate::core::ecu::EcuSettings,
+    tracks: crate::sim::full_car::RoadTracks,
+    substeps: usize,
+    current_lag_s: Option<f64>,
+    bus: ModelledBus,
+) -> Result<PlantOnBus, crate::sim::emulator::EmulatorError> {
+    use crate::sim::emulator::{DriverFallback, FaultPlan};
+    let td_s = settings.period.as_secs_f64();
+    let mut corners: Vec<_> = settings.corners.iter().collect();
+    corners.sort_by_key(|c| c.position);
+    let layouts: Vec<_> = corners.iter().map(|c| (c.lvdt, c.command)).collect();
+    let mut plant = PlantEmulator::new_full_car(
+        crate::sim::full_car::FullCar::from_vehicle(vehicle),
+        tracks,
+        &layouts,
+        td_s,
+        substeps,
+        current_lag_s,
+        FaultPlan::default(),
+    )?;
+    plant.driver = Some(DriverFallback {
+        command_timeout_s: 5.0 * td_s,
+        fallback_current_a: settings.fail_safe_current_a,
+    });
+    Ok(PlantOnBus::new(plant, bus, settings.period.as_nanos() as u64))
+}
+
 /// Runs `steps` lockstep periods of `link` against the daemon's own core
 /// in-process, configured with `settings`: each delivered frame handled at
 /// its delivery time, and the core's timers (fail-safe repeats, the

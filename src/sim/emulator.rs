@@ -676,6 +676,105 @@ mod tests {
     }
 
     #[test]
+    fn per_axle_gains_through_the_ecu_core_give_each_axle_eq_13_of_its_own_k() {
+        use crate::files::config::bus_budget::{per_axle_gain, shipped};
+        use crate::model::damper::MrDamper;
+        use crate::model::gain::OutputFeedbackGain;
+        use crate::sim::bus_link::full_car_on_bus;
+        use crate::sim::closed_loop::quantise_measurement;
+        let (front_k, rear_k) = ([-2303.97, 955.7], [-1800.0, 700.0]);
+        let dir = tempfile::tempdir().unwrap();
+        let gains = per_axle_gain(dir.path(), front_k, rear_k);
+        let (_d, path) = shipped("damper-ecu-per-corner.toml", |t| {
+            t.replace(
+                "gain = \"gain.toml\"",
+                &format!("gain = \"{}\"", gains.display()),
+            )
+        });
+        let config = LoadedConfig::load(&path).unwrap();
+        let params = FullCarParams::from_vehicle(&config.vehicle);
+        let iso = Iso8608 {
+            class: Iso8608Class::B,
+            speed_mps: 60.0 / 3.6,
+            duration_s: 1.0,
+            seed: 3,
+        };
+        let tracks = RoadTracks::iso8608(&iso, params.front_track_m, params.wheelbase_m()).unwrap();
+        let mut link = full_car_on_bus(
+            &config.vehicle,
+            &config.settings,
+            tracks.clone(),
+            4,
+            None,
+            ModelledBus::new(None),
+        )
+        .unwrap();
+        run_with_ecu_core(&mut link, config.settings.clone(), 1000);
+        assert_eq!((link.plant.figures.late, link.plant.figures.missing), (0, 0));
+        let trace = &link.plant.full_car().unwrap().trace;
+        // Each corner's current is eq. 13 of its axle's K (from the gain
+        // file, not from the config) on what its LVDT read a period
+        // before, within the setpoint signal's resolution (1 mA).
+        let s = &config.settings;
+        let mut damper = config.vehicle.damper;
+        damper.min_current_a = s.min_current_a;
+        damper.max_current_a = s.max_current_a;
+        let law = |k: [f64; 2]| Controller::SemiActive {
+            gain: OutputFeedbackGain {
+                deflection_n_per_m: k[0],
+                deflection_rate_ns_per_m: k[1],
+            },
+            damper: MrDamper::new(damper),
+        };
+        let mut differ = [0usize; 4];
+        for c in 0..4 {
+            let (own, other) = if c < 2 { (front_k, rear_k) } else { (rear_k, front_k) };
+            for k in 0..999 {
+                let y = quantise_measurement(
+                    Measurement {
+                        deflection_m: trace.deflection_m[c][k],
+                        deflection_rate_mps: trace.deflection_rate_mps[c][k],
+                        body_velocity_mps: None,
+                    },
+                    &DBC,
+                );
+                let eq13 = |k: [f64; 2]| {
+                    law(k)
+                        .step(&y)
+                        .current_a()
+                        .clamp(s.min_current_a, s.max_current_a)
+                };
+                let sent = trace.current_a[c][k + 1];
+                assert!(
+                    (sent - eq13(own)).abs() <= 0.0005 + 1e-9,
+                    "corner {c}, step {k}: {sent} A, eq. 13 of its K {} A",
+                    eq13(own)
+                );
+                if (eq13(own) - eq13(other)).abs() > 0.002 {
+                    differ[c] += 1;
+                }
+            }
+        }
+        // The other axle's K would have commanded something else, often.
+        assert!(differ.iter().all(|&n| n > 50), "{differ:?}");
+        // And the run is the offline full car with the same two laws.
+        let offline = simulate_full_car(
+            &params,
+            &config.vehicle.damper,
+            &tracks,
+            &std::array::from_fn(|i| *s.controller_at(i).unwrap()),
+            1e-3,
+            1.0,
+            &FullCarSimOptions {
+                quantisation: DBC,
+                keep_trace: true,
+                ..Default::default()
+            },
+        );
+        assert_eq!(trace.current_a, offline.trace.unwrap().current_a);
+    }
+
+    #[test]
     fn full_car_needs_exactly_four_corners() {
         let config = shipped_config();
         let three = &layouts(&config)[..3];

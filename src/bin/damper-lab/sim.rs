@@ -53,6 +53,10 @@ pub(crate) struct SimArgs {
     /// --bitrate the same bus model, so the two can be compared. Reports
     /// the configured controller; the other options of the comparison
     /// (--gain, --skyhook, --delay-steps, --can-quantisation) do not apply.
+    /// With --full-car: the full car behind the four corners, each running
+    /// its configured gain (shared, per axle or its own), and the same car
+    /// with every corner at the config's passive_current_a (default 0 A),
+    /// reported as `semi_active` and `passive`.
     #[arg(long, value_name = "FILE")]
     layout: Option<PathBuf>,
     /// With --layout: corners to emulate (the first N of the config; default all).
@@ -134,6 +138,9 @@ pub(crate) fn sim(args: SimArgs) -> anyhow::Result<()> {
         within("--skyhook", c, 0.0, 1e6)?;
     }
     if let Some(layout) = &args.layout {
+        if args.full_car.full_car {
+            return sim_full_car_layout(&args, layout);
+        }
         return sim_layout(&args, layout);
     }
     // Before the road is built: an ISO 8608 road is generated for the
@@ -395,13 +402,12 @@ fn sim_full_car(args: &SimArgs) -> anyhow::Result<()> {
 fn sim_layout(args: &SimArgs, layout: &Path) -> anyhow::Result<()> {
     use damper_ecu::files::config::LoadedConfig;
     use damper_ecu::sim::bus_link::{quarter_cars_on_bus, run_with_ecu_core, ModelledBus};
-    if args.full_car.full_car
-        || args.gain.is_some()
+    if args.gain.is_some()
         || args.skyhook.is_some()
         || args.delay_steps != 0
         || args.can_quantisation
     {
-        anyhow::bail!("--layout runs the configuration's own controller on quarter cars: --full-car, --gain, --skyhook, --delay-steps and --can-quantisation do not apply");
+        anyhow::bail!("--layout runs the configuration's own controller: --gain, --skyhook, --delay-steps and --can-quantisation do not apply");
     }
     // An overloaded schedule is what one may want to study here: the bus
     // budget is reported, not enforced.
@@ -508,5 +514,160 @@ fn sim_layout(args: &SimArgs, layout: &Path) -> anyhow::Result<()> {
             Some(load) => println!("  {}", load.to_string().replace('\n', "\n  ")),
         }
     }
+    Ok(())
+}
+
+/// `damper-lab sim --full-car --layout`: the daemon's core in-process
+/// behind the full car, every corner running the gain its configuration
+/// gives it, against the same car with every corner passive at the config's
+/// `passive_current_a`; the `results` of `sim --full-car`.
+fn sim_full_car_layout(args: &SimArgs, layout: &Path) -> anyhow::Result<()> {
+    use damper_ecu::core::control::Controller;
+    use damper_ecu::files::config::LoadedConfig;
+    use damper_ecu::model::full_car::FullCarParams;
+    use damper_ecu::sim::bus_link::{full_car_on_bus, run_with_ecu_core, ModelledBus};
+    use damper_ecu::sim::full_car::{FullCarSummary, Side};
+    if args.gain.is_some()
+        || args.skyhook.is_some()
+        || args.delay_steps != 0
+        || args.can_quantisation
+        || args.corners.is_some()
+    {
+        return Err(crate::InvalidInput("--full-car --layout runs the configuration's own gains on its four corners, one period of delay and its DBC's resolution: --gain, --skyhook, --delay-steps, --can-quantisation and --corners do not apply".into()).into());
+    }
+    let config = LoadedConfig::load_without_bus_check(layout)?;
+    for w in &config.warnings {
+        eprintln!("damper-lab: warning: {w}");
+    }
+    if config.settings.corners.len() != 4 {
+        return Err(crate::InvalidInput(format!(
+            "{}: {}",
+            layout.display(),
+            damper_ecu::sim::emulator::EmulatorError::FullCarCorners(config.settings.corners.len())
+        ))
+        .into());
+    }
+    if config.file.controller != "semi_active" {
+        return Err(crate::InvalidInput(format!(
+            "{}: controller = \"{}\": --full-car --layout compares the configured semi-active gains against passive",
+            layout.display(),
+            config.file.controller
+        ))
+        .into());
+    }
+    let rates = crate::bus::bitrates(args.bitrate, args.data_bitrate, &config)?;
+    let td = config.settings.period;
+    let td_s = td.as_secs_f64();
+    if let Some(d) = args.scenario.duration {
+        bounded_run(&args.scenario, d, None, td_s)?;
+    }
+    let params = FullCarParams::from_vehicle(&config.vehicle);
+    let scenario = args.scenario.scenario();
+    let road = args.full_car.road();
+    let side = road.side;
+    let built = scenario.build_full_car(&params, road)?;
+    let (duration, road_name) = (built.duration_s, built.road);
+    bounded_run(&args.scenario, duration, None, td_s)?;
+    let steps = (duration / td_s).round() as u64;
+    let lag = args
+        .current_lag_ms
+        .filter(|ms| *ms > 0.0)
+        .map(|ms| ms / 1000.0);
+    let mut passive = config.settings.clone();
+    passive.set_controller(Controller::Passive {
+        current_a: config.file.passive_current_a,
+    });
+    let mut results = serde_json::Map::new();
+    let mut rows = Vec::new();
+    let mut traces = Vec::new();
+    let mut bus = serde_json::Map::new();
+    for (name, settings) in [("passive", passive), ("semi_active", config.settings.clone())] {
+        let mut link = full_car_on_bus(
+            &config.vehicle,
+            &settings,
+            built.tracks.clone(),
+            args.substeps,
+            lag,
+            ModelledBus::new(rates),
+        )?;
+        run_with_ecu_core(&mut link, settings, steps);
+        let bus_load = link
+            .bus
+            .figures(link.step_start_ns(), |id| config.message_name(id));
+        bus.insert(
+            name.to_string(),
+            crate::bus::bus_json(&link.plant.figures, bus_load.as_ref()),
+        );
+        let car = link.plant.full_car().expect("the full car");
+        let m = car.metrics();
+        let summary = FullCarSummary::from(m);
+        results.insert(
+            name.to_string(),
+            serde_json::to_value(summary).expect("summary serialises"),
+        );
+        rows.push((name, m, summary.max_deflection, summary.max_ndtl));
+        if args.plot.is_some() {
+            traces.push((name, car.trace.clone()));
+        }
+    }
+    if let Some(path) = &args.plot {
+        let shown: Vec<_> = traces.iter().map(|(n, t)| (*n, t)).collect();
+        plot_full_car(
+            path,
+            &format!(
+                "full car, {road_name} ({} track{}), {:.0} km/h, {}",
+                side.name(),
+                if side == Side::Both { "s" } else { "" },
+                scenario.speed_kmh(),
+                layout.display()
+            ),
+            &shown,
+        )?;
+    }
+    let gains: Vec<_> = config.corner_gains.iter().map(|g| g.report()).collect();
+    if args.json {
+        println!(
+            "{}",
+            json!({"full_car": true, "road": road_name, "side": side.name(),
+                   "speed_kmh": scenario.speed_kmh(), "duration_s": duration, "td_s": td_s,
+                   "layout": layout, "gains": gains, "results": results, "bus": bus})
+        );
+        return Ok(());
+    }
+    println!(
+        "full car (7 DOF), {road_name} ({:?} track{}), {:.0} km/h, {duration} s, Td = {td_s} s, {} in-process ECU core",
+        side,
+        if side == Side::Both { "s" } else { "" },
+        scenario.speed_kmh(),
+        layout.display()
+    );
+    for g in &config.corner_gains {
+        println!("  {}", g.describe());
+    }
+    println!(
+        "{:<12} {:>9} {:>9} {:>10} {:>10} {:>9} {:>8} {:>9}",
+        "suspension",
+        "rms heave",
+        "Wk heave",
+        "rms pitch",
+        "rms roll",
+        "max zdef",
+        "max NDTL",
+        "coil W"
+    );
+    for (name, m, zdef, ndtl) in rows {
+        println!(
+            "{:<12} {:>9.4} {:>9.4} {:>10.4} {:>10.4} {:>9.4} {:>8.3} {:>9.2}",
+            name,
+            m.rms_heave_accel,
+            m.wk_rms_heave_accel,
+            m.rms_pitch_accel,
+            m.rms_roll_accel,
+            zdef,
+            ndtl,
+            m.coil_power_w
+        );
+    }
+    println!("(m/s², rad/s², m; passive: every corner at passive_current_a = {} A)", config.file.passive_current_a);
     Ok(())
 }
