@@ -248,17 +248,20 @@ impl CornerGain {
         }
     }
 
-    /// Where it came from, in a few words: `inline`, `gain.toml`,
-    /// `axles.toml [rear]`, with `(corner)` for a corner's own.
+    /// Where it came from, in a few words: `inline_gain`, `gain.toml`,
+    /// `axles.toml [rear]`; a corner's own says so (`the corner's own
+    /// inline_gain`, `rl.toml (the corner's own)`).
     pub fn origin(&self) -> String {
-        let mut text = match &self.file {
-            None => "inline".to_string(),
-            Some(f) => f.display().to_string(),
+        let own = self.key.starts_with("corner.");
+        let mut text = match (&self.file, own) {
+            (None, false) => "inline_gain".to_string(),
+            (None, true) => "the corner's own inline_gain".to_string(),
+            (Some(f), _) => f.display().to_string(),
         };
         if let Some(axle) = self.table {
             text.push_str(&format!(" [{}]", axle.name()));
         }
-        if self.key.starts_with("corner.") {
+        if own && self.file.is_some() {
             text.push_str(" (the corner's own)");
         }
         text
