@@ -35,7 +35,10 @@ fn config(dir: &Path, per_axle: bool) -> PathBuf {
             gain_line.clone(),
         ));
     }
-    let edits: Vec<(&str, &str)> = edits.iter().map(|(a, b)| (a.as_str(), b.as_str())).collect();
+    let edits: Vec<(&str, &str)> = edits
+        .iter()
+        .map(|(a, b)| (a.as_str(), b.as_str()))
+        .collect();
     let path = dir.join("ecu.toml");
     std::fs::write(
         &path,
@@ -99,21 +102,40 @@ fn sim_full_car_layout_runs_each_axle_on_its_own_gain() {
     let shared = config(dir.path(), false);
     let shared_run = json(&run_ok(
         LAB,
-        ["sim", "--full-car", "--json", "--duration", "1.5", "--layout"]
-            .iter()
-            .map(Path::new)
-            .chain([shared.as_path()]),
+        [
+            "sim",
+            "--full-car",
+            "--json",
+            "--duration",
+            "1.5",
+            "--layout",
+        ]
+        .iter()
+        .map(Path::new)
+        .chain([shared.as_path()]),
     ));
     let per_axle = config(dir.path(), true);
     let out = run_ok(
         LAB,
-        ["sim", "--full-car", "--json", "--duration", "1.5", "--layout"]
-            .iter()
-            .map(Path::new)
-            .chain([per_axle.as_path()]),
+        [
+            "sim",
+            "--full-car",
+            "--json",
+            "--duration",
+            "1.5",
+            "--layout",
+        ]
+        .iter()
+        .map(Path::new)
+        .chain([per_axle.as_path()]),
     );
     let a = json(&out);
-    let ks: Vec<&serde_json::Value> = a["gains"].as_array().unwrap().iter().map(|g| &g["k"]).collect();
+    let ks: Vec<&serde_json::Value> = a["gains"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|g| &g["k"])
+        .collect();
     let (f, r) = (serde_json::json!(FRONT_K), serde_json::json!(REAR_K));
     assert_eq!(ks, [&f, &f, &r, &r]);
     let tables: Vec<&str> = a["gains"]
@@ -149,7 +171,10 @@ fn check_config_says_which_gain_each_corner_runs() {
         [Path::new("--check-config"), Path::new("--config"), &cfg],
     );
     let text = String::from_utf8_lossy(&out.stdout);
-    assert!(text.contains(": ok (4 corner(s) on vcan0, K per corner"), "{text}");
+    assert!(
+        text.contains(": ok (4 corner(s) on vcan0, K per corner"),
+        "{text}"
+    );
     for (corner, k, table) in [
         ("FL", "[-2303.97, 955.7]", "[front]"),
         ("FR", "[-2303.97, 955.7]", "[front]"),
@@ -160,7 +185,10 @@ fn check_config_says_which_gain_each_corner_runs() {
             .lines()
             .find(|l| l.trim_start().starts_with(&format!("{corner}: K = {k}")))
             .unwrap_or_else(|| panic!("no line for {corner}: {text}"));
-        assert!(line.contains("axles.toml") && line.contains(table), "{line}");
+        assert!(
+            line.contains("axles.toml") && line.contains(table),
+            "{line}"
+        );
         assert!(line.contains("axle's corner of the full car"), "{line}");
     }
     let out = run_ok(
@@ -182,7 +210,11 @@ fn check_config_says_which_gain_each_corner_runs() {
     // The shipped config: one K, said as always.
     let out = run_ok(
         ECU,
-        ["--check-config", "--config", "config/damper-ecu-per-corner.toml"],
+        [
+            "--check-config",
+            "--config",
+            "config/damper-ecu-per-corner.toml",
+        ],
     );
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(text.contains("K = [-2303.97, 955.7], current"), "{text}");

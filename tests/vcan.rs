@@ -2696,7 +2696,10 @@ fn per_axle_gains_on_vcan_give_each_corner_eq13_of_its_own_axles_k() {
         if let Some(status) = daemon.0.try_wait().unwrap() {
             break status;
         }
-        assert!(asked.elapsed() < Duration::from_secs(30), "no exit on SIGTERM");
+        assert!(
+            asked.elapsed() < Duration::from_secs(30),
+            "no exit on SIGTERM"
+        );
         std::thread::sleep(Duration::from_millis(20));
     };
     let log = std::fs::read_to_string(&log_path).unwrap();
@@ -2726,7 +2729,12 @@ fn per_axle_gains_on_vcan_give_each_corner_eq13_of_its_own_axles_k() {
             .filter(|(_, mode, _)| *mode == damper_ecu::core::contract::Mode::SemiActive as u8)
             .map(|(current, _, _)| current)
             .collect();
-        assert_eq!(semi.len(), 1, "{}: one semi-active setpoint: {semi:?}; {log}", corner.name);
+        assert_eq!(
+            semi.len(),
+            1,
+            "{}: one semi-active setpoint: {semi:?}; {log}",
+            corner.name
+        );
         let (want, not) = (
             eq13_current(own, deflection, rate),
             eq13_current(other, deflection, rate),
@@ -2738,6 +2746,10 @@ fn per_axle_gains_on_vcan_give_each_corner_eq13_of_its_own_axles_k() {
             corner.name,
             semi[0]
         );
-        assert!((want - not).abs() > 0.05, "{}: the two K must be told apart", corner.name);
+        assert!(
+            (want - not).abs() > 0.05,
+            "{}: the two K must be told apart",
+            corner.name
+        );
     }
 }

@@ -1872,7 +1872,10 @@ mod shared_messages {
         // (-0.01 m at 0.1 m/s: about 0.6 A with the paper's K, inside the limits.)
         let rear = axle(&other, 2, 3, [-0.01, -0.02], 0);
         ecu.on_frame(MS, front.id, front.payload());
-        let setpoints = decoded(&other, &ecu.on_frame(MS, rear.id, rear.payload()).frames()[0]);
+        let setpoints = decoded(
+            &other,
+            &ecu.on_frame(MS, rear.id, rear.payload()).frames()[0],
+        );
         for (c, d, r) in [(0, 0.01, 0.1), (2, -0.01, 0.1)] {
             let want = |settings: &EcuSettings| {
                 settings.corners[c]

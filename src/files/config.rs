@@ -999,39 +999,38 @@ impl LoadedConfig {
             let gain_err = |key: &str, reason: String| {
                 FileError::new(path, key_line(key), Some(&format!("corner.{key}")), reason)
             };
-            let own: Option<(GainSet, &'static str, Option<PathBuf>)> =
-                match (&entry.gain, &entry.inline_gain) {
-                    (Some(_), Some(_)) => {
+            let own: Option<(GainSet, &'static str, Option<PathBuf>)> = match (
+                &entry.gain,
+                &entry.inline_gain,
+            ) {
+                (Some(_), Some(_)) => return Err(gain_err(
+                    "gain",
+                    format!(
+                        "corner {name}: give at most one of `gain` (a gain file) or `inline_gain`"
+                    ),
+                )),
+                (Some(g), None) => {
+                    let resolved = resolve(g);
+                    Some((GainSet::load(&resolved)?, "corner.gain", Some(resolved)))
+                }
+                (None, Some(k)) => {
+                    let raw_len = raw_corner_inline_len(&text, entry_index);
+                    if raw_len.is_some_and(|n| n != 2) {
                         return Err(gain_err(
-                            "gain",
-                            format!(
-                                "corner {name}: give at most one of `gain` (a gain file) or `inline_gain`"
-                            ),
-                        ))
+                            "inline_gain",
+                            "must have exactly two entries [K1 (N/m), K2 (N·s/m)]".into(),
+                        ));
                     }
-                    (Some(g), None) => {
-                        let resolved = resolve(g);
-                        Some((GainSet::load(&resolved)?, "corner.gain", Some(resolved)))
+                    if !k.iter().all(|v| v.is_finite() && v.abs() < 1e9) {
+                        return Err(gain_err(
+                            "inline_gain",
+                            "gain entries must be finite numbers below 1e9 in magnitude".into(),
+                        ));
                     }
-                    (None, Some(k)) => {
-                        let raw_len = raw_corner_inline_len(&text, entry_index);
-                        if raw_len.is_some_and(|n| n != 2) {
-                            return Err(gain_err(
-                                "inline_gain",
-                                "must have exactly two entries [K1 (N/m), K2 (N·s/m)]".into(),
-                            ));
-                        }
-                        if !k.iter().all(|v| v.is_finite() && v.abs() < 1e9) {
-                            return Err(gain_err(
-                                "inline_gain",
-                                "gain entries must be finite numbers below 1e9 in magnitude"
-                                    .into(),
-                            ));
-                        }
-                        Some((GainSet::Shared(inline(*k)), "corner.inline_gain", None))
-                    }
-                    (None, None) => None,
-                };
+                    Some((GainSet::Shared(inline(*k)), "corner.inline_gain", None))
+                }
+                (None, None) => None,
+            };
             let (set, key, gain_file, radius) = match own {
                 Some((set, key, gain_file)) => {
                     let short = key.trim_start_matches("corner.");
@@ -1329,7 +1328,10 @@ fn check_gain_set(
         if let Some(e) = check.errors.first() {
             let on = match set {
                 GainSet::Shared(_) => String::new(),
-                GainSet::PerAxle(_) => format!(" (checked on the {} axle's corner of the full car)", axle.name()),
+                GainSet::PerAxle(_) => format!(
+                    " (checked on the {} axle's corner of the full car)",
+                    axle.name()
+                ),
             };
             return Err(format!("{}{on}", say(e)));
         }
@@ -1620,7 +1622,10 @@ pub(crate) mod bus_budget {
 
     /// A shipped config (paths relative to config/), with `edit` applied,
     /// in a temporary directory next to copies of what it names.
-    pub(crate) fn shipped(name: &str, edit: impl Fn(String) -> String) -> (tempfile::TempDir, PathBuf) {
+    pub(crate) fn shipped(
+        name: &str,
+        edit: impl Fn(String) -> String,
+    ) -> (tempfile::TempDir, PathBuf) {
         let root = Path::new(env!("CARGO_MANIFEST_DIR"));
         let text = std::fs::read_to_string(root.join("config").join(name)).unwrap();
         let text = edit(text)
@@ -2004,9 +2009,15 @@ pub(crate) mod bus_budget {
                 assert_eq!((g.axle, g.table), (axle, Some(axle)), "{}", c.name);
                 assert_eq!(k_of(c), k, "{}", c.name);
                 assert_eq!(g.gain.k, k);
-                let on_axle = g.gain.check_against(&config.vehicle.axle_corner(axle), 1e-3);
+                let on_axle = g
+                    .gain
+                    .check_against(&config.vehicle.axle_corner(axle), 1e-3);
                 assert_eq!(g.spectral_radius, on_axle.spectral_radius, "{}", c.name);
-                assert!(g.describe().contains(&format!("[{}]", axle.name())), "{}", g.describe());
+                assert!(
+                    g.describe().contains(&format!("[{}]", axle.name())),
+                    "{}",
+                    g.describe()
+                );
             }
             // FL and FR are one axle's, RL and RR the other's: two K.
             assert_ne!(
@@ -2031,7 +2042,10 @@ pub(crate) mod bus_budget {
         let ks: Vec<[f64; 2]> = config.settings.corners.iter().map(k_of).collect();
         assert_eq!(ks, [FRONT_K, FRONT_K, REAR_K, FRONT_K]);
         let rl = &config.corner_gains[2];
-        assert_eq!((rl.key, rl.gain.source.as_str()), ("corner.inline_gain", "inline"));
+        assert_eq!(
+            (rl.key, rl.gain.source.as_str()),
+            ("corner.inline_gain", "inline")
+        );
         assert!(rl.origin().contains("the corner's own"), "{}", rl.origin());
         // A corner's own per-axle file: the corner takes its axle's gain.
         let dir = tempfile::tempdir().unwrap();
@@ -2039,7 +2053,10 @@ pub(crate) mod bus_budget {
         let (_d, path) = shipped("damper-ecu-per-corner.toml", |t| {
             t.replace(
                 "name = \"FR\"\nlvdt_message = \"LVDT_FR\"",
-                &format!("name = \"FR\"\nlvdt_message = \"LVDT_FR\"\ngain = \"{}\"", gains.display()),
+                &format!(
+                    "name = \"FR\"\nlvdt_message = \"LVDT_FR\"\ngain = \"{}\"",
+                    gains.display()
+                ),
             )
         });
         let config = LoadedConfig::load(&path).unwrap();
@@ -2055,7 +2072,10 @@ pub(crate) mod bus_budget {
         });
         let config = LoadedConfig::load(&path).unwrap();
         assert_eq!(config.gain, None);
-        assert!(config.corner_gains.iter().all(|g| g.key == "corner.inline_gain"));
+        assert!(config
+            .corner_gains
+            .iter()
+            .all(|g| g.key == "corner.inline_gain"));
         // One corner without: the top-level gain is asked for, as always.
         let (_d, path) = shipped("damper-ecu-per-corner.toml", |t| {
             t.replace("gain = \"gain.toml\"\n", "").replace(
@@ -2072,7 +2092,12 @@ pub(crate) mod bus_budget {
     fn line_after(path: &Path, after: &str, start: &str) -> usize {
         let text = std::fs::read_to_string(path).unwrap();
         let from = text.lines().position(|l| l.contains(after)).unwrap();
-        from + 1 + text.lines().skip(from).position(|l| l.starts_with(start)).unwrap()
+        from + 1
+            + text
+                .lines()
+                .skip(from)
+                .position(|l| l.starts_with(start))
+                .unwrap()
     }
 
     #[test]
@@ -2108,7 +2133,11 @@ pub(crate) mod bus_budget {
             let (_d, path) = corner(extra);
             let err = LoadedConfig::load(&path).unwrap_err();
             assert_eq!(err.key.as_deref(), Some(key), "{extra}: {err}");
-            assert_eq!(err.line, Some(line_after(&path, "name = \"RR\"", start)), "{extra}: {err}");
+            assert_eq!(
+                err.line,
+                Some(line_after(&path, "name = \"RR\"", start)),
+                "{extra}: {err}"
+            );
             assert!(err.reason.contains(reason), "{extra}: {err}");
             assert!(err.reason.contains("RR") || reason != "unstable", "{err}");
         }
@@ -2145,8 +2174,15 @@ pub(crate) mod bus_budget {
             )
         });
         let config = LoadedConfig::load(&path).unwrap();
-        let td: Vec<&String> = config.warnings.iter().filter(|w| w.contains("Td")).collect();
+        let td: Vec<&String> = config
+            .warnings
+            .iter()
+            .filter(|w| w.contains("Td"))
+            .collect();
         assert_eq!(td.len(), 2, "{td:?}");
-        assert!(td[0].contains("[front]") && td[1].contains("[rear]"), "{td:?}");
+        assert!(
+            td[0].contains("[front]") && td[1].contains("[rear]"),
+            "{td:?}"
+        );
     }
 }

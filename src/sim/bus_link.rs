@@ -377,7 +377,11 @@ pub fn full_car_on_bus(
         command_timeout_s: 5.0 * td_s,
         fallback_current_a: settings.fail_safe_current_a,
     });
-    Ok(PlantOnBus::new(plant, bus, settings.period.as_nanos() as u64))
+    Ok(PlantOnBus::new(
+        plant,
+        bus,
+        settings.period.as_nanos() as u64,
+    ))
 }
 
 /// Runs `steps` lockstep periods of `link` against the daemon's own core

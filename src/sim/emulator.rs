@@ -710,7 +710,10 @@ mod tests {
         )
         .unwrap();
         run_with_ecu_core(&mut link, config.settings.clone(), 1000);
-        assert_eq!((link.plant.figures.late, link.plant.figures.missing), (0, 0));
+        assert_eq!(
+            (link.plant.figures.late, link.plant.figures.missing),
+            (0, 0)
+        );
         let trace = &link.plant.full_car().unwrap().trace;
         // Each corner's current is eq. 13 of its axle's K (from the gain
         // file, not from the config) on what its LVDT read a period
@@ -728,7 +731,11 @@ mod tests {
         };
         let mut differ = [0usize; 4];
         for c in 0..4 {
-            let (own, other) = if c < 2 { (front_k, rear_k) } else { (rear_k, front_k) };
+            let (own, other) = if c < 2 {
+                (front_k, rear_k)
+            } else {
+                (rear_k, front_k)
+            };
             for k in 0..999 {
                 let y = quantise_measurement(
                     Measurement {

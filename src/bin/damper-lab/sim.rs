@@ -581,7 +581,10 @@ fn sim_full_car_layout(args: &SimArgs, layout: &Path) -> anyhow::Result<()> {
     let mut rows = Vec::new();
     let mut traces = Vec::new();
     let mut bus = serde_json::Map::new();
-    for (name, settings) in [("passive", passive), ("semi_active", config.settings.clone())] {
+    for (name, settings) in [
+        ("passive", passive),
+        ("semi_active", config.settings.clone()),
+    ] {
         let mut link = full_car_on_bus(
             &config.vehicle,
             &settings,
@@ -668,6 +671,9 @@ fn sim_full_car_layout(args: &SimArgs, layout: &Path) -> anyhow::Result<()> {
             m.coil_power_w
         );
     }
-    println!("(m/s², rad/s², m; passive: every corner at passive_current_a = {} A)", config.file.passive_current_a);
+    println!(
+        "(m/s², rad/s², m; passive: every corner at passive_current_a = {} A)",
+        config.file.passive_current_a
+    );
     Ok(())
 }
