@@ -33,7 +33,7 @@ fn over_the_ecu_core(
     duration_s: f64,
 ) -> Score {
     let mut settings = config.settings.clone();
-    settings.controller = controller;
+    settings.set_controller(controller);
     let td = settings.period;
     let layouts: Vec<_> = settings
         .corners

@@ -7,6 +7,7 @@
 //! - `protocol`: what the daemon answers on the bus, fail-safe on silence,
 //!   the counters of dropped frames, its cadence, and the logs decoded;
 //! - `full_car`: the closed loop over CAN against the offline simulation;
+//! - `gains`: a gain per axle, each corner answering with its own;
 //! - `bus`: the modelled bus (layouts that fit, one that does not, CAN FD)
 //!   and foreign traffic on it;
 //! - `robustness`: signals, stalls, crashes, floods, reloads, a lost
@@ -22,6 +23,7 @@ mod common;
 
 mod bus;
 mod full_car;
+mod gains;
 mod notify;
 mod protocol;
 mod replay;
