@@ -145,6 +145,14 @@ pub struct Design {
     /// The tool and version that wrote the file.
     #[serde(default)]
     pub tool: String,
+    /// The axle whose corner model (`Vehicle::axle_corner`) `vehicle` is,
+    /// for a gain of a per-axle file.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub axle: Option<Axle>,
+    /// The weights of a weighted synthesis (Wk comfort, stroke, tyre load);
+    /// absent for the paper's z of eq. (7).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub weights: Option<crate::model::gain::PerformanceWeights>,
 }
 
 /// One vertex of a robust design.

@@ -12,7 +12,7 @@
 //! decade there.
 
 use crate::model::state_space::ClosedLoop;
-use nalgebra::{Complex, Matrix3x4, Matrix4, Vector4};
+use nalgebra::{Complex, DMatrix, Matrix3x4, Matrix4, Vector4};
 
 type C64 = Complex<f64>;
 
@@ -129,15 +129,19 @@ pub fn hinf_norm(sys: &ClosedLoop, td_s: f64, output: Output) -> HinfPeak {
             frequency_hz: f64::NAN,
         };
     }
+    sweep_peak(|theta| gain_at(sys, theta, output), td_s)
+}
+
+/// The peak over θ ∈ [0, π] of `gain_at(θ)`: the logarithmic sweep of
+/// [`SWEEP_POINTS`] points from θ = 1e-6, then golden-section refinement
+/// around the three highest local maxima, so a narrow resonance next to a
+/// broad one is not lost. Shared by [`hinf_norm`] and [`hinf_norm_dyn`].
+fn sweep_peak(gain_at: impl Fn(f64) -> f64, td_s: f64) -> HinfPeak {
     let log_lo = 1e-6f64.ln();
     let log_hi = std::f64::consts::PI.ln();
     let theta_at =
         |i: usize| (log_lo + (log_hi - log_lo) * i as f64 / (SWEEP_POINTS - 1) as f64).exp();
-    let values: Vec<f64> = (0..SWEEP_POINTS)
-        .map(|i| gain_at(sys, theta_at(i), output))
-        .collect();
-    // Refine around the three best local maxima of the sweep, so a narrow
-    // resonance next to a broad one is not lost.
+    let values: Vec<f64> = (0..SWEEP_POINTS).map(|i| gain_at(theta_at(i))).collect();
     let mut maxima: Vec<usize> = (0..SWEEP_POINTS)
         .filter(|&i| {
             let left = if i == 0 {
@@ -156,13 +160,13 @@ pub fn hinf_norm(sys: &ClosedLoop, td_s: f64, output: Output) -> HinfPeak {
     maxima.sort_by(|&i, &j| values[j].total_cmp(&values[i]));
     maxima.truncate(3);
     let mut best = HinfPeak {
-        norm: gain_at(sys, 0.0, output),
+        norm: gain_at(0.0),
         frequency_hz: 0.0,
     };
     for i in maxima {
         let lo = theta_at(i.saturating_sub(1)).ln();
         let hi = theta_at((i + 1).min(SWEEP_POINTS - 1)).ln();
-        let (theta, norm) = golden_max(|lt| gain_at(sys, lt.exp(), output), lo, hi);
+        let (theta, norm) = golden_max(|lt| gain_at(lt.exp()), lo, hi);
         let theta = theta.exp();
         let (theta, norm) = if values[i] > norm {
             (theta_at(i), values[i])
@@ -177,6 +181,75 @@ pub fn hinf_norm(sys: &ClosedLoop, td_s: f64, output: Output) -> HinfPeak {
         }
     }
     best
+}
+
+/// A discrete linear system of any size, x⁺ = A·x + B·ω, z = C·x: the
+/// closed loops of the weighted (augmented) and full-car plants, whose state
+/// is larger than the quarter car's four.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DynLoop {
+    /// State matrix, n×n.
+    pub a: DMatrix<f64>,
+    /// Disturbance input matrix, n×m.
+    pub b: DMatrix<f64>,
+    /// Output matrix, p×n.
+    pub c: DMatrix<f64>,
+}
+
+/// Largest eigenvalue modulus of a square matrix of any size.
+pub fn spectral_radius_dyn(a: &DMatrix<f64>) -> f64 {
+    a.complex_eigenvalues()
+        .iter()
+        .map(|z| z.norm())
+        .fold(0.0, f64::max)
+}
+
+/// The response matrix C·(e^{jθ}I − A)⁻¹·B (p×m) at θ rad per sample;
+/// `None` where e^{jθ}I − A is singular.
+pub fn response_dyn(sys: &DynLoop, theta: f64) -> Option<DMatrix<C64>> {
+    let z = C64::from_polar(1.0, theta);
+    let n = sys.a.nrows();
+    let m = DMatrix::<C64>::from_fn(n, n, |r, c| {
+        let a = C64::new(sys.a[(r, c)], 0.0);
+        if r == c {
+            z - a
+        } else {
+            -a
+        }
+    });
+    let b = sys.b.map(|v| C64::new(v, 0.0));
+    let x = m.lu().solve(&b)?;
+    let out = sys.c.map(|v| C64::new(v, 0.0)) * x;
+    out.iter()
+        .all(|v| v.re.is_finite() && v.im.is_finite())
+        .then_some(out)
+}
+
+/// Largest singular value of the response at θ (the Euclidean norm of the
+/// response vector for a single input); infinite where it does not exist.
+fn gain_at_dyn(sys: &DynLoop, theta: f64) -> f64 {
+    match response_dyn(sys, theta) {
+        None => f64::INFINITY,
+        Some(r) if r.ncols() == 1 => r.iter().map(|v| v.norm_sqr()).sum::<f64>().sqrt(),
+        Some(r) => r
+            .singular_values()
+            .iter()
+            .copied()
+            .fold(0.0, f64::max),
+    }
+}
+
+/// H∞ norm of a discrete system of any size, from all its inputs to all its
+/// outputs, by the same sweep as [`hinf_norm`]. Infinite when the system is
+/// not stable.
+pub fn hinf_norm_dyn(sys: &DynLoop, td_s: f64) -> HinfPeak {
+    if spectral_radius_dyn(&sys.a) >= 1.0 {
+        return HinfPeak {
+            norm: f64::INFINITY,
+            frequency_hz: f64::NAN,
+        };
+    }
+    sweep_peak(|theta| gain_at_dyn(sys, theta), td_s)
 }
 
 /// Golden-section search for the maximum of a unimodal f on [lo, hi].

@@ -30,3 +30,22 @@ impl OutputFeedbackGain {
         [self.deflection_n_per_m, self.deflection_rate_ns_per_m]
     }
 }
+
+/// Weights of the performance vector of a weighted synthesis,
+/// z = [w_c·Wk(z̈s), w_s·zdef/zmax, w_t·NDTL, w_f·u/((ms+mu)·g)]: what the
+/// gain was designed to trade, recorded with its certificate
+/// (`crate::offline::weighting`).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PerformanceWeights {
+    /// w_c: on the ISO 2631-1 Wk-weighted body acceleration (m/s²).
+    pub comfort: f64,
+    /// w_s: on the stroke zdef/zmax.
+    pub stroke: f64,
+    /// w_t: on the dynamic tyre load / static load (NDTL).
+    pub tyre_load: f64,
+    /// w_f: on the controllable force u the gain asks for beyond the
+    /// damper's linear a3·v part, per static corner load (u = 0 is the
+    /// passive damper at 0 A).
+    pub force: f64,
+}

@@ -3,6 +3,8 @@
 //! decoding. Never linked into the daemon.
 
 #[cfg(feature = "synth")]
+pub mod axles;
+#[cfg(feature = "synth")]
 pub mod budget;
 pub mod candump;
 pub mod decoded;
@@ -12,6 +14,8 @@ pub mod lmi;
 #[cfg(feature = "plot")]
 pub mod plot;
 pub mod replay;
+pub mod ride;
 pub mod rig;
 #[cfg(feature = "synth")]
 pub mod synth;
+pub mod weighting;

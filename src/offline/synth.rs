@@ -26,15 +26,16 @@
 
 use crate::model::state_space::StateSpace;
 use crate::model::vehicle::Vehicle;
-use crate::offline::lmi::{lmi_matrix, verify, LmiVariables, Multipliers, Verification, LMI_SIZE};
+use crate::offline::lmi::{
+    plant_lmi_matrix, verify_plants, LmiVariables, Multipliers, Plant, Variables, Verification,
+};
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
-use nalgebra::{DMatrix, Matrix1x2, Matrix2, Matrix4};
+use nalgebra::DMatrix;
 use std::time::Instant;
 
-/// Number of decision variables: Q (10), F (2), G (4), γ² (1).
+/// Number of decision variables of the quarter car: Q (10), F (2), G (4), γ² (1).
 pub const VARIABLES: usize = 17;
-const GAMMA_SQ: usize = 16;
 
 /// Sample times the synthesis is tested for (the range).
 pub const TD_RANGE_S: (f64, f64) = (0.5e-3, 10e-3);
@@ -105,6 +106,10 @@ pub enum SynthError {
     NotConverged {
         /// Clarabel's status, or why the set-up failed.
         status: String,
+        /// The last iterate, when the solver stopped on a numerical error
+        /// or its iteration limit (it may seed a second pass).
+        #[doc(hidden)]
+        last: Option<Box<UnconvergedPass>>,
         /// ε1 of the attempt.
         eps1: f64,
         /// ε2 of the attempt.
@@ -160,24 +165,162 @@ pub fn synthesize(vehicles: &[Vehicle], opts: SynthOptions) -> Result<Synthesis,
         }
     }
     let models = discrete_models(vehicles, opts.td_s)?;
+    let plants: Vec<Plant> = models.iter().map(Plant::from_state_space).collect();
+    let s = synthesize_plants(&plants, &GainStructure::full(1, 2), opts)?;
+    Ok(Synthesis {
+        variables: LmiVariables::from_general(&s.variables),
+        verification: s.verification,
+        solver_status: s.solver_status,
+        iterations: s.iterations,
+        solve_ms: s.solve_ms,
+    })
+}
+
+/// Which entries of F (m×p) and G (p×p) are free, and which of them are one
+/// and the same unknown: `Some(j)` is free variable j, `None` a structural
+/// zero. A block-diagonal F and G give a block-diagonal K = F·G⁻¹, and two
+/// blocks that share their variables give the same gain.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GainStructure {
+    /// F's entries, row-major, m×p.
+    pub f: Vec<Vec<Option<usize>>>,
+    /// G's entries, row-major, p×p.
+    pub g: Vec<Vec<Option<usize>>>,
+    /// Number of free variables.
+    pub free: usize,
+}
+
+impl GainStructure {
+    /// Every entry of F (m×p) and G (p×p) free and distinct: the paper's case.
+    pub fn full(m: usize, p: usize) -> Self {
+        let f = (0..m)
+            .map(|r| (0..p).map(|c| Some(r * p + c)).collect())
+            .collect();
+        let g = (0..p)
+            .map(|r| (0..p).map(|c| Some(m * p + r * p + c)).collect())
+            .collect();
+        GainStructure {
+            f,
+            g,
+            free: m * p + p * p,
+        }
+    }
+
+    /// Block-diagonal F and G of `blocks` 1×2 / 2×2 blocks; block i uses the
+    /// variables of group `groups[i]`, so blocks of one group share F and G
+    /// (and so K).
+    pub fn block_diagonal(groups: &[usize]) -> Self {
+        let m = groups.len();
+        let p = 2 * m;
+        let mut f = vec![vec![None; p]; m];
+        let mut g = vec![vec![None; p]; p];
+        for (i, &grp) in groups.iter().enumerate() {
+            let base = grp * 6;
+            f[i][2 * i] = Some(base);
+            f[i][2 * i + 1] = Some(base + 1);
+            for r in 0..2 {
+                for c in 0..2 {
+                    g[2 * i + r][2 * i + c] = Some(base + 2 + 2 * r + c);
+                }
+            }
+        }
+        let free = 6 * (groups.iter().copied().max().map_or(0, |x| x + 1));
+        GainStructure { f, g, free }
+    }
+
+    fn is_f(&self, j: usize) -> bool {
+        self.f.iter().flatten().any(|e| *e == Some(j))
+    }
+}
+
+/// A solved and verified synthesis for plants of any size.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlantSynthesis {
+    /// The solution (Q, F, G, γ²).
+    pub variables: Variables,
+    /// The independent check it passed.
+    pub verification: Verification,
+    /// Clarabel's status of the pass that gave the answer.
+    pub solver_status: String,
+    /// Clarabel's iterations in that pass.
+    pub iterations: u32,
+    /// Wall time of all passes, ms.
+    pub solve_ms: f64,
+}
+
+/// Solves (14) for one K (of `structure`) common to every discrete plant
+/// in `plants`, all at `opts.td_s`, and verifies it with
+/// [`verify_plants`].
+pub fn synthesize_plants(
+    plants: &[Plant],
+    structure: &GainStructure,
+    opts: SynthOptions,
+) -> Result<PlantSynthesis, SynthError> {
+    synthesize_plants_from(plants, structure, opts, &FIRST_PASS_UNIT_EXPONENTS)
+}
+
+/// Variable units of the first pass for plants augmented with weighting
+/// filters, Td^e, tried in this order: their Q is smaller than the bare
+/// quarter car's, and Td² lands first where Td¹ ends in a numerical error.
+pub const WEIGHTED_FIRST_PASS_UNIT_EXPONENTS: [f64; 5] = [2.0, 1.5, 2.5, 1.0, 0.5];
+
+/// [`synthesize_plants`] with the first pass's variable units Td^e tried in
+/// the order of `unit_exponents`.
+pub fn synthesize_plants_from(
+    plants: &[Plant],
+    structure: &GainStructure,
+    opts: SynthOptions,
+    unit_exponents: &[f64],
+) -> Result<PlantSynthesis, SynthError> {
+    let eps = opts.eps;
+    for (name, value) in [("ε1", eps.eps1), ("ε2", eps.eps2)] {
+        if !(value > 0.0 && value.is_finite()) {
+            return Err(SynthError::InvalidOption(format!(
+                "{name} must be a finite number > 0, got {value}"
+            )));
+        }
+    }
+    if plants.is_empty() {
+        return Err(SynthError::InvalidOption("no plant given".into()));
+    }
     single_threaded_blas();
     let started = Instant::now();
     let td = opts.td_s;
+    let layout = Layout::of(&plants[0], structure);
 
     // Pass 1: δ-operator congruence, variables in units of Td; where that
     // stalls (long Td, extreme ε), the same with other variable units.
+    // A pass that stopped short of convergence (a numerical error next to
+    // the optimum) still seeds pass 2 when no other unit converges: pass 2
+    // is equilibrated around it, and every candidate is verified anyway.
     let mut pass1 = Err(SynthError::InvalidOption("no first pass".into()));
-    for unit_exponent in FIRST_PASS_UNIT_EXPONENTS {
-        pass1 = solve_pass(&models, eps, &Scaling::first_pass(td, unit_exponent));
-        match &pass1 {
+    let mut unconverged_seed = None;
+    for &unit_exponent in unit_exponents {
+        pass1 = solve_pass(
+            plants,
+            eps,
+            &layout,
+            &Scaling::first_pass(&plants[0], &layout, td, unit_exponent),
+        );
+        match &mut pass1 {
             Ok(_) | Err(SynthError::Infeasible { .. }) => break,
+            Err(SynthError::NotConverged { last, .. }) => {
+                if unconverged_seed.is_none() {
+                    unconverged_seed = last.take();
+                }
+                continue;
+            }
             Err(_) => continue,
         }
     }
-    let pass1 = pass1?;
+    let pass1 = match (pass1, unconverged_seed) {
+        (Ok(p), _) => p,
+        (Err(SynthError::NotConverged { .. }), Some(seed)) => *seed,
+        (Err(e), _) => return Err(e),
+    };
     // Pass 2: equilibrated around pass 1's answer.
-    let second = Scaling::around(&models, td, eps, &pass1.variables);
-    let pass2 = solve_pass(&models, eps, &second);
+    let second = Scaling::around(plants, &layout, td, eps, &pass1.variables);
+    let pass2 = solve_pass(plants, eps, &layout, &second);
 
     let mut candidates = Vec::new();
     if let Ok(p) = pass2 {
@@ -187,9 +330,9 @@ pub fn synthesize(vehicles: &[Vehicle], opts: SynthOptions) -> Result<Synthesis,
     let solve_ms = started.elapsed().as_secs_f64() * 1e3;
     let mut last_failure = None;
     for c in candidates {
-        let verification = verify(&models, td, &c.variables, eps);
+        let verification = verify_plants(plants, td, &c.variables, eps);
         if verification.passed() {
-            return Ok(Synthesis {
+            return Ok(PlantSynthesis {
                 variables: c.variables,
                 verification,
                 solver_status: c.status,
@@ -266,6 +409,8 @@ impl Synthesis {
                     "damper-lab {} (clarabel, LMI (14))",
                     env!("CARGO_PKG_VERSION")
                 ),
+                axle: None,
+                weights: None,
             }),
         }
     }
@@ -286,20 +431,83 @@ fn single_threaded_blas() {
     ONCE.call_once(|| unsafe { openblas_set_num_threads(1) });
 }
 
+/// The last iterate of a solve that did not converge.
+pub type UnconvergedPass = Pass;
+
 /// Result of one Clarabel solve, already mapped back to (Q, F, G, γ²).
-struct Pass {
-    variables: LmiVariables,
-    status: String,
-    iterations: u32,
+#[derive(Debug, Clone, PartialEq)]
+pub struct Pass {
+    /// (Q, F, G, γ²) of the pass.
+    pub variables: Variables,
+    /// Clarabel's status.
+    pub status: String,
+    /// Clarabel's iterations.
+    pub iterations: u32,
 }
 
 /// Variable units of the first pass, Td^e, tried in this order.
 const FIRST_PASS_UNIT_EXPONENTS: [f64; 4] = [1.0, 1.5, 0.5, 2.0];
 
+/// How the decision vector is packed: Q's upper triangle column by column
+/// (as Clarabel packs a PSD cone), the free entries of F and G, γ².
+struct Layout {
+    n: usize,
+    m: usize,
+    p: usize,
+    structure: GainStructure,
+}
+
+impl Layout {
+    fn of(plant: &Plant, structure: &GainStructure) -> Self {
+        Layout {
+            n: plant.states(),
+            m: plant.b.ncols(),
+            p: plant.c_y.nrows(),
+            structure: structure.clone(),
+        }
+    }
+
+    fn q_len(&self) -> usize {
+        self.n * (self.n + 1) / 2
+    }
+
+    fn len(&self) -> usize {
+        self.q_len() + self.structure.free + 1
+    }
+
+    fn gamma_sq(&self) -> usize {
+        self.len() - 1
+    }
+
+    /// (Q, F, G, γ²) from the packed vector.
+    fn variables(&self, x: &[f64]) -> Variables {
+        let n = self.n;
+        let mut q = DMatrix::zeros(n, n);
+        let mut k = 0;
+        for c in 0..n {
+            for r in 0..=c {
+                q[(r, c)] = x[k];
+                q[(c, r)] = x[k];
+                k += 1;
+            }
+        }
+        let free = &x[self.q_len()..self.q_len() + self.structure.free];
+        let entry = |e: &Option<usize>| e.map_or(0.0, |j| free[j]);
+        let f = DMatrix::from_fn(self.m, self.p, |r, c| entry(&self.structure.f[r][c]));
+        let g = DMatrix::from_fn(self.p, self.p, |r, c| entry(&self.structure.g[r][c]));
+        Variables {
+            q,
+            f,
+            g,
+            gamma_sq: x[self.gamma_sq()],
+        }
+    }
+}
+
 /// The exact transformation applied to (14) and the variable units.
 struct Scaling {
     /// Physical variable = unit · solver variable.
-    units: [f64; VARIABLES],
+    units: Vec<f64>,
     /// Congruence T applied to the LMI matrix: T·M·Tᵀ.
     congruence: DMatrix<f64>,
     /// Required margin: T·M·Tᵀ ⪯ −margin·I.
@@ -309,30 +517,38 @@ struct Scaling {
 }
 
 /// The δ-operator congruence of the module documentation.
-fn delta_congruence(td_s: f64) -> DMatrix<f64> {
-    let mut t = DMatrix::<f64>::identity(LMI_SIZE, LMI_SIZE);
+fn delta_congruence(plant: &Plant, td_s: f64) -> DMatrix<f64> {
+    let size = plant.lmi_size();
+    let n = plant.states();
+    let [r1, _, r3, _, _, _] = plant.block_offsets();
+    let mut t = DMatrix::<f64>::identity(size, size);
     let scale = 1.0 / td_s.sqrt();
-    for i in 0..4 {
-        // Row 3 block (offset 5) ← (row 3 + row 1) / √Td.
-        t[(5 + i, 5 + i)] = scale;
-        t[(5 + i, i)] = scale;
+    for i in 0..n {
+        // Block row 3 ← (block row 3 + block row 1) / √Td.
+        t[(r3 + i, r3 + i)] = scale;
+        t[(r3 + i, r1 + i)] = scale;
     }
     t
 }
 
 impl Scaling {
-    fn first_pass(td_s: f64, unit_exponent: f64) -> Self {
-        let mut units = [td_s.powf(unit_exponent); VARIABLES];
-        units[GAMMA_SQ] = 1.0;
+    fn first_pass(plant: &Plant, layout: &Layout, td_s: f64, unit_exponent: f64) -> Self {
+        let mut units = vec![td_s.powf(unit_exponent); layout.len()];
+        units[layout.gamma_sq()] = 1.0;
         // Blocks that carry Q or G (1, 3, 4, 6) are O(Td) in these units,
         // the γ² and −I blocks O(1): bring them together by 1/√Td.
-        let mut d = DMatrix::<f64>::identity(LMI_SIZE, LMI_SIZE);
-        for i in (0..4).chain(5..11).chain(14..16) {
-            d[(i, i)] = 1.0 / td_s.sqrt();
+        let size = plant.lmi_size();
+        let sizes = plant.block_sizes();
+        let offsets = plant.block_offsets();
+        let mut d = DMatrix::<f64>::identity(size, size);
+        for block in [0, 2, 3, 5] {
+            for i in offsets[block]..offsets[block] + sizes[block] {
+                d[(i, i)] = 1.0 / td_s.sqrt();
+            }
         }
         Scaling {
             units,
-            congruence: d * delta_congruence(td_s),
+            congruence: d * delta_congruence(plant, td_s),
             margin: 0.0,
             q_floor: 0.0,
         }
@@ -341,7 +557,13 @@ impl Scaling {
     /// Equilibrates around a previous answer: each variable group in the
     /// units of its largest entry there, and the LMI's diagonal brought to
     /// about one by D = diag(1/√|Mᵢᵢ|) after the δ congruence.
-    fn around(models: &[StateSpace], td_s: f64, eps: Multipliers, v: &LmiVariables) -> Self {
+    fn around(
+        models: &[Plant],
+        layout: &Layout,
+        td_s: f64,
+        eps: Multipliers,
+        v: &Variables,
+    ) -> Self {
         let group = |xs: &[f64], fallback: f64| {
             let m = xs.iter().fold(0.0f64, |a, x| a.max(x.abs()));
             if m > 0.0 && m.is_finite() {
@@ -354,24 +576,30 @@ impl Scaling {
         let f_unit = group(v.f.as_slice(), td_s);
         let g_unit = group(v.g.as_slice(), td_s);
         let gamma_unit = group(&[v.gamma_sq], 1.0);
-        let mut units = [0.0; VARIABLES];
-        units[0..10].fill(q_unit);
-        units[10..12].fill(f_unit);
-        units[12..16].fill(g_unit);
-        units[GAMMA_SQ] = gamma_unit;
-        let delta = delta_congruence(td_s);
+        let mut units = vec![0.0; layout.len()];
+        units[0..layout.q_len()].fill(q_unit);
+        for j in 0..layout.structure.free {
+            units[layout.q_len() + j] = if layout.structure.is_f(j) {
+                f_unit
+            } else {
+                g_unit
+            };
+        }
+        units[layout.gamma_sq()] = gamma_unit;
+        let delta = delta_congruence(&models[0], td_s);
+        let size = models[0].lmi_size();
         // Diagonal magnitudes of the transformed matrix at the previous
         // answer, the largest over the vertices.
-        let mut diag = [0.0f64; LMI_SIZE];
+        let mut diag = vec![0.0f64; size];
         for sys in models {
-            let m = &delta * lmi_matrix(sys, v, eps) * delta.transpose();
+            let m = &delta * plant_lmi_matrix(sys, v, eps) * delta.transpose();
             for (i, d) in diag.iter_mut().enumerate() {
                 *d = d.max(m[(i, i)].abs());
             }
         }
         let floor = diag.iter().cloned().fold(0.0f64, f64::max) * 1e-12;
         let d = DMatrix::from_diagonal(&nalgebra::DVector::from_iterator(
-            LMI_SIZE,
+            size,
             diag.iter()
                 .map(|x| 1.0 / x.max(floor).max(f64::MIN_POSITIVE).sqrt()),
         ));
@@ -383,29 +611,9 @@ impl Scaling {
         }
     }
 
-    fn variables(&self, x: &[f64]) -> LmiVariables {
+    fn variables(&self, layout: &Layout, x: &[f64]) -> Variables {
         let p: Vec<f64> = x.iter().zip(&self.units).map(|(x, u)| x * u).collect();
-        variables_from(&p)
-    }
-}
-
-/// (Q, F, G, γ²) from the packed vector: Q's upper triangle column by column
-/// (as Clarabel packs a PSD cone), F, G row by row, γ².
-fn variables_from(p: &[f64]) -> LmiVariables {
-    let mut q = Matrix4::zeros();
-    let mut k = 0;
-    for c in 0..4 {
-        for r in 0..=c {
-            q[(r, c)] = p[k];
-            q[(c, r)] = p[k];
-            k += 1;
-        }
-    }
-    LmiVariables {
-        q,
-        f: Matrix1x2::new(p[10], p[11]),
-        g: Matrix2::new(p[12], p[13], p[14], p[15]),
-        gamma_sq: p[GAMMA_SQ],
+        layout.variables(&p)
     }
 }
 
@@ -428,47 +636,50 @@ fn svec(m: &DMatrix<f64>) -> Vec<f64> {
 }
 
 fn solve_pass(
-    models: &[StateSpace],
+    models: &[Plant],
     eps: Multipliers,
+    layout: &Layout,
     scaling: &Scaling,
 ) -> Result<Pass, SynthError> {
     let t = &scaling.congruence;
     let tt = t.transpose();
+    let nvar = layout.len();
+    let size = models[0].lmi_size();
+    let n = layout.n;
     // The LMI is affine: M(x) = M(0) + Σ xᵢ·(M(eᵢ) − M(0)); its columns are
     // taken by evaluating the assembly at unit vectors, so the solver sees
     // exactly the matrix that `verify` checks.
-    let zero = variables_from(&[0.0; VARIABLES]);
+    let zero = layout.variables(&vec![0.0; nvar]);
     let mut rows_b: Vec<f64> = Vec::new();
-    let mut columns: Vec<Vec<f64>> = vec![Vec::new(); VARIABLES];
+    let mut columns: Vec<Vec<f64>> = vec![Vec::new(); nvar];
     let mut cones = Vec::new();
     for sys in models {
-        let m0 = t * lmi_matrix(sys, &zero, eps) * &tt;
+        let m0 = t * plant_lmi_matrix(sys, &zero, eps) * &tt;
         // s = −T·M(x)·Tᵀ − margin·I ⪰ 0  ⇔  A·x + s = b with
         // b = svec(−T·M0·Tᵀ − margin·I), A[:, i] = svec(T·Mᵢ·Tᵀ).
-        let b = svec(&(-&m0 - DMatrix::identity(LMI_SIZE, LMI_SIZE) * scaling.margin));
+        let b = svec(&(-&m0 - DMatrix::identity(size, size) * scaling.margin));
         for (i, column) in columns.iter_mut().enumerate() {
-            let mut e = [0.0; VARIABLES];
+            let mut e = vec![0.0; nvar];
             e[i] = scaling.units[i];
-            let mi = t * lmi_matrix(sys, &variables_from(&e), eps) * &tt - &m0;
+            let mi = t * plant_lmi_matrix(sys, &layout.variables(&e), eps) * &tt - &m0;
             column.extend(svec(&mi));
         }
         rows_b.extend(b);
-        cones.push(SupportedConeT::PSDTriangleConeT(LMI_SIZE));
+        cones.push(SupportedConeT::PSDTriangleConeT(size));
     }
     // Q/unit ⪰ q_floor·I: s = svec(Q/unit − q_floor·I).
-    let mut q_floor = DMatrix::<f64>::zeros(4, 4);
+    let mut q_floor = DMatrix::<f64>::zeros(n, n);
     q_floor.fill_diagonal(-scaling.q_floor);
     rows_b.extend(svec(&q_floor));
     for (i, column) in columns.iter_mut().enumerate() {
-        let mut e = [0.0; VARIABLES];
-        if i < 10 {
+        let mut e = vec![0.0; nvar];
+        if i < layout.q_len() {
             e[i] = 1.0;
         }
-        let q = variables_from(&e).q;
-        let qd = DMatrix::from_fn(4, 4, |r, c| -q[(r, c)]);
-        column.extend(svec(&qd));
+        let q = layout.variables(&e).q;
+        column.extend(svec(&(-q)));
     }
-    cones.push(SupportedConeT::PSDTriangleConeT(4));
+    cones.push(SupportedConeT::PSDTriangleConeT(n));
 
     let n_rows = rows_b.len();
     let mut colptr = vec![0usize];
@@ -483,10 +694,10 @@ fn solve_pass(
         }
         colptr.push(rowval.len());
     }
-    let a = CscMatrix::new(n_rows, VARIABLES, colptr, rowval, nzval);
-    let p = CscMatrix::<f64>::zeros((VARIABLES, VARIABLES));
-    let mut q = vec![0.0; VARIABLES];
-    q[GAMMA_SQ] = 1.0; // minimise γ²
+    let a = CscMatrix::new(n_rows, nvar, colptr, rowval, nzval);
+    let p = CscMatrix::<f64>::zeros((nvar, nvar));
+    let mut q = vec![0.0; nvar];
+    q[layout.gamma_sq()] = 1.0; // minimise γ²
     let settings = DefaultSettings {
         verbose: std::env::var_os("DAMPER_SYNTH_VERBOSE").is_some(),
         max_iter: 200,
@@ -494,6 +705,7 @@ fn solve_pass(
     };
     let mut solver = DefaultSolver::new(&p, &q, &a, &rows_b, &cones, settings).map_err(|e| {
         SynthError::NotConverged {
+            last: None,
             status: format!("solver set-up failed: {e:?}"),
             eps1: eps.eps1,
             eps2: eps.eps2,
@@ -504,7 +716,7 @@ fn solve_pass(
     let status_text = format!("{status:?}");
     match status {
         SolverStatus::Solved | SolverStatus::AlmostSolved => Ok(Pass {
-            variables: scaling.variables(&solver.solution.x),
+            variables: scaling.variables(layout, &solver.solution.x),
             status: status_text,
             iterations: solver.solution.iterations,
         }),
@@ -515,11 +727,22 @@ fn solve_pass(
                 eps2: eps.eps2,
             })
         }
-        _ => Err(SynthError::NotConverged {
-            status: status_text,
-            eps1: eps.eps1,
-            eps2: eps.eps2,
-        }),
+        _ => {
+            let x = &solver.solution.x;
+            let last = x.iter().all(|v| v.is_finite()).then(|| {
+                Box::new(Pass {
+                    variables: scaling.variables(layout, x),
+                    status: status_text.clone(),
+                    iterations: solver.solution.iterations,
+                })
+            });
+            Err(SynthError::NotConverged {
+                last,
+                status: status_text,
+                eps1: eps.eps1,
+                eps2: eps.eps2,
+            })
+        }
     }
 }
 

@@ -115,27 +115,73 @@ pub fn welch_psd(x: &[f64], sample_rate_hz: f64) -> (Vec<f64>, Vec<f64>) {
     (freqs, psd)
 }
 
-/// |Wk(f)|: ISO 2631-1:1997 Annex A weighting for vertical whole-body
-/// vibration: band limiting (0.4 Hz high-pass, 100 Hz low-pass, Q = 1/√2),
-/// acceleration–velocity transition (f3 = f4 = 12.5 Hz, Q4 = 0.63) and upward
-/// step (f5 = 2.37 Hz, Q5 = 0.91, f6 = 3.35 Hz, Q6 = 0.91).
+/// One second-order section of a weighting filter in s (rad/s):
+/// `(b2·s² + b1·s + b0) / (s² + (ω/Q)·s + ω²)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Section {
+    /// Numerator coefficients `[b2, b1, b0]`.
+    pub numerator: [f64; 3],
+    /// Natural frequency ω of the denominator, rad/s.
+    pub omega_rad_s: f64,
+    /// Quality factor Q of the denominator.
+    pub quality: f64,
+}
+
+impl Section {
+    /// The section's complex gain at `s`.
+    pub fn at(&self, s: Complex<f64>) -> Complex<f64> {
+        let [b2, b1, b0] = self.numerator;
+        let w = self.omega_rad_s;
+        (s * s * b2 + s * b1 + b0) / (s * s + s * (w / self.quality) + w * w)
+    }
+}
+
+/// ISO 2631-1:1997 Annex A, Wk for vertical whole-body vibration, as four
+/// second-order sections: band limiting (0.4 Hz high-pass, 100 Hz
+/// low-pass, Q = 1/√2), acceleration–velocity transition (f3 = f4 =
+/// 12.5 Hz, Q4 = 0.63) and upward step (f5 = 2.37 Hz, Q5 = 0.91,
+/// f6 = 3.35 Hz, Q6 = 0.91). The low-pass is the second.
+pub fn wk_sections() -> [Section; 4] {
+    let w = |f: f64| std::f64::consts::TAU * f;
+    let (w1, w2, w3, w4, w5, w6) = (w(0.4), w(100.0), w(12.5), w(12.5), w(2.37), w(3.35));
+    let q1 = std::f64::consts::FRAC_1_SQRT_2;
+    let (q4, q5, q6) = (0.63, 0.91, 0.91);
+    [
+        Section {
+            numerator: [1.0, 0.0, 0.0],
+            omega_rad_s: w1,
+            quality: q1,
+        },
+        Section {
+            numerator: [0.0, 0.0, w2 * w2],
+            omega_rad_s: w2,
+            quality: q1,
+        },
+        // (1 + s/ω3)/(1 + s/(Q4·ω4) + s²/ω4²), times ω4²/ω4².
+        Section {
+            numerator: [0.0, w4 * w4 / w3, w4 * w4],
+            omega_rad_s: w4,
+            quality: q4,
+        },
+        // Steps from (f5/f6)² ≈ 0.5 below 2 Hz up to 1 above 4 Hz.
+        Section {
+            numerator: [1.0, w5 / q5, w5 * w5],
+            omega_rad_s: w6,
+            quality: q6,
+        },
+    ]
+}
+
+/// |Wk(f)|: the product of [`wk_sections`] at s = j·2π·f.
 pub fn wk_weight(freq_hz: f64) -> f64 {
     if freq_hz <= 0.0 {
         return 0.0;
     }
-    let tau = std::f64::consts::TAU;
-    let s = Complex::new(0.0, tau * freq_hz);
-    let w = |f: f64| tau * f;
-    let (w1, w2, w3, w4, w5, w6) = (w(0.4), w(100.0), w(12.5), w(12.5), w(2.37), w(3.35));
-    let q1 = std::f64::consts::FRAC_1_SQRT_2;
-    let (q4, q5, q6) = (0.63, 0.91, 0.91);
-    let one = Complex::new(1.0, 0.0);
-    let high_pass = s * s / (s * s + s * w1 / q1 + w1 * w1);
-    let low_pass = w2 * w2 / (s * s + s * w2 / q1 + w2 * w2);
-    let transition = (one + s / w3) / (one + s / (q4 * w4) + s * s / (w4 * w4));
-    // Steps from (f5/f6)² ≈ 0.5 below 2 Hz up to 1 above 4 Hz.
-    let step = (s * s + s * w5 / q5 + w5 * w5) / (s * s + s * w6 / q6 + w6 * w6);
-    (high_pass * low_pass * transition * step).norm()
+    let s = Complex::new(0.0, std::f64::consts::TAU * freq_hz);
+    wk_sections()
+        .iter()
+        .fold(Complex::new(1.0, 0.0), |acc, sec| acc * sec.at(s))
+        .norm()
 }
 
 /// Wk-weighted RMS over the whole record, computed in the frequency domain

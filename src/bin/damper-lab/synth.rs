@@ -27,6 +27,28 @@ pub(crate) struct SynthArgs {
     /// Write the verified gain here (nothing is written unless every check passes).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// One gain per axle, each designed and certified on its axle's corner of
+    /// the full car (the vehicle file's [full_car] table, or Jazar's car),
+    /// with the comfort-weighted z (Wk body acceleration, stroke, tyre load,
+    /// force): writes a [front]/[rear] gain file.
+    #[arg(long, conflicts_with_all = ["vertices", "search_eps"])]
+    per_axle: bool,
+    /// Weights of z for --per-axle, both axles: comfort (Wk), stroke,
+    /// tyre load, force.
+    #[arg(long, value_name = "C,S,T,F", value_delimiter = ',',
+          default_values_t = [1.0, 0.0, 0.0, 0.0], requires = "per_axle")]
+    weights: Vec<f64>,
+    /// Choose the weights by the full car's ride (the LMI still gives every
+    /// gain, with its certificate): --weights and --rear-weights are ignored.
+    #[arg(long, requires = "per_axle")]
+    search_weights: bool,
+    /// Run the full car with the per-axle gains on the tuning and held-out
+    /// roads and print the ratios to 0 A passive.
+    #[arg(long, requires = "per_axle")]
+    ride: bool,
+    /// Weights of the rear axle when they differ from --weights.
+    #[arg(long, value_name = "C,S,T,F", value_delimiter = ',', requires = "per_axle")]
+    rear_weights: Option<Vec<f64>>,
     #[arg(long)]
     json: bool,
 }
@@ -41,6 +63,9 @@ pub(crate) fn synth(args: SynthArgs) -> anyhow::Result<()> {
     };
 
     let vehicle = load_vehicle(args.vehicle.as_deref())?;
+    if args.per_axle {
+        return per_axle(&args, &vehicle);
+    }
     let vertices = match &args.vertices {
         Some(p) => load_vertices(&vehicle, p)?,
         None => Vec::new(),
@@ -156,6 +181,205 @@ pub(crate) fn synth(args: SynthArgs) -> anyhow::Result<()> {
         "solver: {} in {} iterations, {:.1} ms",
         synthesis.solver_status, synthesis.iterations, synthesis.solve_ms
     );
+    match &args.out {
+        Some(out) => println!("wrote {}", out.display()),
+        None => println!("(no --out: nothing written)"),
+    }
+    Ok(())
+}
+
+/// `--per-axle`: both axles' weighted syntheses, a [front]/[rear] file.
+#[cfg(feature = "synth")]
+fn per_axle(args: &SynthArgs, vehicle: &damper_ecu::model::vehicle::Vehicle) -> anyhow::Result<()> {
+    use damper_ecu::files::gain::GainSet;
+    use damper_ecu::model::full_car::Axle;
+    use damper_ecu::offline::axles::{
+        axle_gain_file, check_axle_gain, search_weights, synthesize_axles, AxleDesign,
+    };
+    use damper_ecu::offline::ride::{summarise, table, Bench, RideReport, RoadSet};
+    use damper_ecu::offline::lmi::Multipliers;
+    use damper_ecu::offline::synth::{SynthError, SynthOptions};
+    use damper_ecu::offline::weighting::Weights;
+
+    crate::bounds::above("--td", args.td, 0.0, 1.0)?;
+    crate::bounds::above("--eps1", args.eps1, 0.0, 1e9)?;
+    crate::bounds::above("--eps2", args.eps2, 0.0, 1e9)?;
+    let weights = |w: &[f64], flag: &str| -> anyhow::Result<Weights> {
+        if w.len() != 4 {
+            return Err(InvalidInput(format!(
+                "{flag}: give four weights, comfort,stroke,tyre_load,force (got {})",
+                w.len()
+            ))
+            .into());
+        }
+        for &x in w {
+            if !(x.is_finite() && (0.0..=1e6).contains(&x)) {
+                return Err(InvalidInput(format!("{flag}: every weight must be in [0, 1e6], got {x}")).into());
+            }
+        }
+        if w.iter().all(|&x| x == 0.0) {
+            return Err(InvalidInput(format!("{flag}: at least one weight must be > 0")).into());
+        }
+        Ok(Weights { comfort: w[0], stroke: w[1], tyre_load: w[2], force: w[3] })
+    };
+    let front = weights(&args.weights, "--weights")?;
+    let rear = match &args.rear_weights {
+        Some(w) => weights(w, "--rear-weights")?,
+        None => front,
+    };
+    let design = AxleDesign {
+        front,
+        rear,
+        options: SynthOptions {
+            td_s: args.td,
+            eps: Multipliers { eps1: args.eps1, eps2: args.eps2 },
+        },
+    };
+    let searched = if args.search_weights {
+        let bench = Bench::new(vehicle, &RoadSet::tuning(), args.td);
+        let started = std::time::Instant::now();
+        let result = search_weights(vehicle, &bench, design.options, |t| {
+            eprintln!(
+                "damper-lab synth: weights front {:?} rear {:?}: {}",
+                [t.front.comfort, t.front.stroke, t.front.tyre_load, t.front.force],
+                [t.rear.comfort, t.rear.stroke, t.rear.tyre_load, t.rear.force],
+                match (&t.k, &t.summary) {
+                    (Some(k), Some(s)) => format!(
+                        "K front {:.1?} rear {:.1?}, worst ratio {:.4}, mean Wk {:.4}, dominated on {} roads, objective {:.4}",
+                        k[0], k[1], s.worst_ratio, s.mean_wk_ratio, s.dominated_roads, t.objective
+                    ),
+                    _ => "no certified gain".to_string(),
+                }
+            );
+        });
+        match result {
+            Ok(r) => {
+                eprintln!(
+                    "damper-lab synth: weight search: {} candidates in {:.0} s",
+                    r.trials.len(),
+                    started.elapsed().as_secs_f64()
+                );
+                Some(r)
+            }
+            Err(e) => bail!("weight search found no certified gain, nothing written: {e}"),
+        }
+    } else {
+        None
+    };
+    let design = searched.as_ref().map_or(design, |r| r.design);
+    let syntheses = match searched.map(|r| Ok(r.syntheses)).unwrap_or_else(|| synthesize_axles(vehicle, &design)) {
+        Ok(s) => s,
+        Err(e @ (SynthError::InvalidVehicle { .. } | SynthError::InvalidOption(_))) => {
+            return Err(InvalidInput(e.to_string()).into())
+        }
+        Err(e) => {
+            if args.json {
+                println!("{}", json!({"status": "failed", "error": e.to_string(), "per_axle": true}));
+                crate::JSON_PRINTED.store(true, std::sync::atomic::Ordering::Relaxed);
+            }
+            bail!("no certified per-axle gain, nothing written: {e}");
+        }
+    };
+    let gains = axle_gain_file(vehicle, &design, &syntheses);
+    // The file as written must pass the check any reader can make.
+    for axle in Axle::BOTH {
+        let check = check_axle_gain(vehicle, axle, gains.for_axle(axle));
+        if !check.passed() {
+            bail!("the {} gain fails its own check, nothing written: {}", axle.name(), check.failures.join("; "));
+        }
+    }
+    if let Some(out) = &args.out {
+        // The command that made the file, as its header: re-running it
+        // makes the same gains (only the creation time differs).
+        let command: Vec<String> = std::env::args()
+            .skip(1)
+            .map(|a| {
+                if a.is_empty() || a.contains(|c: char| c.is_whitespace() || c == '"') {
+                    format!("{a:?}")
+                } else {
+                    a
+                }
+            })
+            .collect();
+        let header = format!(
+            "# Per-axle gains for the full car, one per axle, each designed and certified on\n\
+             # its axle's corner model (Vehicle::axle_corner) with the Wk-weighted z.\n\
+             # Made by:\n#   damper-lab {}\n\n",
+            command.join(" ")
+        );
+        write_atomically(out, &(header + &GainSet::PerAxle(gains.clone()).to_toml()))?;
+    }
+    let per = |axle: Axle| {
+        let s = syntheses.for_axle(axle);
+        let v = &s.verification;
+        json!({"k": syntheses.gain(axle).as_array(), "gamma": v.gamma,
+               "spectral_radius": v.spectral_radius, "hinf_norm": v.hinf_norm,
+               "hinf_frequency_hz": v.hinf_frequency_hz, "lmi_max_eig": v.lmi_max_eig,
+               "q_min_eig": v.q_min_eig, "solver_status": s.solver_status,
+               "solve_ms": s.solve_ms, "weights": design.weights(axle),
+               "vehicle_fingerprint": vehicle.axle_corner(axle).fingerprint()})
+    };
+    let ride = args.ride.then(|| {
+        let (front, rear) = (syntheses.gain(Axle::Front), syntheses.gain(Axle::Rear));
+        RideReport {
+            tuning: Bench::new(vehicle, &RoadSet::tuning(), args.td).score(vehicle, front, rear, args.td),
+            held_out: Bench::new(vehicle, &RoadSet::held_out(), args.td).score(vehicle, front, rear, args.td),
+        }
+    });
+    if args.json {
+        println!(
+            "{}",
+            json!({"status": "verified", "per_axle": true, "td_s": args.td,
+                   "eps1": args.eps1, "eps2": args.eps2,
+                   "front": per(Axle::Front), "rear": per(Axle::Rear),
+                   "ride": ride.as_ref().map(|r| json!({
+                       "tuning": r.tuning, "held_out": r.held_out,
+                       "tuning_summary": summarise(&r.tuning),
+                       "held_out_summary": summarise(&r.held_out)})),
+                   "out": args.out.as_ref().map(|p| p.display().to_string())})
+        );
+        return Ok(());
+    }
+    println!(
+        "Theorem 1, LMI (14), per axle, Wk-weighted z: Td = {} s, ε1 = {}, ε2 = {}",
+        args.td, args.eps1, args.eps2
+    );
+    for axle in Axle::BOTH {
+        let s = syntheses.for_axle(axle);
+        let v = &s.verification;
+        let k = syntheses.gain(axle);
+        let w = design.weights(axle);
+        let corner = vehicle.axle_corner(axle);
+        println!(
+            "{}: corner ms = {:.1} kg, mu = {:.1} kg, ks = {:.0} N/m, kt = {:.0} N/m (vehicle {})",
+            axle.name(),
+            corner.quarter_car.sprung_mass_kg,
+            corner.quarter_car.unsprung_mass_kg,
+            corner.quarter_car.spring_stiffness_n_per_m,
+            corner.quarter_car.tyre_stiffness_n_per_m,
+            corner.fingerprint()
+        );
+        println!(
+            "  weights comfort {} stroke {} tyre load {} force {}",
+            w.comfort, w.stroke, w.tyre_load, w.force
+        );
+        println!("  K = [{:.2}, {:.2}]   γ = {:.4}", k.deflection_n_per_m, k.deflection_rate_ns_per_m, v.gamma);
+        println!(
+            "  checks: Q > 0 ({:.3e}), LMI < 0 ({:.3e}), spectral radius {:.6}, H∞ {:.4} at {:.2} Hz ≤ γ",
+            v.q_min_eig, v.lmi_max_eig, v.spectral_radius, v.hinf_norm, v.hinf_frequency_hz
+        );
+        println!("  solver: {} in {} iterations, {:.0} ms", s.solver_status, s.iterations, s.solve_ms);
+    }
+    if let Some(r) = &ride {
+        for (name, scores) in [("tuning roads", &r.tuning), ("held-out roads", &r.held_out)] {
+            let s = summarise(scores);
+            println!(
+                "full car, {name} (ratio to 0 A passive; one control period of delay): worst {:.4}, mean Wk heave {:.4}, {} road(s) where a fixed current is as good on both",
+                s.worst_ratio, s.mean_wk_ratio, s.dominated_roads
+            );
+            print!("{}", table(scores));
+        }
+    }
     match &args.out {
         Some(out) => println!("wrote {}", out.display()),
         None => println!("(no --out: nothing written)"),
