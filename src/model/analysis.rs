@@ -231,11 +231,7 @@ fn gain_at_dyn(sys: &DynLoop, theta: f64) -> f64 {
     match response_dyn(sys, theta) {
         None => f64::INFINITY,
         Some(r) if r.ncols() == 1 => r.iter().map(|v| v.norm_sqr()).sum::<f64>().sqrt(),
-        Some(r) => r
-            .singular_values()
-            .iter()
-            .copied()
-            .fold(0.0, f64::max),
+        Some(r) => r.singular_values().iter().copied().fold(0.0, f64::max),
     }
 }
 

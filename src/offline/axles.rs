@@ -80,9 +80,9 @@ pub fn synthesize_axles(
     let mut out = Vec::with_capacity(2);
     for axle in Axle::BOTH {
         let weights = design.weights(axle);
-        weights.validate().map_err(|e| {
-            SynthError::InvalidOption(format!("{} axle: {e}", axle.name()))
-        })?;
+        weights
+            .validate()
+            .map_err(|e| SynthError::InvalidOption(format!("{} axle: {e}", axle.name())))?;
         let corner = vehicle.axle_corner(axle);
         corner
             .validate()
@@ -200,7 +200,10 @@ pub fn check_axle_gain(vehicle: &Vehicle, axle: Axle, file: &GainFile) -> AxleCh
                 ));
             }
             if d.axle != Some(axle) {
-                failures.push(format!("{} gain: its design names another axle", axle.name()));
+                failures.push(format!(
+                    "{} gain: its design names another axle",
+                    axle.name()
+                ));
             }
             (c.gamma, d.weights)
         }
@@ -257,8 +260,12 @@ pub struct WeightTrial {
     pub rear: Weights,
     /// Front and rear K, when both syntheses were certified.
     pub k: Option<[[f64; 2]; 2]>,
-    /// Summary on the tuning roads.
-    pub summary: Option<crate::offline::ride::RideSummary>,
+    /// Worst ratio to 0 A (verdict a) on the bench.
+    pub worst_ratio: f64,
+    /// Mean Wk heave ratio on the bench.
+    pub mean_wk_ratio: f64,
+    /// Roads where a fixed current is as good on both axes (verdict b).
+    pub dominated_roads: usize,
     /// The search's objective (lower is better; infinite without a gain).
     pub objective: f64,
 }
@@ -266,7 +273,7 @@ pub struct WeightTrial {
 /// The result of [`search_weights`].
 #[derive(Debug, Clone)]
 pub struct WeightSearch {
-    /// The best design and its syntheses.
+    /// The best design.
     pub design: AxleDesign,
     /// Its certified syntheses.
     pub syntheses: AxleSyntheses,
@@ -274,65 +281,70 @@ pub struct WeightSearch {
     pub trials: Vec<WeightTrial>,
 }
 
-/// The search's objective of a summary: 100 per unit of the worst ratio
-/// above 1, one per road where a fixed current is as good on both figures,
-/// plus the mean Wk heave ratio (which breaks ties towards comfort).
-pub fn objective(s: &crate::offline::ride::RideSummary) -> f64 {
-    100.0 * (s.worst_ratio - 1.0).max(0.0) + s.dominated_roads as f64 + s.mean_wk_ratio
+/// The search's objective of a bench score: 100 per unit of the worst
+/// ratio above 1, one per road where a fixed current is as good on both
+/// axes, plus the mean Wk heave ratio (which breaks ties towards comfort).
+pub fn objective(s: &crate::offline::ride::BenchScore) -> f64 {
+    100.0 * (s.never_worse.worst_ratio - 1.0).max(0.0)
+        + s.beyond_front.dominated_roads as f64
+        + s.mean_wk_ratio()
 }
 
-/// Chooses the weights by the ride of the full car on `bench`: every
+/// The force weights the search starts from: 10^1 … 10^2.5 in quarter
+/// decades (below 10 the gain is the unweighted H∞ optimum, far from
+/// passive; above 300 it is passive to four digits).
+pub fn force_grid() -> Vec<f64> {
+    (0..=6).map(|i| 10f64.powf(1.0 + 0.25 * i as f64)).collect()
+}
+
+/// Chooses the weights by the full car's ride on `bench`: every
 /// candidate's gains come out of the LMI with a passing certificate (a
 /// candidate whose synthesis fails is skipped); the search only picks the
-/// weights. Comfort stays 1; the force weight is searched over a
-/// logarithmic grid 10^0 … 10^3 (quarter decades), then the stroke and tyre
-/// weights over {0, 0.1, 0.3, 1, 3} around the best, then each axle's force
-/// weight on its own (eighth decades), until no step improves.
+/// weights. Comfort stays 1. The force weight (both axles) runs over
+/// [`force_grid`]; then the stroke and the tyre-load weights over
+/// {0.3, 1, 3} at the best force weight; then each axle's force weight on
+/// its own in eighth-decade steps until no step improves [`objective`].
 pub fn search_weights(
     vehicle: &Vehicle,
     bench: &crate::offline::ride::Bench,
     options: SynthOptions,
     mut progress: impl FnMut(&WeightTrial),
 ) -> Result<WeightSearch, SynthError> {
-    use crate::offline::ride::summarise;
+    type Best = Option<(f64, AxleDesign, AxleSyntheses)>;
     let mut trials = Vec::new();
-    let mut best: Option<(f64, AxleDesign, AxleSyntheses)> = None;
-    let mut attempt = |front: Weights, rear: Weights, best: &mut Option<(f64, AxleDesign, AxleSyntheses)>| -> bool {
+    let mut best: Best = None;
+    let mut attempt = |front: Weights, rear: Weights, best: &mut Best| -> bool {
         let design = AxleDesign {
             front,
             rear,
             options,
         };
-        let (k, summary, objective_value, syn) = match synthesize_axles(vehicle, &design) {
-            Ok(s) => {
-                let scores = bench.score(vehicle, s.gain(Axle::Front), s.gain(Axle::Rear), options.td_s);
-                let summary = summarise(&scores);
-                (
-                    Some([s.gain(Axle::Front).as_array(), s.gain(Axle::Rear).as_array()]),
-                    Some(summary),
-                    objective(&summary),
-                    Some(s),
-                )
-            }
-            Err(_) => (None, None, f64::INFINITY, None),
-        };
-        let trial = WeightTrial {
+        let mut trial = WeightTrial {
             front,
             rear,
-            k,
-            summary,
-            objective: objective_value,
+            k: None,
+            worst_ratio: f64::NAN,
+            mean_wk_ratio: f64::NAN,
+            dominated_roads: 0,
+            objective: f64::INFINITY,
         };
-        progress(&trial);
-        trials.push(trial);
-        let better = best.as_ref().is_none_or(|(b, _, _)| objective_value < *b);
-        if better {
-            if let Some(s) = syn {
-                *best = Some((objective_value, design, s));
-                return true;
+        let mut improved = false;
+        if let Ok(s) = synthesize_axles(vehicle, &design) {
+            let (f, r) = (s.gain(Axle::Front), s.gain(Axle::Rear));
+            let score = bench.score(vehicle, f, r);
+            trial.k = Some([f.as_array(), r.as_array()]);
+            trial.worst_ratio = score.never_worse.worst_ratio;
+            trial.mean_wk_ratio = score.mean_wk_ratio();
+            trial.dominated_roads = score.beyond_front.dominated_roads;
+            trial.objective = objective(&score);
+            if best.as_ref().is_none_or(|(b, _, _)| trial.objective < *b) {
+                *best = Some((trial.objective, design, s));
+                improved = true;
             }
         }
-        false
+        progress(&trial);
+        trials.push(trial);
+        improved
     };
     let base = |force: f64| Weights {
         comfort: 1.0,
@@ -340,52 +352,54 @@ pub fn search_weights(
         tyre_load: 0.0,
         force,
     };
-    for i in 0..=12 {
-        let w = base(10f64.powf(i as f64 * 0.25));
+    for force in force_grid() {
+        let w = base(force);
         attempt(w, w, &mut best);
     }
-    let Some((_, d, _)) = best.clone() else {
+    if best.is_none() {
         return Err(SynthError::Infeasible {
             status: "no weight of the grid gave certified gains".into(),
             eps1: options.eps.eps1,
             eps2: options.eps.eps2,
         });
-    };
-    let mut centre = d.front;
-    for stroke in [0.1, 0.3, 1.0, 3.0] {
-        let w = Weights { stroke, ..centre };
+    }
+    let centre = |best: &Best| best.as_ref().expect("best").1.front;
+    for stroke in [0.3, 1.0, 3.0] {
+        let w = Weights {
+            stroke,
+            ..centre(&best)
+        };
         attempt(w, w, &mut best);
     }
-    centre = best.as_ref().expect("best").1.front;
-    for tyre_load in [0.1, 0.3, 1.0, 3.0] {
-        let w = Weights { tyre_load, ..centre };
+    for tyre_load in [0.3, 1.0, 3.0] {
+        let w = Weights {
+            tyre_load,
+            ..centre(&best)
+        };
         attempt(w, w, &mut best);
     }
     // Each axle's force weight on its own.
-    let mut step = 0.25;
-    while step >= 0.125 {
-        loop {
-            let (_, d, _) = best.clone().expect("best");
-            let mut improved = false;
-            for (front_step, rear_step) in [(1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)] {
-                let f = Weights {
-                    force: d.front.force * 10f64.powf(front_step * step),
-                    ..d.front
-                };
-                let r = Weights {
-                    force: d.rear.force * 10f64.powf(rear_step * step),
-                    ..d.rear
-                };
-                if attempt(f, r, &mut best) {
-                    improved = true;
-                    break;
-                }
-            }
-            if !improved {
+    let step = 0.125;
+    loop {
+        let d = best.as_ref().expect("best").1;
+        let mut improved = false;
+        for (front_step, rear_step) in [(1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)] {
+            let f = Weights {
+                force: d.front.force * 10f64.powf(front_step * step),
+                ..d.front
+            };
+            let r = Weights {
+                force: d.rear.force * 10f64.powf(rear_step * step),
+                ..d.rear
+            };
+            if attempt(f, r, &mut best) {
+                improved = true;
                 break;
             }
         }
-        step /= 2.0;
+        if !improved {
+            break;
+        }
     }
     let (_, design, syntheses) = best.expect("best");
     Ok(WeightSearch {

@@ -713,7 +713,10 @@ pub fn evaluate(
     })
 }
 
-fn road_score(road: &RoadCase, runs: &[Vec<Score>], j: usize, reference: usize) -> RoadScore {
+/// Controller `j`'s row on one road from the road's runs
+/// (`runs[realisation][controller]`), its ratios to controller `reference`:
+/// an ISO road's figures are the means over its seeds.
+pub fn road_score(road: &RoadCase, runs: &[Vec<Score>], j: usize, reference: usize) -> RoadScore {
     let per_seed: Vec<SeedScore> = road
         .realisations
         .iter()

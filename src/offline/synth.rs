@@ -206,28 +206,6 @@ impl GainStructure {
         }
     }
 
-    /// Block-diagonal F and G of `blocks` 1×2 / 2×2 blocks; block i uses the
-    /// variables of group `groups[i]`, so blocks of one group share F and G
-    /// (and so K).
-    pub fn block_diagonal(groups: &[usize]) -> Self {
-        let m = groups.len();
-        let p = 2 * m;
-        let mut f = vec![vec![None; p]; m];
-        let mut g = vec![vec![None; p]; p];
-        for (i, &grp) in groups.iter().enumerate() {
-            let base = grp * 6;
-            f[i][2 * i] = Some(base);
-            f[i][2 * i + 1] = Some(base + 1);
-            for r in 0..2 {
-                for c in 0..2 {
-                    g[2 * i + r][2 * i + c] = Some(base + 2 + 2 * r + c);
-                }
-            }
-        }
-        let free = 6 * (groups.iter().copied().max().map_or(0, |x| x + 1));
-        GainStructure { f, g, free }
-    }
-
     fn is_f(&self, j: usize) -> bool {
         self.f.iter().flatten().any(|e| *e == Some(j))
     }
@@ -319,7 +297,14 @@ pub fn synthesize_plants_from(
         (Err(e), _) => return Err(e),
     };
     // Pass 2: equilibrated around pass 1's answer.
-    let second = Scaling::around(plants, &layout, td, eps, &pass1.variables);
+    let second = Scaling::around(
+        plants,
+        &layout,
+        td,
+        eps,
+        &pass1.variables,
+        SECOND_PASS_MARGIN,
+    );
     let pass2 = solve_pass(plants, eps, &layout, &second);
 
     let mut candidates = Vec::new();
@@ -327,25 +312,53 @@ pub fn synthesize_plants_from(
         candidates.push(p);
     }
     candidates.push(pass1);
-    let solve_ms = started.elapsed().as_secs_f64() * 1e3;
     let mut last_failure = None;
-    for c in candidates {
+    for c in &candidates {
         let verification = verify_plants(plants, td, &c.variables, eps);
         if verification.passed() {
             return Ok(PlantSynthesis {
-                variables: c.variables,
+                variables: c.variables.clone(),
                 verification,
-                solver_status: c.status,
+                solver_status: c.status.clone(),
                 iterations: c.iterations,
-                solve_ms,
+                solve_ms: started.elapsed().as_secs_f64() * 1e3,
             });
         }
         last_failure.get_or_insert(verification);
+    }
+    // Neither landed strictly inside (14) (an optimum on the boundary,
+    // rounded to its outside): equilibrate again around the best point
+    // and ask for a wider margin, up to twice.
+    let mut seed = candidates.swap_remove(0);
+    for margin in EXTRA_PASS_MARGINS {
+        let scaling = Scaling::around(plants, &layout, td, eps, &seed.variables, margin);
+        let Ok(pass) = solve_pass(plants, eps, &layout, &scaling) else {
+            break;
+        };
+        let verification = verify_plants(plants, td, &pass.variables, eps);
+        if verification.passed() {
+            return Ok(PlantSynthesis {
+                variables: pass.variables,
+                verification,
+                solver_status: pass.status,
+                iterations: pass.iterations,
+                solve_ms: started.elapsed().as_secs_f64() * 1e3,
+            });
+        }
+        seed = pass;
     }
     Err(SynthError::CheckFailed {
         verification: Box::new(last_failure.expect("at least one candidate")),
     })
 }
+
+/// Margin of the second pass inside (14), next to the equilibrated unit
+/// diagonal.
+const SECOND_PASS_MARGIN: f64 = 1e-7;
+
+/// Margins of the further passes when the second one's point fails the
+/// check.
+const EXTRA_PASS_MARGINS: [f64; 2] = [1e-6, 1e-5];
 
 impl Synthesis {
     /// The gain file for this result: K, Td, ε, the vehicle(s) it was made
@@ -563,6 +576,7 @@ impl Scaling {
         td_s: f64,
         eps: Multipliers,
         v: &Variables,
+        margin: f64,
     ) -> Self {
         let group = |xs: &[f64], fallback: f64| {
             let m = xs.iter().fold(0.0f64, |a, x| a.max(x.abs()));
@@ -606,7 +620,7 @@ impl Scaling {
         Scaling {
             units,
             congruence: d * delta,
-            margin: 1e-7,
+            margin,
             q_floor: 1e-9,
         }
     }

@@ -17,7 +17,7 @@
 //! Dropping that section changes |Wk| by less than 0.1 % up to 20 Hz and by
 //! 3 % at 50 Hz ([`wk_approximation_error`]), far above the 0.5–20 Hz where
 //! the car moves; it keeps the Euler model stable at long Td (the 100 Hz
-//! poles would leave the unit circle above Td ≈ 2.2 ms). The filter output
+//! poles leave the unit circle above Td ≈ 2.25 ms). The filter output
 //! has no direct term (the transition section is strictly proper), so only
 //! the force entry of z has a Dz.
 //!
@@ -201,8 +201,7 @@ pub fn weighted_plant(vehicle: &Vehicle, weights: &Weights) -> Plant {
         .copy_from(&(&c_acc * (wk.d * weights.comfort)));
     c_z.view_mut((0, 4), (1, nw))
         .copy_from(&(&wk.c * weights.comfort));
-    c_z.view_mut((1, 0), (2, 4))
-        .copy_from(&base.c_z.rows(1, 2));
+    c_z.view_mut((1, 0), (2, 4)).copy_from(&base.c_z.rows(1, 2));
     for c in 0..4 {
         c_z[(1, c)] *= weights.stroke;
         c_z[(2, c)] *= weights.tyre_load;

@@ -47,7 +47,12 @@ pub(crate) struct SynthArgs {
     #[arg(long, requires = "per_axle")]
     ride: bool,
     /// Weights of the rear axle when they differ from --weights.
-    #[arg(long, value_name = "C,S,T,F", value_delimiter = ',', requires = "per_axle")]
+    #[arg(
+        long,
+        value_name = "C,S,T,F",
+        value_delimiter = ',',
+        requires = "per_axle"
+    )]
     rear_weights: Option<Vec<f64>>,
     #[arg(long)]
     json: bool,
@@ -188,6 +193,15 @@ pub(crate) fn synth(args: SynthArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The scorecard's run options, on every core the machine offers.
+#[cfg(feature = "synth")]
+fn bench_options() -> damper_ecu::offline::evaluate::Options {
+    damper_ecu::offline::evaluate::Options {
+        threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
+        ..Default::default()
+    }
+}
+
 /// `--per-axle`: both axles' weighted syntheses, a [front]/[rear] file.
 #[cfg(feature = "synth")]
 fn per_axle(args: &SynthArgs, vehicle: &damper_ecu::model::vehicle::Vehicle) -> anyhow::Result<()> {
@@ -196,8 +210,9 @@ fn per_axle(args: &SynthArgs, vehicle: &damper_ecu::model::vehicle::Vehicle) -> 
     use damper_ecu::offline::axles::{
         axle_gain_file, check_axle_gain, search_weights, synthesize_axles, AxleDesign,
     };
-    use damper_ecu::offline::ride::{summarise, table, Bench, RideReport, RoadSet};
+    use damper_ecu::offline::evaluate::{Matrix, DESIGN_SEEDS, HELD_OUT_SEEDS};
     use damper_ecu::offline::lmi::Multipliers;
+    use damper_ecu::offline::ride::{table, Bench};
     use damper_ecu::offline::synth::{SynthError, SynthOptions};
     use damper_ecu::offline::weighting::Weights;
 
@@ -214,13 +229,21 @@ fn per_axle(args: &SynthArgs, vehicle: &damper_ecu::model::vehicle::Vehicle) -> 
         }
         for &x in w {
             if !(x.is_finite() && (0.0..=1e6).contains(&x)) {
-                return Err(InvalidInput(format!("{flag}: every weight must be in [0, 1e6], got {x}")).into());
+                return Err(InvalidInput(format!(
+                    "{flag}: every weight must be in [0, 1e6], got {x}"
+                ))
+                .into());
             }
         }
         if w.iter().all(|&x| x == 0.0) {
             return Err(InvalidInput(format!("{flag}: at least one weight must be > 0")).into());
         }
-        Ok(Weights { comfort: w[0], stroke: w[1], tyre_load: w[2], force: w[3] })
+        Ok(Weights {
+            comfort: w[0],
+            stroke: w[1],
+            tyre_load: w[2],
+            force: w[3],
+        })
     };
     let front = weights(&args.weights, "--weights")?;
     let rear = match &args.rear_weights {
@@ -232,23 +255,26 @@ fn per_axle(args: &SynthArgs, vehicle: &damper_ecu::model::vehicle::Vehicle) -> 
         rear,
         options: SynthOptions {
             td_s: args.td,
-            eps: Multipliers { eps1: args.eps1, eps2: args.eps2 },
+            eps: Multipliers {
+                eps1: args.eps1,
+                eps2: args.eps2,
+            },
         },
     };
     let searched = if args.search_weights {
-        let bench = Bench::new(vehicle, &RoadSet::tuning(), args.td);
+        let bench = Bench::new(vehicle, Matrix::Full, &DESIGN_SEEDS, bench_options())?;
         let started = std::time::Instant::now();
         let result = search_weights(vehicle, &bench, design.options, |t| {
             eprintln!(
                 "damper-lab synth: weights front {:?} rear {:?}: {}",
                 [t.front.comfort, t.front.stroke, t.front.tyre_load, t.front.force],
                 [t.rear.comfort, t.rear.stroke, t.rear.tyre_load, t.rear.force],
-                match (&t.k, &t.summary) {
-                    (Some(k), Some(s)) => format!(
+                match &t.k {
+                    Some(k) => format!(
                         "K front {:.1?} rear {:.1?}, worst ratio {:.4}, mean Wk {:.4}, dominated on {} roads, objective {:.4}",
-                        k[0], k[1], s.worst_ratio, s.mean_wk_ratio, s.dominated_roads, t.objective
+                        k[0], k[1], t.worst_ratio, t.mean_wk_ratio, t.dominated_roads, t.objective
                     ),
-                    _ => "no certified gain".to_string(),
+                    None => "no certified gain".to_string(),
                 }
             );
         });
@@ -267,14 +293,20 @@ fn per_axle(args: &SynthArgs, vehicle: &damper_ecu::model::vehicle::Vehicle) -> 
         None
     };
     let design = searched.as_ref().map_or(design, |r| r.design);
-    let syntheses = match searched.map(|r| Ok(r.syntheses)).unwrap_or_else(|| synthesize_axles(vehicle, &design)) {
+    let syntheses = match searched
+        .map(|r| Ok(r.syntheses))
+        .unwrap_or_else(|| synthesize_axles(vehicle, &design))
+    {
         Ok(s) => s,
         Err(e @ (SynthError::InvalidVehicle { .. } | SynthError::InvalidOption(_))) => {
             return Err(InvalidInput(e.to_string()).into())
         }
         Err(e) => {
             if args.json {
-                println!("{}", json!({"status": "failed", "error": e.to_string(), "per_axle": true}));
+                println!(
+                    "{}",
+                    json!({"status": "failed", "error": e.to_string(), "per_axle": true})
+                );
                 crate::JSON_PRINTED.store(true, std::sync::atomic::Ordering::Relaxed);
             }
             bail!("no certified per-axle gain, nothing written: {e}");
@@ -285,7 +317,11 @@ fn per_axle(args: &SynthArgs, vehicle: &damper_ecu::model::vehicle::Vehicle) -> 
     for axle in Axle::BOTH {
         let check = check_axle_gain(vehicle, axle, gains.for_axle(axle));
         if !check.passed() {
-            bail!("the {} gain fails its own check, nothing written: {}", axle.name(), check.failures.join("; "));
+            bail!(
+                "the {} gain fails its own check, nothing written: {}",
+                axle.name(),
+                check.failures.join("; ")
+            );
         }
     }
     if let Some(out) = &args.out {
@@ -319,23 +355,26 @@ fn per_axle(args: &SynthArgs, vehicle: &damper_ecu::model::vehicle::Vehicle) -> 
                "solve_ms": s.solve_ms, "weights": design.weights(axle),
                "vehicle_fingerprint": vehicle.axle_corner(axle).fingerprint()})
     };
-    let ride = args.ride.then(|| {
+    let ride = if args.ride {
         let (front, rear) = (syntheses.gain(Axle::Front), syntheses.gain(Axle::Rear));
-        RideReport {
-            tuning: Bench::new(vehicle, &RoadSet::tuning(), args.td).score(vehicle, front, rear, args.td),
-            held_out: Bench::new(vehicle, &RoadSet::held_out(), args.td).score(vehicle, front, rear, args.td),
+        let mut out = Vec::new();
+        for seeds in [&DESIGN_SEEDS[..], &HELD_OUT_SEEDS[..]] {
+            let bench = Bench::new(vehicle, Matrix::Full, seeds, bench_options())?;
+            out.push(bench.score(vehicle, front, rear));
         }
-    });
+        let held_out = out.pop().expect("two benches");
+        Some((out.pop().expect("two benches"), held_out))
+    } else {
+        None
+    };
     if args.json {
         println!(
             "{}",
             json!({"status": "verified", "per_axle": true, "td_s": args.td,
                    "eps1": args.eps1, "eps2": args.eps2,
                    "front": per(Axle::Front), "rear": per(Axle::Rear),
-                   "ride": ride.as_ref().map(|r| json!({
-                       "tuning": r.tuning, "held_out": r.held_out,
-                       "tuning_summary": summarise(&r.tuning),
-                       "held_out_summary": summarise(&r.held_out)})),
+                   "ride": ride.as_ref().map(|(design_seeds, held_out)| json!({
+                       "design_seeds": design_seeds, "held_out_seeds": held_out})),
                    "out": args.out.as_ref().map(|p| p.display().to_string())})
         );
         return Ok(());
@@ -363,21 +402,34 @@ fn per_axle(args: &SynthArgs, vehicle: &damper_ecu::model::vehicle::Vehicle) -> 
             "  weights comfort {} stroke {} tyre load {} force {}",
             w.comfort, w.stroke, w.tyre_load, w.force
         );
-        println!("  K = [{:.2}, {:.2}]   γ = {:.4}", k.deflection_n_per_m, k.deflection_rate_ns_per_m, v.gamma);
+        println!(
+            "  K = [{:.2}, {:.2}]   γ = {:.4}",
+            k.deflection_n_per_m, k.deflection_rate_ns_per_m, v.gamma
+        );
         println!(
             "  checks: Q > 0 ({:.3e}), LMI < 0 ({:.3e}), spectral radius {:.6}, H∞ {:.4} at {:.2} Hz ≤ γ",
             v.q_min_eig, v.lmi_max_eig, v.spectral_radius, v.hinf_norm, v.hinf_frequency_hz
         );
-        println!("  solver: {} in {} iterations, {:.0} ms", s.solver_status, s.iterations, s.solve_ms);
+        println!(
+            "  solver: {} in {} iterations, {:.0} ms",
+            s.solver_status, s.iterations, s.solve_ms
+        );
     }
-    if let Some(r) = &ride {
-        for (name, scores) in [("tuning roads", &r.tuning), ("held-out roads", &r.held_out)] {
-            let s = summarise(scores);
+    if let Some((design_seeds, held_out)) = &ride {
+        for (name, score) in [
+            ("ISO seeds 1-5", design_seeds),
+            ("held-out ISO seeds 6-8", held_out),
+        ] {
             println!(
-                "full car, {name} (ratio to 0 A passive; one control period of delay): worst {:.4}, mean Wk heave {:.4}, {} road(s) where a fixed current is as good on both",
-                s.worst_ratio, s.mean_wk_ratio, s.dominated_roads
+                "full car, scorecard roads, {name} (ratios to 0 A; one control period of delay): worst {:.4} ({} on {}; single seed {:.4}), mean Wk heave {:.4}, {} road(s) where a fixed current is as good on both axes",
+                score.never_worse.worst_ratio,
+                score.never_worse.worst_metric,
+                score.never_worse.worst_road,
+                score.never_worse.worst_single_ratio,
+                score.mean_wk_ratio(),
+                score.beyond_front.dominated_roads
             );
-            print!("{}", table(scores));
+            print!("{}", table(score));
         }
     }
     match &args.out {
