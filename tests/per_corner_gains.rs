@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::{json, run, run_ok, shipped_config_text, ROOT};
+use common::{json, run, run_ok, shipped_config, ROOT};
 use std::path::{Path, PathBuf};
 
 const LAB: &str = env!("CARGO_BIN_EXE_damper-lab");
@@ -42,7 +42,7 @@ fn config(dir: &Path, per_axle: bool) -> PathBuf {
     let path = dir.join("ecu.toml");
     std::fs::write(
         &path,
-        shipped_config_text("damper-ecu-per-corner.toml", &edits),
+        shipped_config("damper-ecu-per-corner.toml", &edits),
     )
     .unwrap();
     path
