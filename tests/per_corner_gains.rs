@@ -40,11 +40,7 @@ fn config(dir: &Path, per_axle: bool) -> PathBuf {
         .map(|(a, b)| (a.as_str(), b.as_str()))
         .collect();
     let path = dir.join("ecu.toml");
-    std::fs::write(
-        &path,
-        shipped_config("damper-ecu-per-corner.toml", &edits),
-    )
-    .unwrap();
+    std::fs::write(&path, shipped_config("damper-ecu-per-corner.toml", &edits)).unwrap();
     path
 }
 

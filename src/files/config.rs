@@ -999,38 +999,38 @@ impl LoadedConfig {
             let gain_err = |key: &str, reason: String| {
                 FileError::new(path, key_line(key), Some(&format!("corner.{key}")), reason)
             };
-            let own: Option<(GainSet, &'static str, Option<PathBuf>)> = match (
-                &entry.gain,
-                &entry.inline_gain,
-            ) {
-                (Some(_), Some(_)) => return Err(gain_err(
-                    "gain",
-                    format!(
+            let own: Option<(GainSet, &'static str, Option<PathBuf>)> =
+                match (&entry.gain, &entry.inline_gain) {
+                    (Some(_), Some(_)) => {
+                        return Err(gain_err(
+                            "gain",
+                            format!(
                         "corner {name}: give at most one of `gain` (a gain file) or `inline_gain`"
                     ),
-                )),
-                (Some(g), None) => {
-                    let resolved = resolve(g);
-                    Some((GainSet::load(&resolved)?, "corner.gain", Some(resolved)))
-                }
-                (None, Some(k)) => {
-                    let raw_len = raw_corner_inline_len(&text, entry_index);
-                    if raw_len.is_some_and(|n| n != 2) {
-                        return Err(gain_err(
-                            "inline_gain",
-                            "must have exactly two entries [K1 (N/m), K2 (N·s/m)]".into(),
-                        ));
+                        ))
                     }
-                    if !k.iter().all(|v| v.is_finite() && v.abs() < 1e9) {
-                        return Err(gain_err(
-                            "inline_gain",
-                            "gain entries must be finite numbers below 1e9 in magnitude".into(),
-                        ));
+                    (Some(g), None) => {
+                        let resolved = resolve(g);
+                        Some((GainSet::load(&resolved)?, "corner.gain", Some(resolved)))
                     }
-                    Some((GainSet::Shared(inline(*k)), "corner.inline_gain", None))
-                }
-                (None, None) => None,
-            };
+                    (None, Some(k)) => {
+                        let raw_len = raw_corner_inline_len(&text, entry_index);
+                        if raw_len.is_some_and(|n| n != 2) {
+                            return Err(gain_err(
+                                "inline_gain",
+                                "must have exactly two entries [K1 (N/m), K2 (N·s/m)]".into(),
+                            ));
+                        }
+                        if !k.iter().all(|v| v.is_finite() && v.abs() < 1e9) {
+                            return Err(gain_err(
+                                "inline_gain",
+                                "gain entries must be finite numbers below 1e9 in magnitude".into(),
+                            ));
+                        }
+                        Some((GainSet::Shared(inline(*k)), "corner.inline_gain", None))
+                    }
+                    (None, None) => None,
+                };
             let (set, key, gain_file, radius) = match own {
                 Some((set, key, gain_file)) => {
                     let short = key.trim_start_matches("corner.");
