@@ -1317,7 +1317,23 @@ fn check_gain_set(
                 whose(Some(axle)),
             ),
         };
-        let check = gain.check_against(&plant, td_s);
+        let mut check = gain.check_against(&plant, td_s);
+        // A table designed for the other axle (a file with its tables
+        // swapped) is refused: its certificate is for another plant.
+        if let (GainSet::PerAxle(_), Some(designed)) =
+            (set, gain.design.as_ref().and_then(|d| d.axle))
+        {
+            if designed != axle {
+                check.errors.insert(
+                    0,
+                    format!(
+                        "was designed for the {} axle's corner, not the {} axle's",
+                        designed.name(),
+                        axle.name()
+                    ),
+                );
+            }
+        }
         let say = |text: &str| {
             if label.is_empty() {
                 text.to_string()
@@ -2172,6 +2188,50 @@ pub(crate) mod bus_budget {
         for word in ["[rear]", "unstable", "rear axle's corner"] {
             assert!(err.reason.contains(word), "{word}: {err}");
         }
+    }
+
+    #[test]
+    fn a_per_axle_file_with_its_tables_swapped_is_refused_naming_both_axles() {
+        // The shipped per-axle gain with [front] and [rear] exchanged: each
+        // table's design names the axle it was made for.
+        let shipped_gains = match crate::files::gain::GainSet::load(Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/config/gain-axles.toml"
+        )))
+        .unwrap()
+        {
+            crate::files::gain::GainSet::PerAxle(g) => g,
+            other => panic!("{other:?}"),
+        };
+        let swapped = crate::files::gain::GainSet::PerAxle(crate::files::gain::AxleGains {
+            front: shipped_gains.rear.clone(),
+            rear: shipped_gains.front.clone(),
+        });
+        let dir = tempfile::tempdir().unwrap();
+        let gains = dir.path().join("swapped.toml");
+        std::fs::write(&gains, swapped.to_toml()).unwrap();
+        let (_d, path) = shipped("damper-ecu.toml", |t| {
+            t.replace(
+                "gain = \"gain.toml\"",
+                &format!("gain = \"{}\"", gains.display()),
+            )
+        });
+        let err = LoadedConfig::load(&path).unwrap_err();
+        assert_eq!(err.key.as_deref(), Some("gain"), "{err}");
+        for word in ["[front]", "designed for the rear axle's corner"] {
+            assert!(err.reason.contains(word), "{word}: {err}");
+        }
+        // The shipped file as it is loads, each table on its own axle.
+        let (_d, path) = shipped("damper-ecu.toml", |t| {
+            t.replace(
+                "gain = \"gain.toml\"",
+                &format!(
+                    "gain = \"{}/config/gain-axles.toml\"",
+                    env!("CARGO_MANIFEST_DIR")
+                ),
+            )
+        });
+        LoadedConfig::load(&path).unwrap();
     }
 
     #[test]

@@ -43,6 +43,11 @@ const CLOCK_SAMPLE_TRIES: usize = 4;
 /// most: a flood delays the deadline's timers by this many frames' handling
 /// (microseconds each), never more.
 pub const MAX_FRAMES_AHEAD_OF_A_DEADLINE: usize = 8;
+/// How far behind a queued frame's receive stamp the loop may be and still
+/// run the timers due before it at that stamp, in control periods: a loop
+/// further behind runs them now, so that catching up after a stall sends at
+/// most this many timer-driven frames per message at once.
+pub const MAX_CATCH_UP_PERIODS: u32 = 4;
 
 /// What the binary's signal handlers tell the loop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -565,9 +570,22 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
                         continue;
                     }
                     later => {
-                        // The timers due up to the next frame's receive time.
-                        let at = later.as_ref().map_or(self.now(), |(_, (_, received_at))| {
-                            (*received_at).min(self.now())
+                        // The timers due up to the next frame's receive time,
+                        // while the loop is less than MAX_CATCH_UP_PERIODS
+                        // behind it. A frame older than that (a stall: the
+                        // process stopped or descheduled) must not replay the
+                        // stall in virtual time, one fail-safe repeat per
+                        // period missed, all sent at once: the timers then run
+                        // now and restart their cadence, as on any missed
+                        // deadline.
+                        let now = self.now();
+                        let catch_up = self.config.settings.period * MAX_CATCH_UP_PERIODS;
+                        let at = later.as_ref().map_or(now, |(_, (_, received_at))| {
+                            if now.saturating_sub(*received_at) < catch_up {
+                                (*received_at).min(now)
+                            } else {
+                                now
+                            }
                         });
                         ahead = later;
                         taken_ahead = 0;

@@ -112,6 +112,66 @@ fn frames_queued_through_a_sigstop_are_stale_and_never_answered() {
 
 #[test]
 #[ignore = "needs vcan0: run through scripts/vcan-run (scripts/test does)"]
+fn catching_up_after_a_stall_sends_no_burst_of_fail_safe_frames() {
+    // Frames keep arriving while the daemon is stopped (SIGSTOP): when it
+    // runs again, their receive stamps must not make it replay the stall's
+    // fail-safe repeats in virtual time and send them all at once (about one
+    // per 10 ms period of the 0.6 s stall); it sends what is due now and
+    // restarts the cadence, at most MAX_CATCH_UP_PERIODS frames early.
+    use embedded_can::{Frame as _, StandardId};
+    use socketcan::{CanFrame, Socket};
+    require_vcan();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = slow_config(dir.path());
+    let lvdt = LoadedConfig::load(&cfg).unwrap().settings.corners[0].lvdt;
+    let dump = candump(dir.path(), "120:7FF");
+    let daemon = DaemonUnderTest::start(&cfg);
+    std::thread::sleep(Duration::from_millis(300));
+    daemon.signal(libc::SIGSTOP);
+    let socket = socketcan::CanSocket::open("vcan0").unwrap();
+    let stalled = Instant::now();
+    let mut counter = 0u8;
+    while stalled.elapsed() < Duration::from_millis(600) {
+        let frame = lvdt.encode(0.01, 0.2, counter);
+        let out = CanFrame::new(StandardId::new(lvdt.id as u16).unwrap(), frame.payload()).unwrap();
+        let _ = socket.write_frame(&out);
+        counter = (counter + 1) % 16;
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    daemon.signal(libc::SIGCONT);
+    std::thread::sleep(Duration::from_millis(400));
+    let stopped = daemon.stop();
+    stopped.assert_success();
+    let frames = dump.finish();
+    let times: Vec<f64> = frames
+        .iter()
+        .filter(|f| f.1 == 0x120)
+        .map(|f| f.0)
+        .collect();
+    // The stall is the longest gap between two command frames; count what
+    // went out in the 20 ms after it ended.
+    let (end, gap) = times
+        .windows(2)
+        .map(|w| (w[1], w[1] - w[0]))
+        .fold((0.0, 0.0), |best, x| if x.1 > best.1 { x } else { best });
+    assert!(gap > 0.4, "no stall seen: longest gap {gap} s");
+    let burst = times
+        .iter()
+        .filter(|&&t| t >= end && t < end + 0.02)
+        .count();
+    assert!(
+        burst <= 2 + damper_ecu::shell::ecu::MAX_CATCH_UP_PERIODS as usize,
+        "{burst} command frames within 20 ms of the end of a {gap:.3} s stall: {times:?}"
+    );
+    assert!(
+        stopped.counters().corner("FL", "stale") > 0,
+        "{}",
+        stopped.log
+    );
+}
+
+#[test]
+#[ignore = "needs vcan0: run through scripts/vcan-run (scripts/test does)"]
 fn a_sigkilled_daemon_leaves_the_drivers_on_their_own_safe_current() {
     require_vcan();
     let dir = tempfile::tempdir().unwrap();
