@@ -148,20 +148,27 @@ fn catching_up_after_a_stall_sends_no_burst_of_fail_safe_frames() {
         .filter(|f| f.1 == 0x120)
         .map(|f| f.0)
         .collect();
-    // The stall is the longest gap between two command frames; count what
-    // went out in the 20 ms after it ended.
+    // The stall is the longest gap between two command frames; count the
+    // fail-safe frames that went out in the 20 ms after it ended (the last
+    // frames before SIGCONT are fresh: after recovery_frames of them their
+    // semi-active answers are due, and are not a catch-up).
+    let fail_safe: Vec<f64> = frames
+        .iter()
+        .filter(|f| f.1 == 0x120 && setpoint(&f.2).1 == 2)
+        .map(|f| f.0)
+        .collect();
     let (end, gap) = times
         .windows(2)
         .map(|w| (w[1], w[1] - w[0]))
         .fold((0.0, 0.0), |best, x| if x.1 > best.1 { x } else { best });
     assert!(gap > 0.4, "no stall seen: longest gap {gap} s");
-    let burst = times
+    let burst = fail_safe
         .iter()
         .filter(|&&t| t >= end && t < end + 0.02)
         .count();
     assert!(
         burst <= 2 + damper_ecu::shell::ecu::MAX_CATCH_UP_PERIODS as usize,
-        "{burst} command frames within 20 ms of the end of a {gap:.3} s stall: {times:?}"
+        "{burst} fail-safe frames within 20 ms of the end of a {gap:.3} s stall: {fail_safe:?}"
     );
     assert!(
         stopped.counters().corner("FL", "stale") > 0,
