@@ -9,9 +9,8 @@ use damper_ecu::model::full_car::FullCarParams;
 use damper_ecu::offline::evaluate::{
     evaluate, road_matrix, Candidate, Matrix, Options, Score, DESIGN_SEEDS,
 };
-use damper_ecu::sim::bus_link::{run_with_ecu_core, ModelledBus, PlantOnBus};
-use damper_ecu::sim::emulator::{FaultPlan, PlantEmulator};
-use damper_ecu::sim::full_car::{FullCar, FullCarSummary, RoadTracks};
+use damper_ecu::sim::bus_link::{full_car_on_bus, run_with_ecu_core, ModelledBus};
+use damper_ecu::sim::full_car::{FullCarSummary, RoadTracks};
 use std::path::Path;
 use std::process::Command;
 
@@ -35,23 +34,16 @@ fn over_the_ecu_core(
     let mut settings = config.settings.clone();
     settings.set_controller(controller);
     let td = settings.period;
-    let layouts: Vec<_> = settings
-        .corners
-        .iter()
-        .map(|c| (c.lvdt, c.command))
-        .collect();
-    let plant = PlantEmulator::new_full_car(
-        FullCar::from_vehicle(&config.vehicle),
+    let mut link = full_car_on_bus(
+        &config.vehicle,
+        &settings,
         tracks.clone(),
-        &layouts,
-        td.as_secs_f64(),
         4,
         None,
-        FaultPlan::default(),
+        ModelledBus::new(None),
     )
     .unwrap();
     let steps = (duration_s / td.as_secs_f64()).round() as u64;
-    let mut link = PlantOnBus::new(plant, ModelledBus::new(None), td.as_nanos() as u64);
     run_with_ecu_core(&mut link, settings, steps);
     assert_eq!(link.plant.figures.late, 0);
     assert_eq!(link.plant.figures.missing, 0);
