@@ -365,34 +365,7 @@ fn sim_full_car(args: &SimArgs) -> anyhow::Result<()> {
         scenario.speed_kmh(),
         args.td
     );
-    println!(
-        "{:<12} {:>9} {:>9} {:>10} {:>10} {:>9} {:>8} {:>9} {:>10} {:>10}",
-        "suspension",
-        "rms heave",
-        "Wk heave",
-        "rms pitch",
-        "rms roll",
-        "max zdef",
-        "max NDTL",
-        "coil W",
-        "|F·v| W",
-        "F·v>0 W"
-    );
-    for (name, m, zdef, ndtl) in rows {
-        println!(
-            "{:<12} {:>9.4} {:>9.4} {:>10.4} {:>10.4} {:>9.4} {:>8.3} {:>9.2} {:>10.2} {:>10.2}",
-            name,
-            m.rms_heave_accel,
-            m.wk_rms_heave_accel,
-            m.rms_pitch_accel,
-            m.rms_roll_accel,
-            zdef,
-            ndtl,
-            m.coil_power_w,
-            m.actuator_power_abs_w,
-            m.actuator_power_positive_w
-        );
-    }
+    print_full_car_table(&rows, true);
     println!("(m/s², rad/s², m; powers are means over the run: coil i²·R of the four dampers, actuator |F·v| and its supplied part)");
     Ok(())
 }
@@ -647,7 +620,23 @@ fn sim_full_car_layout(args: &SimArgs, layout: &Path) -> anyhow::Result<()> {
     for g in &config.corner_gains {
         println!("  {}", g.describe());
     }
+    print_full_car_table(&rows, false);
     println!(
+        "(m/s², rad/s², m; passive: every corner at passive_current_a = {} A)",
+        config.file.passive_current_a
+    );
+    Ok(())
+}
+
+/// The full-car table of `sim --full-car` and `sim --full-car --layout`: a
+/// row per suspension (its name, metrics, max deflection and max NDTL),
+/// with the actuator's powers when `actuator` (the offline run has an
+/// active suspension; the daemon's core has none).
+fn print_full_car_table(
+    rows: &[(&str, damper_ecu::sim::full_car::FullCarMetrics, f64, f64)],
+    actuator: bool,
+) {
+    let mut header = format!(
         "{:<12} {:>9} {:>9} {:>10} {:>10} {:>9} {:>8} {:>9}",
         "suspension",
         "rms heave",
@@ -658,8 +647,12 @@ fn sim_full_car_layout(args: &SimArgs, layout: &Path) -> anyhow::Result<()> {
         "max NDTL",
         "coil W"
     );
+    if actuator {
+        header.push_str(&format!(" {:>10} {:>10}", "|F·v| W", "F·v>0 W"));
+    }
+    println!("{header}");
     for (name, m, zdef, ndtl) in rows {
-        println!(
+        let mut row = format!(
             "{:<12} {:>9.4} {:>9.4} {:>10.4} {:>10.4} {:>9.4} {:>8.3} {:>9.2}",
             name,
             m.rms_heave_accel,
@@ -670,10 +663,12 @@ fn sim_full_car_layout(args: &SimArgs, layout: &Path) -> anyhow::Result<()> {
             ndtl,
             m.coil_power_w
         );
+        if actuator {
+            row.push_str(&format!(
+                " {:>10.2} {:>10.2}",
+                m.actuator_power_abs_w, m.actuator_power_positive_w
+            ));
+        }
+        println!("{row}");
     }
-    println!(
-        "(m/s², rad/s², m; passive: every corner at passive_current_a = {} A)",
-        config.file.passive_current_a
-    );
-    Ok(())
 }
