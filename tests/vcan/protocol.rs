@@ -319,15 +319,7 @@ fn the_shipped_packed_layout_decodes_with_its_silence_and_crc_errors_marked() {
     let dir = tempfile::tempdir().unwrap();
     // The shipped packed config, four corners, at 10 ms as the other
     // wall-clock tests (an emulated guest keeps real time at 10 ms).
-    let cfg = dir.path().join("damper-ecu.toml");
-    std::fs::write(
-        &cfg,
-        shipped_config(
-            "damper-ecu.toml",
-            &[("period_ms = 1.0", "period_ms = 10.0")],
-        ),
-    )
-    .unwrap();
+    let cfg = packed_config(dir.path(), &[("period_ms = 1.0", "period_ms = 10.0")]);
     let dump = candump(dir.path(), "100:7FF,101:7FF,108:7FF");
     let daemon = DaemonUnderTest::start(&cfg);
     let out = Command::new(PLANT)

@@ -125,15 +125,10 @@ fn a_lockstep_recording_of_the_packed_layout_replays_its_live_frames_and_another
     // The shipped packed layout; lockstep runs on emulated time, so the
     // LVDT timeout is relaxed as in the other lockstep tests (the hold-off
     // stays the shipped 0.5 ms of wall clock: the test of replay's timing).
-    let cfg = dir.path().join("damper-ecu.toml");
-    std::fs::write(
-        &cfg,
-        shipped_config(
-            "damper-ecu.toml",
-            &[("lvdt_timeout_periods = 3", "lvdt_timeout_periods = 5000")],
-        ),
-    )
-    .unwrap();
+    let cfg = packed_config(
+        dir.path(),
+        &[("lvdt_timeout_periods = 3", "lvdt_timeout_periods = 5000")],
+    );
     let (log, daemon) = replay_record(
         dir.path(),
         &cfg,
@@ -217,15 +212,7 @@ fn a_recording_with_crc_errors_a_silence_and_a_cut_last_line_replays_as_the_daem
     // The shipped packed layout at 10 ms in real time (an emulated guest
     // keeps real time at 10 ms): the LVDT timeout (30 ms) and the hold-off
     // (5 ms) are the shipped ones, in periods.
-    let cfg = dir.path().join("damper-ecu.toml");
-    std::fs::write(
-        &cfg,
-        shipped_config(
-            "damper-ecu.toml",
-            &[("period_ms = 1.0", "period_ms = 10.0")],
-        ),
-    )
-    .unwrap();
+    let cfg = packed_config(dir.path(), &[("period_ms = 1.0", "period_ms = 10.0")]);
     let (log, daemon) = replay_record(
         dir.path(),
         &cfg,
