@@ -93,11 +93,16 @@ fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
 }
 
 fn replay(log: &Path, extra: &[&str]) -> std::process::Output {
+    replay_with(log, &config_path(), extra)
+}
+
+/// `damper-lab replay LOG --config CONFIG --json` and `extra`.
+fn replay_with(log: &Path, config: &Path, extra: &[&str]) -> std::process::Output {
     let mut args = vec![
         "replay".to_string(),
         log.display().to_string(),
         "--config".into(),
-        config_path().display().to_string(),
+        config.display().to_string(),
         "--json".into(),
     ];
     args.extend(extra.iter().map(|s| s.to_string()));
@@ -238,16 +243,7 @@ fn another_gain_diverges_at_the_first_setpoint_it_changes() {
         )],
     );
     let cfg = write(dir.path(), "other.toml", &cfg);
-    let out = run(
-        LAB,
-        [
-            "replay",
-            log.to_str().unwrap(),
-            "--config",
-            cfg.to_str().unwrap(),
-            "--json",
-        ],
-    );
+    let out = replay_with(&log, &cfg, &[]);
     assert_eq!(
         out.status.code(),
         Some(1),
@@ -368,16 +364,7 @@ fn a_bad_config_or_an_unreadable_log_is_exit_2() {
         "bad.toml",
         "interface = \"vcan0\"\n[timing]\nperiod_ms = -1\n",
     );
-    let out = run(
-        LAB,
-        [
-            "replay",
-            log.to_str().unwrap(),
-            "--config",
-            bad.to_str().unwrap(),
-            "--json",
-        ],
-    );
+    let out = replay_with(&log, &bad, &[]);
     assert_eq!(
         out.status.code(),
         Some(2),
