@@ -118,8 +118,7 @@ fn catching_up_after_a_stall_sends_no_burst_of_fail_safe_frames() {
     // fail-safe repeats in virtual time and send them all at once (about one
     // per 10 ms period of the 0.6 s stall); it sends what is due now and
     // restarts the cadence, at most MAX_CATCH_UP_PERIODS frames early.
-    use embedded_can::{Frame as _, StandardId};
-    use socketcan::{CanFrame, Socket};
+    use socketcan::Socket;
     require_vcan();
     let dir = tempfile::tempdir().unwrap();
     let cfg = slow_config(dir.path());
@@ -132,9 +131,7 @@ fn catching_up_after_a_stall_sends_no_burst_of_fail_safe_frames() {
     let stalled = Instant::now();
     let mut counter = 0u8;
     while stalled.elapsed() < Duration::from_millis(600) {
-        let frame = lvdt.encode(0.01, 0.2, counter);
-        let out = CanFrame::new(StandardId::new(lvdt.id as u16).unwrap(), frame.payload()).unwrap();
-        let _ = socket.write_frame(&out);
+        let _ = socket.write_frame(&lvdt_can_frame(&lvdt, 0.01, 0.2, counter));
         counter = (counter + 1) % 16;
         std::thread::sleep(Duration::from_millis(2));
     }
@@ -343,8 +340,7 @@ fn flood_valid_frames(
     std::sync::Arc<std::sync::atomic::AtomicBool>,
     std::thread::JoinHandle<u64>,
 ) {
-    use embedded_can::{Frame as _, StandardId};
-    use socketcan::{CanFrame, Socket};
+    use socketcan::Socket;
     use std::sync::atomic::Ordering;
     let layouts: Vec<_> = corners
         .iter()
@@ -358,10 +354,7 @@ fn flood_valid_frames(
         let mut counter = 0u8;
         while !stopping.load(Ordering::Relaxed) {
             for lvdt in &layouts {
-                let frame = lvdt.encode(0.01, 0.2, counter);
-                let out = CanFrame::new(StandardId::new(lvdt.id as u16).unwrap(), frame.payload())
-                    .unwrap();
-                match socket.write_frame(&out) {
+                match socket.write_frame(&lvdt_can_frame(lvdt, 0.01, 0.2, counter)) {
                     Ok(()) => sent += 1,
                     // ENOBUFS: the queue is full; that is the flood.
                     Err(_) => std::thread::yield_now(),
@@ -691,14 +684,12 @@ fn a_reload_that_drops_a_corner_leaves_fail_safe_as_its_last_command() {
     std::thread::sleep(Duration::from_millis(100));
     // FR (0x111 -> 0x121) semi-active.
     {
-        use embedded_can::{Frame as _, StandardId};
-        use socketcan::{CanFrame, Socket};
+        use socketcan::Socket;
         let socket = socketcan::CanSocket::open("vcan0").unwrap();
         for counter in 0..12u8 {
-            let frame = fr.encode(0.01, 0.2, counter);
-            let out =
-                CanFrame::new(StandardId::new(fr.id as u16).unwrap(), frame.payload()).unwrap();
-            socket.write_frame(&out).unwrap();
+            socket
+                .write_frame(&lvdt_can_frame(&fr, 0.01, 0.2, counter))
+                .unwrap();
             std::thread::sleep(Duration::from_millis(5));
         }
     }

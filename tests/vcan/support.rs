@@ -267,3 +267,16 @@ pub fn times_of(frames: &[(f64, u32, Vec<u8>)], id: u32, from: f64, to: f64) -> 
         .map(|f| f.0)
         .collect()
 }
+
+/// `lvdt`'s frame with `deflection`, `rate` and `counter` (the library's
+/// encoder), as a socketcan frame for a test that writes on vcan0 itself.
+pub fn lvdt_can_frame(
+    lvdt: &damper_ecu::core::contract::LvdtLayout,
+    deflection: f64,
+    rate: f64,
+    counter: u8,
+) -> socketcan::CanFrame {
+    use embedded_can::{Frame as _, StandardId};
+    let frame = lvdt.encode(deflection, rate, counter);
+    socketcan::CanFrame::new(StandardId::new(lvdt.id as u16).unwrap(), frame.payload()).unwrap()
+}
