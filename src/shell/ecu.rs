@@ -13,6 +13,7 @@ use crate::core::rx_clock::ReceiveClock;
 use crate::files::config::LoadedConfig;
 use crate::shell::can::{BusOpener, CanIo, RxFrame};
 use crate::shell::deadline::{DeadlineTimer, Monotonic};
+use crate::shell::loader::ConfigLoader;
 use std::future::Future;
 use std::io::{self, Write};
 use std::path::PathBuf;
@@ -285,6 +286,15 @@ pub fn install_fail_safe_on_panic() {
     }));
 }
 
+/// The loader thread, or `None` (logged) if the system would not start one.
+fn start_loader() -> Option<ConfigLoader> {
+    ConfigLoader::start()
+        .map_err(
+            |e| warn!(error = %e, "cannot start the config loader thread; reloads wait for it"),
+        )
+        .ok()
+}
+
 /// The daemon: the configuration, the core, and the shell's own state
 /// (back-off, watchdog, stats cadence, reload pacing). One method per event;
 /// the loop in [`Daemon::run`] only chooses which event comes next, time
@@ -309,10 +319,11 @@ pub struct Daemon<O: BusOpener, C: LoopClock = KernelClock> {
     /// A reload was asked for within one status period of the last: it is
     /// applied when that period is over.
     reload_pending: bool,
-    /// The new configuration being read and checked on a blocking thread:
-    /// the loop keeps its timers and frames meanwhile and applies it, in one
-    /// step, once it is complete.
-    loading: Option<tokio::task::JoinHandle<Result<LoadedConfig, crate::files::error::FileError>>>,
+    /// Reads and checks the new configuration on its own thread, started
+    /// with the daemon: the loop keeps its timers and frames meanwhile and
+    /// applies it, in one step, once it is complete. `None` only if the
+    /// thread could not be started (tried again at the next reload).
+    loader: Option<ConfigLoader>,
     #[cfg(feature = "fault-injection")]
     panic_after_frames: Option<u64>,
 }
@@ -344,6 +355,7 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
             .then(|| Duration::from_micros(watchdog_usec / 2))
             .filter(|p| !p.is_zero());
         arm_fail_safe(&config.file.interface, &ecu);
+        let loader = start_loader();
         Daemon {
             next_stats_log: now + config.stats_log_period,
             config,
@@ -360,7 +372,7 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
             rx_clock: ReceiveClock::new(now),
             last_reload_at: None,
             reload_pending: false,
-            loading: None,
+            loader,
             #[cfg(feature = "fault-injection")]
             panic_after_frames: std::env::var("DAMPER_ECU_PANIC_AFTER_FRAMES")
                 .ok()
@@ -388,10 +400,10 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
         if self.watchdog_period.is_some() {
             at = at.min(self.next_watchdog);
         }
-        if let Some(reload) = self.reload_due_at().filter(|_| self.loading.is_none()) {
+        if let Some(reload) = self.reload_due_at().filter(|_| !self.is_loading()) {
             at = at.min(reload);
         }
-        if self.loading.is_some() {
+        if self.is_loading() {
             // Look for the loaded configuration at least once a period.
             at = at.min(self.now() + self.config.settings.period);
         }
@@ -737,30 +749,38 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
             log_stats(&mut self.ecu, &self.summary);
             self.next_stats_log = now + self.config.stats_log_period;
         }
-        if self.reload_due_at().is_some_and(|at| now >= at) && self.loading.is_none() {
+        if self.reload_due_at().is_some_and(|at| now >= at) && !self.is_loading() {
             self.start_loading();
         }
         self.apply_loaded_if_done(bus).await
     }
 
-    /// Starts reading the configuration again on a blocking thread.
+    /// Whether a new configuration is being read.
+    fn is_loading(&self) -> bool {
+        self.loader.as_ref().is_some_and(ConfigLoader::is_busy)
+    }
+
+    /// Starts reading the configuration again on the loader thread.
     fn start_loading(&mut self) {
         self.reload_pending = false;
         self.last_reload_at = Some(self.now());
-        let path = self.config.path.clone();
-        self.loading = Some(tokio::task::spawn_blocking(move || {
-            LoadedConfig::load(&path)
-        }));
+        if self.loader.is_none() {
+            self.loader = start_loader();
+        }
+        match self.loader.as_mut() {
+            Some(loader) => loader.request(self.config.path.clone()),
+            None => {
+                self.summary.refused_reloads += 1;
+                warn!("reload refused: no thread to read the configuration on; the running configuration stays");
+            }
+        }
     }
 
-    /// Applies the configuration read on the blocking thread, once it is
+    /// Applies the configuration read on the loader thread, once it is
     /// complete; a new configuration that needs another socket gets it
     /// opened before the old one is left.
     async fn apply_loaded_if_done(&mut self, bus: &O::Bus) -> Option<Served<O::Bus>> {
-        if !self.loading.as_ref().is_some_and(|h| h.is_finished()) {
-            return None;
-        }
-        let loaded = match self.loading.take()?.await {
+        let loaded = match self.loader.as_mut()?.try_take()? {
             Ok(result) => result,
             Err(e) => {
                 self.summary.refused_reloads += 1;
@@ -790,7 +810,7 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
             return None;
         }
         self.reload_pending = true;
-        if self.loading.is_none() && self.reload_due_at().is_some_and(|at| self.now() >= at) {
+        if !self.is_loading() && self.reload_due_at().is_some_and(|at| self.now() >= at) {
             self.start_loading();
         }
         self.apply_loaded_if_done(bus).await

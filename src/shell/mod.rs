@@ -6,6 +6,8 @@ pub mod can;
 pub mod deadline;
 #[cfg(feature = "daemon")]
 pub mod ecu;
+#[cfg(feature = "daemon")]
+pub mod loader;
 #[cfg(feature = "plant")]
 pub mod plant;
 #[cfg(feature = "plant")]

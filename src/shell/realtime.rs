@@ -173,6 +173,23 @@ pub fn scheduling() -> (SchedPolicy, i32) {
     (SchedPolicy::from_raw(policy), priority)
 }
 
+/// The calling thread to `SCHED_OTHER` (nice 0), whatever class it
+/// inherited: for a helper thread whose work must wait for the control
+/// loop, never the loop for it. Lowering one's own policy needs no
+/// privilege; a failure leaves the thread as it was.
+///
+/// One of the crate's `unsafe` blocks, allowed here by name: a libc call
+/// that nix does not wrap.
+#[allow(unsafe_code)]
+pub fn leave_real_time_on_this_thread() {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: pid 0 is the calling thread; `param` is a valid `sched_param`
+    // for the duration of the call, which keeps no pointer.
+    unsafe {
+        libc::sched_setscheduler(0, libc::SCHED_OTHER, &param);
+    }
+}
+
 /// `sched_getscheduler` and `sched_getparam` of the calling thread (pid 0).
 ///
 /// One of the crate's `unsafe` blocks, allowed here by name: two libc calls
