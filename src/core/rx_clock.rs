@@ -85,22 +85,47 @@ impl ReceiveClock {
     /// Unix epoch, `monotonic` since boot. Returns the step, if the offset
     /// moved by more than [`STEP_THRESHOLD`] since the previous sample.
     pub fn sample(&mut self, realtime_ns: i128, monotonic: Duration) -> Option<ClockStep> {
-        let offset = realtime_ns - monotonic.as_nanos() as i128;
+        self.sample_between(realtime_ns, monotonic, monotonic)
+    }
+
+    /// One reading of the realtime clock, `realtime_ns`, taken between two
+    /// readings of the monotonic clock, `before` and `after`: the offset
+    /// lies between `realtime − after` and `realtime − before`. The kept
+    /// offset moves only as far as the reading demands (to the nearer end
+    /// of that interval), not to its middle: two frames' receive times then
+    /// differ by exactly what their stamps differ by, rather than by that
+    /// plus the jitter of two clock reads (up to half their gap, which in an
+    /// emulated guest is a large part of a 0.5 ms hold-off), and a slew is
+    /// still followed as the intervals move. Returns the step, if the
+    /// interval lies more than [`STEP_THRESHOLD`] from the kept offset.
+    pub fn sample_between(
+        &mut self,
+        realtime_ns: i128,
+        before: Duration,
+        after: Duration,
+    ) -> Option<ClockStep> {
+        let lowest = realtime_ns - after.as_nanos() as i128;
+        let highest = realtime_ns - before.as_nanos() as i128;
+        let middle = lowest + (highest - lowest) / 2;
+        let monotonic = before + after.saturating_sub(before) / 2;
         let previous_sample = self.last_sample;
         self.last_sample = monotonic;
-        let step = match self.offset_ns {
-            Some(old) if (offset - old).abs() > STEP_THRESHOLD.as_nanos() as i128 => {
+        let threshold = STEP_THRESHOLD.as_nanos() as i128;
+        let (step, offset) = match self.offset_ns {
+            Some(old) if old < lowest - threshold || old > highest + threshold => {
                 self.before_step = Some((old, previous_sample, monotonic));
                 self.steps += 1;
-                Some(ClockStep {
-                    by_ns: offset - old,
+                let step = ClockStep {
+                    by_ns: middle - old,
                     seen_at: monotonic,
-                })
+                };
+                (Some(step), middle)
             }
-            _ => None,
+            // Below the threshold the offset follows the slew, so that it
+            // never drifts away from the kernel's stamps.
+            Some(old) => (None, old.clamp(lowest, highest)),
+            None => (None, middle),
         };
-        // Below the threshold the offset follows the slew, so that it never
-        // drifts away from the kernel's stamps.
         self.offset_ns = Some(offset);
         step
     }
@@ -260,6 +285,63 @@ mod tests {
         let at = clock.map(wall(ms(100), 24 * HOUR_NS), ms(100));
         assert_eq!(at, Some(ms(50)));
         assert_eq!(clock.unplaced(), 1);
+    }
+
+    #[test]
+    fn jittery_clock_reads_move_the_receive_times_by_their_first_error_at_most() {
+        // A constant offset read through intervals of up to 250 µs, each
+        // midpoint off by up to 125 µs. Taking each midpoint would move a
+        // frame's receive time against its stamp by up to 250 µs from one
+        // frame to the next; the kept offset moves only towards the truth,
+        // by at most the first reading's error in all.
+        let offset: i128 = 1_700_000_000_000_000_000;
+        let mut clock = ReceiveClock::new(ms(0));
+        let mut at = ms(10);
+        let mut error_ns = Vec::new();
+        let mut lcg: u64 = 12345;
+        for _ in 0..200 {
+            lcg = lcg
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let width_us = (lcg >> 33) % 251;
+            let early_us = (lcg >> 13) % (width_us + 1);
+            let wall = offset + at.as_nanos() as i128;
+            let (before, after) = (
+                at - Duration::from_micros(early_us),
+                at + Duration::from_micros(width_us - early_us),
+            );
+            assert_eq!(clock.sample_between(wall, before, after), None);
+            let sent = at - Duration::from_micros(300);
+            let stamp = offset + sent.as_nanos() as i128;
+            let received = clock.map(stamp, after).unwrap();
+            error_ns.push(received.as_nanos() as i128 - sent.as_nanos() as i128);
+            at += Duration::from_micros(400 + (lcg >> 50) % 600);
+        }
+        let first = error_ns[0].abs();
+        assert!(first <= 125_000, "{first} ns");
+        let travel: i128 = error_ns.windows(2).map(|w| (w[1] - w[0]).abs()).sum();
+        assert!(
+            travel <= first,
+            "moved {travel} ns in all, first error {first} ns"
+        );
+        assert!(error_ns.iter().all(|e| e.abs() <= first), "{error_ns:?}");
+    }
+
+    #[test]
+    fn a_step_read_through_an_interval_is_still_a_step() {
+        let offset: i128 = 1_700_000_000_000_000_000;
+        let mut clock = ReceiveClock::new(ms(0));
+        let wide = Duration::from_micros(200);
+        assert_eq!(
+            clock.sample_between(offset + 10_000_000, ms(10) - wide, ms(10)),
+            None
+        );
+        // Set forward by 5 ms.
+        let step = clock
+            .sample_between(offset + 5_000_000 + 20_000_000, ms(20) - wide, ms(20))
+            .expect("a 5 ms step");
+        assert!((step.by_ns - 5_000_000).abs() <= 200_000, "{step:?}");
+        assert_eq!(clock.steps(), 1);
     }
 
     #[test]

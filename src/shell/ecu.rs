@@ -35,8 +35,9 @@ pub const TX_FAILING_REOPEN_AFTER: Duration = Duration::from_millis(500);
 /// Two readings of the monotonic clock further apart than this around the
 /// wall-clock reading (the thread was preempted between them) make no
 /// offset sample, and the reading is taken again (up to
-/// [`CLOCK_SAMPLE_TRIES`] times): the offset is taken at their midpoint, so
-/// it is off by at most half the gap, well inside the 1 ms step threshold.
+/// [`CLOCK_SAMPLE_TRIES`] times): the offset lies within the gap, well inside
+/// the 1 ms step threshold, and the receive clock keeps its offset unless a
+/// reading excludes it ([`ReceiveClock::sample_between`]).
 const CLOCK_SAMPLE_MAX_GAP: Duration = Duration::from_micros(250);
 /// Readings per offset sample, at most.
 const CLOCK_SAMPLE_TRIES: usize = 4;
@@ -700,7 +701,7 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
             let after = self.now();
             let gap = after.saturating_sub(before);
             if gap <= CLOCK_SAMPLE_MAX_GAP {
-                if let Some(step) = self.rx_clock.sample(unix_ns(wall), before + gap / 2) {
+                if let Some(step) = self.rx_clock.sample_between(unix_ns(wall), before, after) {
                     self.summary.clock_steps += 1;
                     warn!(
                         step_s = step.by_ns as f64 * 1e-9,
