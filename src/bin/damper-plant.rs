@@ -10,7 +10,8 @@
 use anyhow::Context;
 use clap::Parser;
 use damper_ecu::files::config::LoadedConfig;
-use damper_ecu::sim::emulator::{DriverFallback, FaultPlan, PlantEmulator};
+use damper_ecu::sim::emulator::FaultPlan;
+use damper_ecu::sim::plant_run::{build_plant, PlantOptions, PlantRoad, PlantRunReport, RunTiming};
 #[path = "common/bounds.rs"]
 mod bounds;
 #[path = "common/bus.rs"]
@@ -22,13 +23,11 @@ mod man;
 mod refusal;
 #[path = "common/scenario.rs"]
 mod scenario;
-use damper_ecu::core::ecu::CornerConfig;
 use damper_ecu::model::full_car::FullCarParams;
 use damper_ecu::shell::can::SocketCanBus;
 use damper_ecu::shell::plant::{run_plant, Pacing};
 use damper_ecu::sim::bus_link::{ModelledBus, PlantOnBus};
 use damper_ecu::sim::emulator::EmulatorError;
-use damper_ecu::sim::full_car::{FullCar, FullCarSummary, RoadTracks};
 use scenario::{FullCarArgs, ScenarioArgs};
 use serde_json::json;
 use std::path::PathBuf;
@@ -118,13 +117,6 @@ struct Args {
     csv: Option<PathBuf>,
 }
 
-/// The road the emulated vehicle drives: one track for the quarter cars, two
-/// (and the road's name) for the full car.
-enum Road {
-    Quarter(damper_ecu::sim::road::Road),
-    FullCar(RoadTracks, &'static str),
-}
-
 fn parse_window(text: &str) -> Result<(f64, f64), String> {
     let (a, b) = text
         .split_once(':')
@@ -171,11 +163,14 @@ fn main() -> ExitCode {
         let params = FullCarParams::from_vehicle(&config.vehicle);
         scenario
             .build_full_car(&params, args.full_car.road())
-            .map(|s| (Road::FullCar(s.tracks, s.road), s.duration_s))
+            .map(|s| {
+                let (tracks, name, side) = (s.tracks, s.road, args.full_car.road().side);
+                (PlantRoad::FullCar { tracks, name, side }, s.duration_s)
+            })
     } else {
         scenario
             .build()
-            .map(|(road, duration)| (Road::Quarter(road), duration))
+            .map(|(road, duration)| (PlantRoad::Quarter(road), duration))
     };
     let (road, duration) = match vehicle {
         Ok(r) => r,
@@ -264,61 +259,31 @@ fn refuse(code: u8, message: String) -> ExitCode {
 fn run(
     args: &Args,
     config: &LoadedConfig,
-    road: Road,
+    road: PlantRoad,
     duration: f64,
     corners: usize,
 ) -> anyhow::Result<()> {
     let td = config.settings.period;
-    // The full car's corners are FL, FR, RL, RR by the config's names (its
-    // `position`), whatever order the [[corner]] tables come in, so that the
-    // front-left physics answers on LVDT_FL; quarter cars are the first N.
-    let mut cfgs: Vec<&CornerConfig> = config.settings.corners.iter().take(corners).collect();
-    if matches!(road, Road::FullCar(..)) {
-        cfgs.sort_by_key(|c| c.position);
-    }
-    let layouts: Vec<_> = cfgs.iter().map(|c| (c.lvdt, c.command)).collect();
-    let faults = FaultPlan {
-        drop_rate: args.drop_rate,
-        silence_s: args.silence,
-        corrupt_crc_rate: args.corrupt_crc_rate,
-        freeze_counter_s: args.freeze_counter,
-        deflection_noise_m: args.noise_m,
-        deflection_quantisation_m: args.quantise_m,
-        seed: args.fault_seed,
+    let full_car_road = match &road {
+        PlantRoad::FullCar { name, side, .. } => Some((*name, *side)),
+        PlantRoad::Quarter(_) => None,
     };
-    let lag = (args.current_lag_ms > 0.0).then_some(args.current_lag_ms / 1000.0);
-    let road_name = match &road {
-        Road::Quarter(_) => args.scenario.scenario().scenario.name(),
-        Road::FullCar(_, name) => name,
+    let options = PlantOptions {
+        substeps: args.substeps,
+        current_lag_s: (args.current_lag_ms > 0.0).then_some(args.current_lag_ms / 1000.0),
+        faults: FaultPlan {
+            drop_rate: args.drop_rate,
+            silence_s: args.silence,
+            corrupt_crc_rate: args.corrupt_crc_rate,
+            freeze_counter_s: args.freeze_counter,
+            deflection_noise_m: args.noise_m,
+            deflection_quantisation_m: args.quantise_m,
+            seed: args.fault_seed,
+        },
+        command_timeout_s: args.command_timeout_ms.map(|ms| ms / 1000.0),
+        driver_fallback_current_a: args.driver_fallback_current_a,
     };
-    let mut plant = match road {
-        Road::Quarter(road) => PlantEmulator::new(
-            &config.vehicle,
-            road,
-            &layouts,
-            td.as_secs_f64(),
-            args.substeps,
-            lag,
-            faults,
-        ),
-        Road::FullCar(tracks, _) => PlantEmulator::new_full_car(
-            FullCar::from_vehicle(&config.vehicle),
-            tracks,
-            &layouts,
-            td.as_secs_f64(),
-            args.substeps,
-            lag,
-            faults,
-        )?,
-    };
-    plant.driver = Some(DriverFallback {
-        command_timeout_s: args
-            .command_timeout_ms
-            .map_or(5.0 * td.as_secs_f64(), |ms| ms / 1000.0),
-        fallback_current_a: args
-            .driver_fallback_current_a
-            .unwrap_or(config.settings.fail_safe_current_a),
-    });
+    let (plant, chosen) = build_plant(config, road, corners, &options)?;
     let steps = (duration / td.as_secs_f64()).round() as usize;
     let rates = bus::bitrates(args.bitrate, args.data_bitrate, config)?;
     // Frames over 8 bytes exist only with the config's data_bitrate.
@@ -338,7 +303,7 @@ fn run(
     runtime.block_on(async {
         // The daemon's frames: its setpoints, and its status, which takes
         // bus time on the modelled bus too.
-        let mut cmd_ids: Vec<u32> = layouts.iter().map(|(_, c)| c.id).collect();
+        let mut cmd_ids: Vec<u32> = chosen.iter().map(|c| c.command.id).collect();
         cmd_ids.extend(config.settings.status.map(|s| s.id));
         cmd_ids.sort_unstable();
         cmd_ids.dedup();
@@ -348,121 +313,44 @@ fn run(
             .await
             .context("CAN bus")
     })?;
-    let wall_s = started.elapsed().as_secs_f64();
+    let timing = RunTiming {
+        duration_s: duration,
+        pacing: if args.realtime {
+            "realtime"
+        } else {
+            "lockstep"
+        },
+        wall_s: started.elapsed().as_secs_f64(),
+    };
     let bus_load = link
         .bus
         .figures(link.step_start_ns(), |id| config.message_name(id));
     let plant = link.plant;
-    let pacing_name = if args.realtime {
-        "realtime"
-    } else {
-        "lockstep"
-    };
-    let fs = 1.0 / td.as_secs_f64();
-    let b = &plant.figures;
-    let bus_line = format!(
-        "  bus: {} LVDT sent ({} dropped, {} bad CRC, {} frozen counter), {} setpoints ({} fail-safe, {} bad), {} late, {} missing, {} overruns",
-        b.frames_sent, b.frames_dropped, b.frames_corrupted, b.frames_counter_frozen, b.setpoints_received, b.fail_safe_setpoints, b.bad_setpoints, b.late, b.missing, b.overruns
+    let report = PlantRunReport::new(
+        &plant,
+        &chosen,
+        &args.scenario.scenario(),
+        full_car_road,
+        timing,
+        bus_load,
+        td.as_secs_f64(),
     );
-    let bus_line = match &bus_load {
-        None => bus_line,
-        Some(load) => format!("{bus_line}\n  {}", load.to_string().replace('\n', "\n  ")),
-    };
-    let drivers_line = (b.driver_fallback_events > 0).then(|| format!(
-        "  drivers: fell back to their own safe current {} time(s), {} step(s) in fallback, longest setpoint gap {:.3} s",
-        b.driver_fallback_events, b.driver_fallback_steps, b.worst_setpoint_gap_s
-    ));
-    let create = |path: &PathBuf| -> anyhow::Result<std::io::BufWriter<std::fs::File>> {
-        Ok(std::io::BufWriter::new(
-            std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?,
-        ))
-    };
-    let scenario = args.scenario.scenario();
-    // The fields every run reports; the full car adds its road's.
-    let summary_of = |metrics: serde_json::Value,
-                      per_corner: serde_json::Map<String, serde_json::Value>| {
-        json!({
-            "scenario": scenario.scenario,
-            "speed_kmh": scenario.speed_kmh(),
-            "duration_s": duration,
-            "td_s": td.as_secs_f64(),
-            "pacing": pacing_name,
-            "corners": cfgs.len(),
-            "wall_s": wall_s,
-            "metrics": metrics,
-            "per_corner": per_corner,
-            "bus": bus::bus_json(&plant.figures, bus_load.as_ref()),
-        })
-    };
-    let summary = if let Some(car) = plant.full_car() {
-        let m = FullCarSummary::from(car.metrics());
-        if let Some(path) = &args.csv {
-            car.trace.write_csv(&mut create(path)?)?;
+    if let Some(path) = &args.csv {
+        let file =
+            std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+        let mut out = std::io::BufWriter::new(file);
+        match (plant.full_car(), plant.quarter_car_traces()) {
+            (Some(car), _) => car.trace.write_csv(&mut out)?,
+            (None, Some(traces)) => traces[0].write_csv(&mut out)?,
+            (None, None) => {}
         }
-        let per_corner: serde_json::Map<String, serde_json::Value> = cfgs
-            .iter()
-            .enumerate()
-            .map(|(i, cfg)| {
-                (
-                    cfg.name.to_string(),
-                    json!({
-                        "max_deflection": m.per_corner.max_deflection[i],
-                        "max_ndtl": m.per_corner.max_ndtl[i],
-                    }),
-                )
-            })
-            .collect();
-        if !args.json {
-            println!(
-                "damper-plant: full car, {road_name} ({} track{}), {:.0} km/h, {duration} s, {pacing_name} in {wall_s:.1} s wall",
-                args.full_car.road().side.name(),
-                if args.full_car.road().side == damper_ecu::sim::full_car::Side::Both { "s" } else { "" },
-                scenario.speed_kmh(),
-            );
-            println!(
-                "  observed: rms heave {:.4} m/s² (Wk {:.4}), rms pitch {:.4} rad/s², rms roll {:.4} rad/s², max deflection {:.4} m, max |NDTL| {:.3}, coil {:.2} W",
-                m.rms_heave_accel, m.wk_rms_heave_accel, m.rms_pitch_accel, m.rms_roll_accel, m.max_deflection, m.max_ndtl, m.coil_power_w
-            );
-        }
-        let mut summary = summary_of(json!(m), per_corner);
-        summary["full_car"] = json!(true);
-        summary["road"] = json!(road_name);
-        summary["side"] = json!(args.full_car.road().side.name());
-        summary
-    } else {
-        let traces = plant.quarter_car_traces().expect("quarter cars");
-        let per_corner: serde_json::Map<String, serde_json::Value> = traces
-            .iter()
-            .zip(&cfgs)
-            .map(|(t, cfg)| {
-                (
-                    cfg.name.to_string(),
-                    serde_json::to_value(t.metrics(fs)).expect("metrics serialise"),
-                )
-            })
-            .collect();
-        let first = traces[0].metrics(fs);
-        if let Some(path) = &args.csv {
-            traces[0].write_csv(&mut create(path)?)?;
-        }
-        if !args.json {
-            println!(
-                "damper-plant: {} {:.0} km/h, {duration} s, {} corner(s), {pacing_name} in {wall_s:.1} s wall",
-                scenario.scenario.name(),
-                scenario.speed_kmh(),
-                cfgs.len(),
-            );
-            println!("  observed (FL): rms accel {:.3} m/s², rms deflection {:.4} m, max deflection {:.4} m, max |NDTL| {:.3}", first.rms_accel, first.rms_deflection, first.max_deflection, first.max_ndtl);
-        }
-        summary_of(json!(first), per_corner)
-    };
+    }
     if args.json {
-        println!("{summary}");
+        // Through a JSON value, whose keys are in order: the object is the
+        // one this tool has always printed.
+        println!("{}", serde_json::to_value(&report)?);
     } else {
-        println!("{bus_line}");
-        if let Some(line) = drivers_line {
-            println!("{line}");
-        }
+        println!("{report}");
     }
     Ok(())
 }

@@ -5,7 +5,7 @@ use rustfft::{num_complex::Complex, FftPlanner};
 use serde::{Deserialize, Serialize};
 
 /// The metrics object printed by `damper-lab sim --json` and `damper-plant --json`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct Metrics {
     /// RMS body acceleration, m/s².
     pub rms_accel: f64,

@@ -10,6 +10,7 @@ pub mod emulator;
 pub mod full_car;
 pub mod metrics;
 pub mod plant;
+pub mod plant_run;
 pub mod road;
 pub mod scenario;
 
