@@ -10,3 +10,4 @@ pub mod contract;
 pub mod control;
 pub mod ecu;
 pub mod rx_clock;
+pub mod secoc;
