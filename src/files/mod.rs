@@ -5,7 +5,9 @@
 pub mod config;
 pub mod dbc;
 pub mod error;
+pub mod freshness;
 pub mod gain;
+pub mod key;
 pub mod vehicle;
 
 use std::io::Read;
