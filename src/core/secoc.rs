@@ -402,8 +402,9 @@ pub struct Acceptance {
     /// accepted one (frames lost in a row, plus one). At most
     /// `2^freshness_bits`.
     pub window_frames: u64,
-    /// Trips after the latest accepted one whose first `window_frames ·
-    /// search_span` frames are searched for a resynchronisation.
+    /// Trips after the latest accepted one searched for a
+    /// resynchronisation (their first `2^freshness_bits · search_span`
+    /// frames): a sender restarted up to this many times unseen.
     pub trip_lookahead: u32,
     /// Candidates per trip, `2^freshness_bits` frames apart, searched ahead
     /// of the window for a resynchronisation.
