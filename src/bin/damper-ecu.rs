@@ -105,7 +105,7 @@ fn main() -> ExitCode {
         }
     };
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(&config.file.log_level));
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(config.file.log_level.get_ref()));
     // Colour only on a terminal: the journal and log files get plain text.
     let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
     tracing_subscriber::fmt()
@@ -227,7 +227,7 @@ fn check_config_report(args: &Args) -> (u8, String) {
         "{}: ok ({} corner(s) on {}, {k_text}, current {}..{} A, fail-safe {} A)",
         args.config.display(),
         config.settings.corners.len(),
-        config.file.interface,
+        config.file.interface.get_ref(),
         config.settings.min_current_a,
         config.settings.max_current_a,
         config.settings.fail_safe_current_a
@@ -246,7 +246,7 @@ fn check_config_report(args: &Args) -> (u8, String) {
                 "warnings": warnings,
                 "bus": config.bus,
                 "corners": config.settings.corners.len(),
-                "interface": config.file.interface,
+                "interface": config.file.interface.get_ref(),
                 "controller": config.file.controller,
                 "gains": gain_reports,
             })

@@ -342,8 +342,8 @@ fn run(
         cmd_ids.extend(config.settings.status.map(|s| s.id));
         cmd_ids.sort_unstable();
         cmd_ids.dedup();
-        let bus = SocketCanBus::open_kind(&config.file.interface, Some(&cmd_ids), fd)
-            .with_context(|| format!("opening {}", config.file.interface))?;
+        let bus = SocketCanBus::open_kind(config.file.interface.get_ref(), Some(&cmd_ids), fd)
+            .with_context(|| format!("opening {}", config.file.interface.get_ref()))?;
         run_plant(&bus, &mut link, steps, pacing, td)
             .await
             .context("CAN bus")

@@ -122,7 +122,7 @@ fn main() -> anyhow::Result<()> {
     }
     let cli = Cli::parse();
     let config = LoadedConfig::load(&cli.config)?;
-    let iface = config.file.interface.clone();
+    let iface = config.file.interface.get_ref().clone();
     let corners: Vec<_> = config
         .settings
         .corners

@@ -6,22 +6,27 @@ use crate::core::contract::{CommandLayout, LvdtLayout, Mode, StatusLayout, MAX_C
 use crate::core::control::Controller;
 use crate::core::ecu::{CornerConfig, EcuSettings};
 use crate::files::dbc::{corner_signal_name, Database};
-use crate::files::error::FileError;
+use crate::files::error::{line_of_offset, FileError};
 use crate::files::gain::{GainFile, GainSet};
 use crate::model::damper::MrDamper;
 use crate::model::full_car::Axle;
-use crate::model::vehicle::Vehicle;
+use crate::model::vehicle::{MrDamperParams, Vehicle};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
+use toml::Spanned;
 
 /// `damper-ecu.toml` as written, before validation. Relative paths are
 /// relative to the config file's directory.
+///
+/// Every value that is checked is a [`Spanned`]: where it is written, so a
+/// refusal names its line however the key is spelled (`key=value`, quoted,
+/// dotted). A key left to its default has an empty span (see [`unwritten`]).
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EcuFile {
     /// CAN network interface, e.g. `vcan0` (1–15 characters).
-    pub interface: String,
+    pub interface: Spanned<String>,
     /// The DBC of the bus contract.
     pub dbc: PathBuf,
     /// The vehicle file (parameters the gain is checked against).
@@ -30,22 +35,24 @@ pub struct EcuFile {
     /// (`[front]` and `[rear]` tables). Give exactly one of `gain` and
     /// `inline_gain`, unless every `[[corner]]` names its own.
     #[serde(default)]
-    pub gain: Option<PathBuf>,
-    /// An inline gain `[K1 (N/m), K2 (N·s/m)]`, taken as made for `period_ms`.
+    pub gain: Option<Spanned<PathBuf>>,
+    /// An inline gain `[K1 (N/m), K2 (N·s/m)]`, taken as made for
+    /// `period_ms`. Read as written, so an array of another length is
+    /// refused rather than cut to two.
     #[serde(default)]
-    pub inline_gain: Option<[f64; 2]>,
+    pub inline_gain: Option<Spanned<Vec<f64>>>,
     /// `semi_active` (default) or `passive`.
-    #[serde(default = "default_controller")]
-    pub controller: String,
-    /// Fixed current of the `passive` controller, A (default 0, within the limits).
     #[serde(default)]
-    pub passive_current_a: f64,
+    pub controller: ControllerKind,
+    /// Fixed current of the `passive` controller, A (default 0, within the limits).
+    #[serde(default = "default_passive_current")]
+    pub passive_current_a: Spanned<f64>,
     /// DBC name of the status message; absent: no status frame is sent.
     #[serde(default)]
-    pub status_message: Option<String>,
+    pub status_message: Option<Spanned<String>>,
     /// Tracing filter (default `info`), see [`validate_log_level`].
     #[serde(default = "default_log_level")]
-    pub log_level: String,
+    pub log_level: Spanned<String>,
     /// `[bus]`: the bus the schedule runs on; its budget is checked at
     /// start-up and on every reload.
     #[serde(default)]
@@ -68,11 +75,54 @@ impl EcuFile {
     }
 }
 
-fn default_controller() -> String {
-    "semi_active".into()
+/// `controller`: the control law every corner runs.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ControllerKind {
+    /// K and the inverse MR model (the paper's controller).
+    #[default]
+    SemiActive,
+    /// A fixed current, `passive_current_a`.
+    Passive,
 }
-fn default_log_level() -> String {
-    "info".into()
+
+impl ControllerKind {
+    /// The name a config writes: `semi_active` or `passive`.
+    pub fn name(self) -> &'static str {
+        match self {
+            ControllerKind::SemiActive => "semi_active",
+            ControllerKind::Passive => "passive",
+        }
+    }
+
+    /// What a config that names another controller is told, from the
+    /// deserialiser's message about it (serde names the variants, not the
+    /// key); `None` for any other message.
+    fn unknown(message: &str) -> Option<String> {
+        let name = message
+            .strip_prefix("unknown variant `")?
+            .strip_suffix("`, expected `semi_active` or `passive`")?;
+        Some(format!("`{name}`: expected \"semi_active\" or \"passive\""))
+    }
+}
+
+impl std::fmt::Display for ControllerKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// The value of a key left to its default: an empty span, which the
+/// errors about it read as "not written" (they name the key's table).
+pub fn unwritten<T>(value: T) -> Spanned<T> {
+    Spanned::new(0..0, value)
+}
+
+fn default_passive_current() -> Spanned<f64> {
+    unwritten(0.0)
+}
+fn default_log_level() -> Spanned<String> {
+    unwritten("info".into())
 }
 
 /// `[limits]`: the currents every command stays within, each from 0 to
@@ -81,21 +131,21 @@ fn default_log_level() -> String {
 #[serde(deny_unknown_fields)]
 pub struct Limits {
     /// Lowest current ever commanded, A.
-    pub min_current_a: f64,
+    pub min_current_a: Spanned<f64>,
     /// Highest current ever commanded, A (at most the vehicle's damper maximum).
-    pub max_current_a: f64,
+    pub max_current_a: Spanned<f64>,
     /// Current commanded without trusted LVDT data and on shutdown, A.
-    pub fail_safe_current_a: f64,
+    pub fail_safe_current_a: Spanned<f64>,
     /// How far the setpoint signal may put the limits and the fail-safe
     /// current from their configured values, A (default 0.001: 1 mA; at
     /// most [`MAX_SETPOINT_RESOLUTION_A`]). The encoded maximum never
     /// exceeds `max_current_a`, whatever this says.
     #[serde(default = "default_setpoint_resolution")]
-    pub setpoint_resolution_a: f64,
+    pub setpoint_resolution_a: Spanned<f64>,
 }
 
-fn default_setpoint_resolution() -> f64 {
-    0.001
+fn default_setpoint_resolution() -> Spanned<f64> {
+    unwritten(0.001)
 }
 
 /// Coarsest setpoint resolution a config may accept, A.
@@ -133,30 +183,30 @@ pub fn validate_interface_name(name: &str) -> Result<(), String> {
 #[serde(deny_unknown_fields)]
 pub struct Timing {
     /// Control period, ms, from [`MIN_PERIOD_MS`] to [`MAX_PERIOD_MS`].
-    pub period_ms: f64,
+    pub period_ms: Spanned<f64>,
     /// No valid LVDT frame for this many periods: fail-safe.
-    pub lvdt_timeout_periods: u32,
+    pub lvdt_timeout_periods: Spanned<u32>,
     /// Valid frames in a row needed to leave fail-safe.
-    pub recovery_frames: u32,
+    pub recovery_frames: Spanned<u32>,
     /// Period of the status frame, ms (at least `period_ms`).
-    pub status_period_ms: f64,
+    pub status_period_ms: Spanned<f64>,
     /// How often the counters are logged, s (default 10).
     #[serde(default = "default_stats_period")]
-    pub stats_log_period_s: f64,
+    pub stats_log_period_s: Spanned<f64>,
     /// A command message that carries several corners goes out once every
     /// corner in `Ok` has fresh data, or this many periods after the first
     /// did (default 0.5, at most 1): a lost LVDT frame of one axle delays
     /// the other axle's setpoints by at most this much.
     #[serde(default = "default_command_holdoff")]
-    pub command_holdoff_periods: f64,
+    pub command_holdoff_periods: Spanned<f64>,
 }
 
-fn default_command_holdoff() -> f64 {
-    0.5
+fn default_command_holdoff() -> Spanned<f64> {
+    unwritten(0.5)
 }
 
-fn default_stats_period() -> f64 {
-    10.0
+fn default_stats_period() -> Spanned<f64> {
+    unwritten(10.0)
 }
 
 /// `[plausibility]`: what an LVDT frame must satisfy to be used.
@@ -164,9 +214,9 @@ fn default_stats_period() -> f64 {
 #[serde(deny_unknown_fields)]
 pub struct Plausibility {
     /// Largest plausible |deflection|, m.
-    pub max_abs_deflection_m: f64,
+    pub max_abs_deflection_m: Spanned<f64>,
     /// Largest plausible change of deflection between consecutive frames, m.
-    pub max_deflection_step_m: f64,
+    pub max_deflection_step_m: Spanned<f64>,
     /// Derive the rate from the deflection instead of reading
     /// `DeflectionRate` (default false).
     #[serde(default)]
@@ -174,11 +224,11 @@ pub struct Plausibility {
     /// Cut-off of the derived rate's low-pass, Hz (default 100; below the
     /// loop's Nyquist frequency).
     #[serde(default = "default_cutoff")]
-    pub rate_filter_cutoff_hz: f64,
+    pub rate_filter_cutoff_hz: Spanned<f64>,
 }
 
-fn default_cutoff() -> f64 {
-    100.0
+fn default_cutoff() -> Spanned<f64> {
+    unwritten(100.0)
 }
 
 /// One `[[corner]]` entry.
@@ -186,11 +236,11 @@ fn default_cutoff() -> f64 {
 #[serde(deny_unknown_fields)]
 pub struct CornerEntry {
     /// `FL`, `FR`, `RL` or `RR`.
-    pub name: String,
+    pub name: Spanned<String>,
     /// DBC name of the corner's LVDT message.
-    pub lvdt_message: String,
+    pub lvdt_message: Spanned<String>,
     /// DBC name of the corner's damper command message.
-    pub command_message: String,
+    pub command_message: Spanned<String>,
     /// The corner's deflection signal in its LVDT message. Default:
     /// `Deflection` if the message has it (one corner per message), else
     /// `Deflection_<name>` (`Deflection_FL`: several corners per message).
@@ -210,10 +260,11 @@ pub struct CornerEntry {
     /// The corner's own gain file (shared or per axle: a per-axle file
     /// gives the corner its axle's gain), in place of the top-level one.
     #[serde(default)]
-    pub gain: Option<PathBuf>,
-    /// The corner's own inline gain `[K1, K2]`, in place of the top-level one.
+    pub gain: Option<Spanned<PathBuf>>,
+    /// The corner's own inline gain `[K1, K2]`, in place of the top-level
+    /// one (read as written, as the top-level `inline_gain`).
     #[serde(default)]
-    pub inline_gain: Option<[f64; 2]>,
+    pub inline_gain: Option<Spanned<Vec<f64>>>,
 }
 
 /// Where the gain a corner runs comes from, and what it was checked on.
@@ -333,19 +384,29 @@ pub struct CornerGainReport {
 #[serde(deny_unknown_fields)]
 pub struct BusTable {
     /// Nominal (arbitration) bit rate, bit/s.
-    pub bitrate: f64,
+    pub bitrate: Spanned<f64>,
     /// CAN FD data-phase bit rate, bit/s. Its presence means a CAN FD bus.
     #[serde(default)]
-    pub data_bitrate: Option<f64>,
+    pub data_bitrate: Option<Spanned<f64>>,
     /// Largest fraction of the bus the whole schedule may use (worst-case
     /// stuffing): 0.5 by default, the usual design margin for error frames,
     /// retransmissions and the other nodes.
     #[serde(default = "default_max_load")]
-    pub max_load: f64,
+    pub max_load: Spanned<f64>,
 }
 
-fn default_max_load() -> f64 {
-    0.5
+impl BusTable {
+    /// The bit rates, bit/s: nominal and, for CAN FD, the data phase's.
+    pub fn bitrates(&self) -> (f64, Option<f64>) {
+        (
+            *self.bitrate.get_ref(),
+            self.data_bitrate.as_ref().map(|d| *d.get_ref()),
+        )
+    }
+}
+
+fn default_max_load() -> Spanned<f64> {
+    unwritten(0.5)
 }
 
 /// One message of the bus budget.
@@ -529,675 +590,48 @@ impl LoadedConfig {
     /// schedule that does not fit its `[bus]`: what start-up and SIGHUP use.
     /// The first problem is returned with its file, line and key.
     pub fn load(path: &Path) -> Result<Self, FileError> {
-        let loaded = Self::load_without_bus_check(path)?;
-        if let Some(report) = loaded.bus.as_ref().filter(|b| !b.fits()) {
-            let text = crate::files::read_bounded_text(path, crate::files::MAX_CONFIG_FILE_BYTES)
-                .unwrap_or_default();
-            return Err(FileError::at_key(
-                path,
-                &text,
-                "bus",
-                "max_load",
-                report.refusal(),
-            ));
-        }
-        Ok(loaded)
+        Self::load_with(path, BusBudget::Refuse)
     }
 
     /// As [`LoadedConfig::load`], but a schedule over the bus budget is
     /// returned, not refused: for `--check-config`, which prints the budget
     /// also when it refuses.
     pub fn load_without_bus_check(path: &Path) -> Result<Self, FileError> {
+        Self::load_with(path, BusBudget::Report)
+    }
+
+    /// The file parsed, then each section validated in turn; the files it
+    /// names are read as the section that needs them is checked.
+    fn load_with(path: &Path, budget: BusBudget) -> Result<Self, FileError> {
         let text = crate::files::read_bounded_text(path, crate::files::MAX_CONFIG_FILE_BYTES)
             .map_err(|e| FileError::io(path, &e))?;
-        let file: EcuFile =
-            toml::from_str(&text).map_err(|e| FileError::from_toml(path, &text, &e))?;
-        let at = |section: &str, key: &str, reason: String| {
-            FileError::at_key(path, &text, section, key, reason)
-        };
-        // An array longer than its type must not be cut silently.
-        if let Ok(raw) = toml::from_str::<toml::Table>(&text) {
-            if raw
-                .get("inline_gain")
-                .and_then(|k| k.as_array())
-                .is_some_and(|k| k.len() != 2)
-            {
-                return Err(at(
-                    "",
-                    "inline_gain",
-                    "must have exactly two entries [K1 (N/m), K2 (N·s/m)]".into(),
-                ));
-            }
-        }
+        let (file, at) = parse(path, &text)?;
         let base = path.parent().unwrap_or(Path::new("."));
-        let resolve = |p: &Path| {
-            if p.is_absolute() {
-                p.to_path_buf()
-            } else {
-                base.join(p)
-            }
-        };
-
-        let l = &file.limits;
-        for (key, v) in [
-            ("min_current_a", l.min_current_a),
-            ("max_current_a", l.max_current_a),
-            ("fail_safe_current_a", l.fail_safe_current_a),
-        ] {
-            if !v.is_finite() || !(0.0..=MAX_CURRENT_A).contains(&v) {
-                return Err(at(
-                    "limits",
-                    key,
-                    format!("must be a finite current in [0, {MAX_CURRENT_A}] A, got {v}"),
-                ));
-            }
-        }
-        if l.min_current_a >= l.max_current_a {
-            return Err(at(
-                "limits",
-                "max_current_a",
-                "must be above min_current_a".into(),
-            ));
-        }
-        if l.fail_safe_current_a < l.min_current_a || l.fail_safe_current_a > l.max_current_a {
-            return Err(at(
-                "limits",
-                "fail_safe_current_a",
-                "must lie within [min_current_a, max_current_a]".into(),
-            ));
-        }
-        let t = &file.timing;
-        // Every number with the range the loop and the bus can keep: finite,
-        // and bounded so every Duration built from it exists and every
-        // deadline computed from it stays far from Instant's end.
-        let range = |section: &str, key: &str, v: f64, lo: f64, hi: f64, unit: &str| {
-            if v.is_finite() && v >= lo && v <= hi {
-                Ok(())
-            } else {
-                Err(at(
-                    section,
-                    key,
-                    format!("must be a finite number in [{lo}, {hi}] {unit}, got {v}"),
-                ))
-            }
-        };
-        range(
-            "timing",
-            "period_ms",
-            t.period_ms,
-            MIN_PERIOD_MS,
-            MAX_PERIOD_MS,
-            "ms",
+        check_top_level(&file, &at)?;
+        check_limits(&file.limits, &at)?;
+        check_timing(&file.timing, &at)?;
+        check_plausibility(&file.plausibility, &file.timing, &at)?;
+        let vehicle = Vehicle::load(&resolve(base, &file.vehicle))?;
+        check_limits_on_vehicle(&file.limits, &vehicle, &at)?;
+        let td_s = *file.timing.period_ms.get_ref() / 1000.0;
+        let (top_gain, mut warnings) = check_top_gain(&file, &vehicle, td_s, base, &at)?;
+        let law = check_controller(&file, &vehicle, &at)?;
+        let db = Database::load(&resolve(base, &file.dbc))?;
+        let corners = check_corners(
+            &file,
+            &Resolved {
+                db: &db,
+                vehicle: &vehicle,
+                td_s,
+                top_gain: top_gain.as_ref(),
+                law,
+                base,
+            },
+            &at,
         )?;
-        if !(1..=MAX_TIMEOUT_PERIODS).contains(&t.lvdt_timeout_periods) {
-            return Err(at(
-                "timing",
-                "lvdt_timeout_periods",
-                format!(
-                    "must be in [1, {MAX_TIMEOUT_PERIODS}], got {}",
-                    t.lvdt_timeout_periods
-                ),
-            ));
-        }
-        if !(1..=MAX_RECOVERY_FRAMES).contains(&t.recovery_frames) {
-            return Err(at(
-                "timing",
-                "recovery_frames",
-                format!(
-                    "must be in [1, {MAX_RECOVERY_FRAMES}], got {}",
-                    t.recovery_frames
-                ),
-            ));
-        }
-        range(
-            "timing",
-            "status_period_ms",
-            t.status_period_ms,
-            t.period_ms,
-            MAX_STATUS_PERIOD_MS,
-            "ms (at least period_ms)",
-        )?;
-        range(
-            "timing",
-            "stats_log_period_s",
-            t.stats_log_period_s,
-            MIN_STATS_PERIOD_S,
-            MAX_STATS_PERIOD_S,
-            "s",
-        )?;
-        let p = &file.plausibility;
-        range(
-            "plausibility",
-            "max_abs_deflection_m",
-            p.max_abs_deflection_m,
-            1e-4,
-            1.0,
-            "m",
-        )?;
-        range(
-            "plausibility",
-            "max_deflection_step_m",
-            p.max_deflection_step_m,
-            1e-6,
-            1.0,
-            "m",
-        )?;
-        // The rate filter, when it is used, must lie below the Nyquist
-        // frequency of the loop; unused, it only has to be a number.
-        if p.derive_rate {
-            let nyquist_hz = 500.0 / t.period_ms;
-            range(
-                "plausibility",
-                "rate_filter_cutoff_hz",
-                p.rate_filter_cutoff_hz,
-                0.1,
-                nyquist_hz,
-                "Hz (below the loop's Nyquist frequency, with derive_rate)",
-            )?;
-        } else {
-            range(
-                "plausibility",
-                "rate_filter_cutoff_hz",
-                p.rate_filter_cutoff_hz,
-                0.1,
-                1e5,
-                "Hz",
-            )?;
-        }
-        range(
-            "",
-            "passive_current_a",
-            file.passive_current_a,
-            0.0,
-            MAX_CURRENT_A,
-            "A",
-        )?;
-        validate_log_level(&file.log_level).map_err(|reason| at("", "log_level", reason))?;
-        validate_interface_name(&file.interface).map_err(|reason| at("", "interface", reason))?;
-        range(
-            "limits",
-            "setpoint_resolution_a",
-            l.setpoint_resolution_a,
-            1e-6,
-            MAX_SETPOINT_RESOLUTION_A,
-            "A",
-        )?;
-
-        let vehicle = Vehicle::load(&resolve(&file.vehicle))?;
-        if l.max_current_a > vehicle.damper.max_current_a {
-            return Err(at(
-                "limits",
-                "max_current_a",
-                format!(
-                    "exceeds the damper's max_current_a ({} A) in the vehicle file",
-                    vehicle.damper.max_current_a
-                ),
-            ));
-        }
-        let td_s = t.period_ms / 1000.0;
-        let inline = |k: [f64; 2]| GainFile {
-            k,
-            td_s,
-            source: "inline".into(),
-            certificate: None,
-            design: None,
-        };
-        let every_corner_has_its_own = !file.corner.is_empty()
-            && file
-                .corner
-                .iter()
-                .all(|c| c.gain.is_some() || c.inline_gain.is_some());
-        let top_gain: Option<(GainSet, &'static str, Option<PathBuf>)> =
-            match (&file.gain, &file.inline_gain) {
-                (Some(g), None) => {
-                    let resolved = resolve(g);
-                    Some((GainSet::load(&resolved)?, "gain", Some(resolved)))
-                }
-                (None, Some(k)) if k.iter().all(|v| v.is_finite() && v.abs() < 1e9) => {
-                    Some((GainSet::Shared(inline(*k)), "inline_gain", None))
-                }
-                (None, Some(_)) => {
-                    return Err(at("", "inline_gain", "gain entries must be finite".into()))
-                }
-                (None, None) if every_corner_has_its_own => None,
-                _ => {
-                    return Err(at(
-                        "",
-                        "gain",
-                        "give exactly one of `gain` (a gain file) or `inline_gain`".into(),
-                    ))
-                }
-            };
-        // The gains are checked against the plant they will run on,
-        // whatever their files claim: an unstable linear loop stops start-up.
-        let mut warnings = Vec::new();
-        let mut top_radius = [0.0; 2];
-        if let Some((set, key, gain_file)) = &top_gain {
-            top_radius = check_gain_set(set, &vehicle, td_s, gain_file.as_deref(), None)
-                .map_err(|e| at("", key, e))
-                .map(|(radius, w)| {
-                    warnings.extend(w);
-                    radius
-                })?;
-        }
-        let mut damper_params = vehicle.damper;
-        damper_params.min_current_a = l.min_current_a;
-        damper_params.max_current_a = l.max_current_a;
-        let semi_active = match file.controller.as_str() {
-            "semi_active" => true,
-            "passive" => {
-                if file.passive_current_a < l.min_current_a
-                    || file.passive_current_a > l.max_current_a
-                {
-                    return Err(at(
-                        "",
-                        "passive_current_a",
-                        "must lie within the limits".into(),
-                    ));
-                }
-                false
-            }
-            other => {
-                return Err(at(
-                    "",
-                    "controller",
-                    format!("`{other}`: expected \"semi_active\" or \"passive\""),
-                ))
-            }
-        };
-        let controller_for = |gain: &GainFile| {
-            if semi_active {
-                Controller::SemiActive {
-                    gain: gain.gain(),
-                    damper: MrDamper::new(damper_params),
-                }
-            } else {
-                Controller::Passive {
-                    current_a: file.passive_current_a,
-                }
-            }
-        };
-        let mut corner_gains: Vec<CornerGain> = Vec::with_capacity(file.corner.len());
-
-        let db = Database::load(&resolve(&file.dbc))?;
-        if file.corner.is_empty() || file.corner.len() > MAX_CORNERS {
-            return Err(at(
-                "",
-                "corner",
-                format!(
-                    "need 1 to {MAX_CORNERS} [[corner]] entries, got {}",
-                    file.corner.len()
-                ),
-            ));
-        }
-        let mut corners = Vec::with_capacity(file.corner.len());
-        // 0-based line of each `[[corner]]` header: an entry's keys are
-        // searched for from its own header, as several entries may name the
-        // same message (or, by mistake, the same corner).
-        let corner_headers: Vec<usize> = text
-            .lines()
-            .enumerate()
-            .filter(|(_, l)| l.trim() == "[[corner]]")
-            .map(|(i, _)| i)
-            .collect();
-        // (message, signal, role, corner) of every command signal a corner owns.
-        let mut owned_command_signals: Vec<(String, String, &str, &str)> = Vec::new();
-        for (entry_index, entry) in file.corner.iter().enumerate() {
-            let corner_err = |key: &str, reason: String| {
-                let needle = format!(
-                    "{key} = \"{}\"",
-                    match key {
-                        "name" => &entry.name,
-                        "lvdt_message" => &entry.lvdt_message,
-                        _ => &entry.command_message,
-                    }
-                );
-                let from = corner_headers.get(entry_index).copied().unwrap_or(0);
-                let line = text
-                    .lines()
-                    .enumerate()
-                    .skip(from)
-                    .find(|(_, l)| l.trim() == needle)
-                    .or_else(|| text.lines().enumerate().find(|(_, l)| l.trim() == needle))
-                    .map(|(i, _)| i + 1);
-                FileError::new(path, line, Some(&format!("corner.{key}")), reason)
-            };
-            let Some(position) = CORNER_NAMES.iter().position(|n| *n == entry.name) else {
-                return Err(corner_err(
-                    "name",
-                    format!("`{}`: expected one of FL, FR, RL, RR", entry.name),
-                ));
-            };
-            if corners
-                .iter()
-                .any(|c: &CornerConfig| c.position == position)
-            {
-                return Err(corner_err(
-                    "name",
-                    format!("corner {} configured twice", entry.name),
-                ));
-            }
-            let name = CORNER_NAMES[position];
-            let signal = |given: &Option<String>, message: &str, plain: &str| {
-                given
-                    .clone()
-                    .unwrap_or_else(|| corner_signal_name(&db, message, plain, name))
-            };
-            let deflection_signal =
-                signal(&entry.deflection_signal, &entry.lvdt_message, "Deflection");
-            let rate_signal = signal(
-                &entry.deflection_rate_signal,
-                &entry.lvdt_message,
-                "DeflectionRate",
-            );
-            let setpoint_signal = signal(
-                &entry.setpoint_signal,
-                &entry.command_message,
-                "CurrentSetpoint",
-            );
-            let mode_signal = signal(&entry.mode_signal, &entry.command_message, "Mode");
-            let lvdt = LvdtLayout::from_dbc(
-                &db,
-                &entry.lvdt_message,
-                &deflection_signal,
-                (!p.derive_rate).then_some(rate_signal.as_str()),
-            )
-            // The DBC's kind (a missing message or signal) is kept for callers.
-            .map_err(|e| corner_err("lvdt_message", format!("{e}")).with_kind(e.kind))?;
-            let command = CommandLayout::from_dbc(
-                &db,
-                &entry.command_message,
-                &setpoint_signal,
-                &mode_signal,
-            )
-            .map_err(|e| corner_err("command_message", format!("{e}")).with_kind(e.kind))?;
-            for (key, name) in [
-                ("lvdt_message", &entry.lvdt_message),
-                ("command_message", &entry.command_message),
-            ] {
-                if db.message(name).is_some_and(|m| m.extended) {
-                    return Err(corner_err(
-                        key,
-                        format!("{name} has an extended id: the bus contract uses 11-bit ids (its CRC covers an 11-bit id)"),
-                    ));
-                }
-                if db.message(name).is_some_and(|m| m.dlc > 8) && !file.uses_fd() {
-                    return Err(corner_err(
-                        key,
-                        format!("{name} is {} bytes, a CAN FD frame: set [bus] data_bitrate (which opens CAN FD sockets)", db.message(name).map_or(0, |m| m.dlc)),
-                    ));
-                }
-            }
-            // Corners may share a message (one counter and CRC for all), but
-            // never a signal: checked below, once every corner is resolved.
-            for other in &corners {
-                let other: &CornerConfig = other;
-                if other.lvdt.id == command.id || other.command.id == lvdt.id {
-                    return Err(corner_err(
-                        "command_message",
-                        "one message cannot be both an LVDT message and a command message".into(),
-                    ));
-                }
-            }
-            // The rolling counters are 4-bit on both sides (0..15, +1 per frame).
-            for (key, name, counter) in [
-                ("lvdt_message", &entry.lvdt_message, lvdt.counter),
-                ("command_message", &entry.command_message, command.counter),
-            ] {
-                if counter.length != 4 || counter.signed {
-                    return Err(corner_err(
-                        key,
-                        format!("{name}.Counter must be a 4-bit unsigned signal (the contract's rolling counter), got {} bits", counter.length),
-                    ));
-                }
-            }
-            if lvdt.id == command.id {
-                return Err(corner_err(
-                    "command_message",
-                    "the command message is the LVDT message".into(),
-                ));
-            }
-            // Every current the daemon may send must come back from the
-            // frame as itself within the setpoint resolution, and the
-            // largest never above the limit: a setpoint signal too short,
-            // too coarse or offset cannot carry the limits.
-            check_setpoint_signal(&command, l).map_err(|reason| {
-                corner_err(
-                    "command_message",
-                    format!("{}.{setpoint_signal}: {reason}", entry.command_message),
-                )
-            })?;
-            for (role, signal) in [("setpoint", &setpoint_signal), ("mode", &mode_signal)] {
-                owned_command_signals.push((
-                    entry.command_message.clone(),
-                    signal.clone(),
-                    role,
-                    name,
-                ));
-            }
-            // The corner's gain: its own, or the top-level one; a per-axle
-            // file gives it its axle's (the axle from its name).
-            let axle = crate::model::full_car::Corner::ALL[position].axle();
-            let key_line = |key: &str| {
-                let from = corner_headers.get(entry_index).copied().unwrap_or(0);
-                let to = corner_headers
-                    .get(entry_index + 1)
-                    .copied()
-                    .unwrap_or(usize::MAX);
-                text.lines()
-                    .enumerate()
-                    .skip(from)
-                    .take_while(|(i, _)| *i < to)
-                    .find(|(_, l)| {
-                        l.trim()
-                            .strip_prefix(key)
-                            .is_some_and(|rest| rest.trim_start().starts_with('='))
-                    })
-                    .map(|(i, _)| i + 1)
-                    .or_else(|| corner_headers.get(entry_index).map(|h| h + 1))
-            };
-            let gain_err = |key: &str, reason: String| {
-                FileError::new(path, key_line(key), Some(&format!("corner.{key}")), reason)
-            };
-            let own: Option<(GainSet, &'static str, Option<PathBuf>)> =
-                match (&entry.gain, &entry.inline_gain) {
-                    (Some(_), Some(_)) => {
-                        return Err(gain_err(
-                            "gain",
-                            format!(
-                        "corner {name}: give at most one of `gain` (a gain file) or `inline_gain`"
-                    ),
-                        ))
-                    }
-                    (Some(g), None) => {
-                        let resolved = resolve(g);
-                        Some((GainSet::load(&resolved)?, "corner.gain", Some(resolved)))
-                    }
-                    (None, Some(k)) => {
-                        let raw_len = raw_corner_inline_len(&text, entry_index);
-                        if raw_len.is_some_and(|n| n != 2) {
-                            return Err(gain_err(
-                                "inline_gain",
-                                "must have exactly two entries [K1 (N/m), K2 (N·s/m)]".into(),
-                            ));
-                        }
-                        if !k.iter().all(|v| v.is_finite() && v.abs() < 1e9) {
-                            return Err(gain_err(
-                                "inline_gain",
-                                "gain entries must be finite numbers below 1e9 in magnitude".into(),
-                            ));
-                        }
-                        Some((GainSet::Shared(inline(*k)), "corner.inline_gain", None))
-                    }
-                    (None, None) => None,
-                };
-            let (set, key, gain_file, radius) = match own {
-                Some((set, key, gain_file)) => {
-                    let short = key.trim_start_matches("corner.");
-                    let (radius, w) =
-                        check_gain_set(&set, &vehicle, td_s, gain_file.as_deref(), Some(name))
-                            .map_err(|e| gain_err(short, e))?;
-                    warnings.extend(w);
-                    (set, key, gain_file, radius)
-                }
-                None => {
-                    let (set, key, gain_file) = top_gain
-                        .clone()
-                        .expect("a corner without its own gain has the top-level one");
-                    (set, key, gain_file, top_radius)
-                }
-            };
-            let table = matches!(set, GainSet::PerAxle(_)).then_some(axle);
-            let gain = set.for_axle(axle).clone();
-            let controller = controller_for(&gain);
-            corner_gains.push(CornerGain {
-                corner: name,
-                axle,
-                key,
-                file: gain_file,
-                table,
-                spectral_radius: radius[axle as usize],
-                gain,
-            });
-            corners.push(CornerConfig {
-                name,
-                position,
-                lvdt,
-                command,
-                controller,
-            });
-        }
-        // Within a message every corner's signals are its own and none is
-        // the counter or the CRC (the DBC already refuses overlapping
-        // signals, so the same signal named twice is what is left).
-        let mut used: Vec<(u32, crate::core::codec::SignalCodec, String)> = Vec::new();
-        for (c, entry) in corners.iter().zip(&file.corner) {
-            let roles = [
-                (
-                    c.lvdt.id,
-                    Some(c.lvdt.deflection),
-                    &entry.lvdt_message,
-                    "lvdt_message",
-                ),
-                (
-                    c.lvdt.id,
-                    c.lvdt.deflection_rate,
-                    &entry.lvdt_message,
-                    "lvdt_message",
-                ),
-                (
-                    c.command.id,
-                    Some(c.command.current_setpoint),
-                    &entry.command_message,
-                    "command_message",
-                ),
-                (
-                    c.command.id,
-                    Some(c.command.mode),
-                    &entry.command_message,
-                    "command_message",
-                ),
-            ];
-            for (id, codec, message, key) in roles {
-                let Some(codec) = codec else { continue };
-                let clash = used
-                    .iter()
-                    .find(|(i, u, _)| *i == id && *u == codec)
-                    .map(|(_, _, who)| who.clone());
-                let reserved =
-                    [c.lvdt.counter, c.lvdt.crc, c.command.counter, c.command.crc].contains(&codec);
-                if clash.is_some() || reserved {
-                    let line = text
-                        .lines()
-                        .position(|l| l.trim() == format!("name = \"{}\"", entry.name))
-                        .map(|i| i + 1);
-                    return Err(FileError::new(
-                        path,
-                        line,
-                        Some(&format!("corner.{key}")),
-                        format!(
-                            "corner {} uses a signal of {message} that {}: each corner of a shared message needs its own signals (deflection_signal, deflection_rate_signal, setpoint_signal, mode_signal)",
-                            c.name,
-                            clash.map_or("is the message's Counter or CRC".to_string(), |who| format!("corner {who} uses too"))
-                        ),
-                    ));
-                }
-                used.push((id, codec, c.name.to_string()));
-            }
-            // Every mode value must come back from the frame as itself.
-            for mode in [Mode::Passive, Mode::SemiActive, Mode::FailSafe] {
-                let mut data = [0u8; crate::core::contract::MAX_PAYLOAD];
-                c.command.mode.write_raw(mode as u64, &mut data);
-                if c.command.mode.raw(&data) != mode as u64 || c.command.mode.signed {
-                    return Err(at(
-                        "",
-                        "corner",
-                        format!("{}: the mode signal of corner {} cannot carry {:?} ({}): it needs 2 unsigned bits or more", entry.command_message, c.name, mode, mode as u8),
-                    ));
-                }
-            }
-        }
-        // Every signal of a command message the daemon sends is written by
-        // a corner it controls: a slot left to the zeroed payload would be a
-        // valid 0 A `passive` setpoint for a damper nobody controls, and its
-        // driver would never fall back to its own safe current.
-        check_command_slots_owned(&db, &owned_command_signals).map_err(|(message, reason)| {
-            let line = text
-                .lines()
-                .position(|l| {
-                    let l = l.trim();
-                    l.starts_with("command_message") && l.contains(&format!("\"{message}\""))
-                })
-                .map(|i| i + 1);
-            FileError::new(path, line, Some("corner.command_message"), reason)
-        })?;
-        let status = match &file.status_message {
-            Some(name) => {
-                if db.message(name).is_some_and(|m| m.extended) {
-                    return Err(at(
-                        "",
-                        "status_message",
-                        format!("{name} has an extended id: the daemon sends 11-bit ids only"),
-                    ));
-                }
-                let status = StatusLayout::from_dbc(&db, name)
-                    .map_err(|e| at("", "status_message", e.to_string()))?;
-                if corners
-                    .iter()
-                    .any(|c| c.lvdt.id == status.id || c.command.id == status.id)
-                {
-                    return Err(at(
-                        "",
-                        "status_message",
-                        format!("{name} shares its id with a corner's message"),
-                    ));
-                }
-                Some(status)
-            }
-            None => None,
-        };
-        let duration = |section: &str, key: &str, seconds: f64| {
-            Duration::try_from_secs_f64(seconds).map_err(|e| at(section, key, e.to_string()))
-        };
-        let period = duration("timing", "period_ms", t.period_ms / 1000.0)?;
-        let status_period = duration("timing", "status_period_ms", t.status_period_ms / 1000.0)?;
-        let stats_log_period = duration("timing", "stats_log_period_s", t.stats_log_period_s)?;
-        range(
-            "timing",
-            "command_holdoff_periods",
-            t.command_holdoff_periods,
-            0.0,
-            1.0,
-            "periods (a longer wait would let the next period's data overtake the frame)",
-        )?;
-        let command_holdoff = duration(
-            "timing",
-            "command_holdoff_periods",
-            t.period_ms * t.command_holdoff_periods / 1000.0,
-        )?;
-        let lvdt_timeout = period
-            .checked_mul(t.lvdt_timeout_periods)
-            .ok_or_else(|| at("timing", "lvdt_timeout_periods", "timeout too long".into()))?;
+        warnings.extend(corners.warnings);
+        let status = check_status_message(&file, &db, &corners.corners, &at)?;
+        let durations = check_durations(&file.timing, &at)?;
         // The same warning (a shared gain made for another Td, say) once.
         let mut seen = Vec::new();
         warnings.retain(|w: &String| {
@@ -1205,72 +639,930 @@ impl LoadedConfig {
             seen.push(w.clone());
             first
         });
-        let settings = EcuSettings {
-            corners,
-            status,
-            min_current_a: l.min_current_a,
-            max_current_a: l.max_current_a,
-            fail_safe_current_a: l.fail_safe_current_a,
-            period,
-            lvdt_timeout,
-            recovery_frames: t.recovery_frames,
-            status_period,
-            command_holdoff,
-            max_abs_deflection_m: p.max_abs_deflection_m,
-            max_deflection_step_m: p.max_deflection_step_m,
-            rate_filter_cutoff_hz: p.rate_filter_cutoff_hz,
-        };
+        let settings = settings(&file, corners.corners, status, &durations);
         let bus = match &file.bus {
             None => None,
             Some(table) => {
-                range(
-                    "bus",
-                    "bitrate",
-                    table.bitrate,
-                    10_000.0,
-                    1_000_000.0,
-                    "bit/s (the nominal rate: 10 k to 1 M)",
-                )?;
-                range(
-                    "bus",
-                    "max_load",
-                    table.max_load,
-                    0.01,
-                    MAX_MAX_LOAD,
-                    "(a fraction of the bus; above 1 only to study an overloaded bus)",
-                )?;
-                if table.max_load > 1.0 {
-                    warnings.push(format!(
-                        "[bus] max_load = {} lets a schedule start that needs more than the whole bus: frames will queue, setpoints come late, LVDT periods are missed (for studying overload on an emulated bus, never for a vehicle)",
-                        table.max_load
-                    ));
-                }
-                if let Some(d) = table.data_bitrate {
-                    range(
-                        "bus",
-                        "data_bitrate",
-                        d,
-                        table.bitrate,
-                        8_000_000.0,
-                        "bit/s (CAN FD data phase: from bitrate to 8 M)",
-                    )?;
-                }
-                Some(bus_report(table, &settings, &db))
+                let (report, bus_warnings) = check_bus(table, &settings, &db, budget, &at)?;
+                warnings.extend(bus_warnings);
+                Some(report)
             }
         };
         Ok(LoadedConfig {
             database: db,
             path: path.to_path_buf(),
-            stats_log_period,
+            stats_log_period: durations.stats_log_period,
             bus,
             file,
             settings,
             vehicle,
-            gain: top_gain.map(|(set, _, _)| set),
-            corner_gains,
+            gain: top_gain.map(|g| g.set),
+            corner_gains: corners.gains,
             warnings,
         })
     }
+}
+
+/// What the core runs with, from the checked sections.
+fn settings(
+    file: &EcuFile,
+    corners: Vec<CornerConfig>,
+    status: Option<StatusLayout>,
+    durations: &Durations,
+) -> EcuSettings {
+    let (l, p) = (&file.limits, &file.plausibility);
+    EcuSettings {
+        corners,
+        status,
+        min_current_a: *l.min_current_a.get_ref(),
+        max_current_a: *l.max_current_a.get_ref(),
+        fail_safe_current_a: *l.fail_safe_current_a.get_ref(),
+        period: durations.period,
+        lvdt_timeout: durations.lvdt_timeout,
+        recovery_frames: *file.timing.recovery_frames.get_ref(),
+        status_period: durations.status_period,
+        command_holdoff: durations.command_holdoff,
+        max_abs_deflection_m: *p.max_abs_deflection_m.get_ref(),
+        max_deflection_step_m: *p.max_deflection_step_m.get_ref(),
+        rate_filter_cutoff_hz: *p.rate_filter_cutoff_hz.get_ref(),
+    }
+}
+
+/// Whether [`LoadedConfig::load_with`] refuses a schedule over its `[bus]`
+/// budget or only reports it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum BusBudget {
+    Refuse,
+    Report,
+}
+
+/// Where a config's keys are written, for its errors: the line of a key's
+/// value from the span the parser gave it, or, for a key left to its
+/// default, the line of its table's header.
+struct Locator<'a> {
+    path: &'a Path,
+    text: &'a str,
+    tables: TableSpans,
+}
+
+/// The span of each table of the config that a defaulted key may be in.
+#[derive(Debug, Default, Deserialize)]
+struct TableSpans {
+    #[serde(default, deserialize_with = "span_if_any")]
+    limits: Option<std::ops::Range<usize>>,
+    #[serde(default, deserialize_with = "span_if_any")]
+    timing: Option<std::ops::Range<usize>>,
+    #[serde(default, deserialize_with = "span_if_any")]
+    plausibility: Option<std::ops::Range<usize>>,
+    #[serde(default, deserialize_with = "span_if_any")]
+    bus: Option<std::ops::Range<usize>>,
+}
+
+/// The span of a table, if it has one: a `[table]` or an inline table does,
+/// a table written only as dotted keys (`limits.max_current_a = 1.8`) not.
+fn span_if_any<'de, D: serde::Deserializer<'de>>(
+    deserializer: D,
+) -> Result<Option<std::ops::Range<usize>>, D::Error> {
+    Ok(Spanned::<serde::de::IgnoredAny>::deserialize(deserializer)
+        .ok()
+        .map(|s| s.span()))
+}
+
+impl Locator<'_> {
+    /// An error about `key` (`table.key`, or a top-level key) at `span`
+    /// (none: no line); an empty span is a key not written.
+    fn error(
+        &self,
+        key: &str,
+        span: Option<std::ops::Range<usize>>,
+        reason: impl Into<String>,
+    ) -> FileError {
+        let span = span.and_then(|s| {
+            if s.is_empty() {
+                let table = key.split_once('.').map(|(t, _)| t)?;
+                self.table_span(table)
+            } else {
+                Some(s)
+            }
+        });
+        let line = span.map(|s| line_of_offset(self.text, s.start));
+        FileError::new(self.path, line, Some(key), reason)
+    }
+
+    /// An error about `key`, whose value is `value`.
+    fn at<T>(&self, key: &str, value: &Spanned<T>, reason: impl Into<String>) -> FileError {
+        self.error(key, Some(value.span()), reason)
+    }
+
+    fn table_span(&self, table: &str) -> Option<std::ops::Range<usize>> {
+        match table {
+            "limits" => self.tables.limits.clone(),
+            "timing" => self.tables.timing.clone(),
+            "plausibility" => self.tables.plausibility.clone(),
+            "bus" => self.tables.bus.clone(),
+            _ => None,
+        }
+    }
+
+    /// `key`'s value within `[lo, hi]` and finite, or the error that says so.
+    fn in_range(
+        &self,
+        key: &str,
+        value: &Spanned<f64>,
+        (lo, hi): (f64, f64),
+        unit: &str,
+    ) -> Result<(), FileError> {
+        let v = *value.get_ref();
+        if v.is_finite() && v >= lo && v <= hi {
+            Ok(())
+        } else {
+            Err(self.at(
+                key,
+                value,
+                format!("must be a finite number in [{lo}, {hi}] {unit}, got {v}"),
+            ))
+        }
+    }
+}
+
+/// The whole file into [`EcuFile`]; TOML syntax, unknown keys and wrong
+/// types are refused here with the parser's span.
+fn parse<'a>(path: &'a Path, text: &'a str) -> Result<(EcuFile, Locator<'a>), FileError> {
+    let file: EcuFile =
+        toml::from_str(text).map_err(|e| match ControllerKind::unknown(e.message()) {
+            Some(reason) => FileError::new(
+                path,
+                e.span().map(|s| line_of_offset(text, s.start)),
+                Some("controller"),
+                reason,
+            ),
+            None => FileError::from_toml(path, text, &e),
+        })?;
+    let tables = toml::from_str(text).unwrap_or_default();
+    Ok((file, Locator { path, text, tables }))
+}
+
+/// `p` as given, or relative to the config's directory `base`.
+fn resolve(base: &Path, p: &Path) -> PathBuf {
+    if p.is_absolute() {
+        p.to_path_buf()
+    } else {
+        base.join(p)
+    }
+}
+
+/// The top-level keys that need no other file: `interface`, `log_level`,
+/// `passive_current_a` and the length of `inline_gain` (an array longer
+/// than its type must not be cut silently).
+fn check_top_level(file: &EcuFile, at: &Locator) -> Result<(), FileError> {
+    if let Some(k) = file.inline_gain.as_ref().filter(|k| k.get_ref().len() != 2) {
+        return Err(at.at(
+            "inline_gain",
+            k,
+            "must have exactly two entries [K1 (N/m), K2 (N·s/m)]",
+        ));
+    }
+    at.in_range(
+        "passive_current_a",
+        &file.passive_current_a,
+        (0.0, MAX_CURRENT_A),
+        "A",
+    )?;
+    validate_log_level(file.log_level.get_ref())
+        .map_err(|reason| at.at("log_level", &file.log_level, reason))?;
+    validate_interface_name(file.interface.get_ref())
+        .map_err(|reason| at.at("interface", &file.interface, reason))
+}
+
+/// `[limits]`: every current in [0, MAX_CURRENT_A], min below max, the
+/// fail-safe current between them, the setpoint resolution in range.
+fn check_limits(l: &Limits, at: &Locator) -> Result<(), FileError> {
+    for (key, v) in [
+        ("limits.min_current_a", &l.min_current_a),
+        ("limits.max_current_a", &l.max_current_a),
+        ("limits.fail_safe_current_a", &l.fail_safe_current_a),
+    ] {
+        let current = *v.get_ref();
+        if !current.is_finite() || !(0.0..=MAX_CURRENT_A).contains(&current) {
+            return Err(at.at(
+                key,
+                v,
+                format!("must be a finite current in [0, {MAX_CURRENT_A}] A, got {current}"),
+            ));
+        }
+    }
+    let (min, max, fail_safe) = (
+        *l.min_current_a.get_ref(),
+        *l.max_current_a.get_ref(),
+        *l.fail_safe_current_a.get_ref(),
+    );
+    if min >= max {
+        return Err(at.at(
+            "limits.max_current_a",
+            &l.max_current_a,
+            "must be above min_current_a",
+        ));
+    }
+    if fail_safe < min || fail_safe > max {
+        return Err(at.at(
+            "limits.fail_safe_current_a",
+            &l.fail_safe_current_a,
+            "must lie within [min_current_a, max_current_a]",
+        ));
+    }
+    at.in_range(
+        "limits.setpoint_resolution_a",
+        &l.setpoint_resolution_a,
+        (1e-6, MAX_SETPOINT_RESOLUTION_A),
+        "A",
+    )
+}
+
+/// `[limits]` against the vehicle file: no current above its damper's.
+fn check_limits_on_vehicle(l: &Limits, vehicle: &Vehicle, at: &Locator) -> Result<(), FileError> {
+    if *l.max_current_a.get_ref() > vehicle.damper.max_current_a {
+        return Err(at.at(
+            "limits.max_current_a",
+            &l.max_current_a,
+            format!(
+                "exceeds the damper's max_current_a ({} A) in the vehicle file",
+                vehicle.damper.max_current_a
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// `[timing]`: every number with the range the loop and the bus can keep:
+/// finite, and bounded so every Duration built from it exists and every
+/// deadline computed from it stays far from Instant's end.
+fn check_timing(t: &Timing, at: &Locator) -> Result<(), FileError> {
+    at.in_range(
+        "timing.period_ms",
+        &t.period_ms,
+        (MIN_PERIOD_MS, MAX_PERIOD_MS),
+        "ms",
+    )?;
+    for (key, value, max) in [
+        (
+            "timing.lvdt_timeout_periods",
+            &t.lvdt_timeout_periods,
+            MAX_TIMEOUT_PERIODS,
+        ),
+        (
+            "timing.recovery_frames",
+            &t.recovery_frames,
+            MAX_RECOVERY_FRAMES,
+        ),
+    ] {
+        let v = *value.get_ref();
+        if !(1..=max).contains(&v) {
+            return Err(at.at(key, value, format!("must be in [1, {max}], got {v}")));
+        }
+    }
+    at.in_range(
+        "timing.status_period_ms",
+        &t.status_period_ms,
+        (*t.period_ms.get_ref(), MAX_STATUS_PERIOD_MS),
+        "ms (at least period_ms)",
+    )?;
+    at.in_range(
+        "timing.stats_log_period_s",
+        &t.stats_log_period_s,
+        (MIN_STATS_PERIOD_S, MAX_STATS_PERIOD_S),
+        "s",
+    )
+}
+
+/// `[plausibility]`: the deflection bounds, and the rate filter, which
+/// when it is used must lie below the Nyquist frequency of the loop
+/// (unused, it only has to be a number).
+fn check_plausibility(p: &Plausibility, t: &Timing, at: &Locator) -> Result<(), FileError> {
+    at.in_range(
+        "plausibility.max_abs_deflection_m",
+        &p.max_abs_deflection_m,
+        (1e-4, 1.0),
+        "m",
+    )?;
+    at.in_range(
+        "plausibility.max_deflection_step_m",
+        &p.max_deflection_step_m,
+        (1e-6, 1.0),
+        "m",
+    )?;
+    let (range, unit) = if p.derive_rate {
+        (
+            (0.1, 500.0 / *t.period_ms.get_ref()),
+            "Hz (below the loop's Nyquist frequency, with derive_rate)",
+        )
+    } else {
+        ((0.1, 1e5), "Hz")
+    };
+    at.in_range(
+        "plausibility.rate_filter_cutoff_hz",
+        &p.rate_filter_cutoff_hz,
+        range,
+        unit,
+    )
+}
+
+/// The periods of `[timing]` as durations (checked by [`check_timing`],
+/// but for the command holdoff, checked here).
+struct Durations {
+    period: Duration,
+    status_period: Duration,
+    stats_log_period: Duration,
+    command_holdoff: Duration,
+    lvdt_timeout: Duration,
+}
+
+fn check_durations(t: &Timing, at: &Locator) -> Result<Durations, FileError> {
+    let duration = |key: &str, value: &Spanned<f64>, seconds: f64| {
+        Duration::try_from_secs_f64(seconds).map_err(|e| at.at(key, value, e.to_string()))
+    };
+    let period_ms = *t.period_ms.get_ref();
+    let period = duration("timing.period_ms", &t.period_ms, period_ms / 1000.0)?;
+    let status_period = duration(
+        "timing.status_period_ms",
+        &t.status_period_ms,
+        *t.status_period_ms.get_ref() / 1000.0,
+    )?;
+    let stats_log_period = duration(
+        "timing.stats_log_period_s",
+        &t.stats_log_period_s,
+        *t.stats_log_period_s.get_ref(),
+    )?;
+    at.in_range(
+        "timing.command_holdoff_periods",
+        &t.command_holdoff_periods,
+        (0.0, 1.0),
+        "periods (a longer wait would let the next period's data overtake the frame)",
+    )?;
+    let command_holdoff = duration(
+        "timing.command_holdoff_periods",
+        &t.command_holdoff_periods,
+        period_ms * *t.command_holdoff_periods.get_ref() / 1000.0,
+    )?;
+    let lvdt_timeout = period
+        .checked_mul(*t.lvdt_timeout_periods.get_ref())
+        .ok_or_else(|| {
+            at.at(
+                "timing.lvdt_timeout_periods",
+                &t.lvdt_timeout_periods,
+                "timeout too long",
+            )
+        })?;
+    Ok(Durations {
+        period,
+        status_period,
+        stats_log_period,
+        command_holdoff,
+        lvdt_timeout,
+    })
+}
+
+/// A gain set as resolved: the config key that gave it (`gain`,
+/// `inline_gain`, `corner.gain`, `corner.inline_gain`), its file, and its
+/// spectral radius per axle (front, rear) on the plant it runs on.
+#[derive(Debug, Clone)]
+struct ResolvedGain {
+    set: GainSet,
+    key: &'static str,
+    file: Option<PathBuf>,
+    radius: [f64; 2],
+}
+
+/// An inline gain `k` (two entries, checked) as made for `td_s`.
+fn inline_gain(k: &[f64], td_s: f64) -> GainSet {
+    GainSet::Shared(GainFile {
+        k: [k[0], k[1]],
+        td_s,
+        source: "inline".into(),
+        certificate: None,
+        design: None,
+    })
+}
+
+/// The top-level `gain` or `inline_gain`, checked against the plant it
+/// runs on whatever its file claims (an unstable linear loop stops
+/// start-up); none when every corner names its own. With its warnings.
+fn check_top_gain(
+    file: &EcuFile,
+    vehicle: &Vehicle,
+    td_s: f64,
+    base: &Path,
+    at: &Locator,
+) -> Result<(Option<ResolvedGain>, Vec<String>), FileError> {
+    let every_corner_has_its_own = !file.corner.is_empty()
+        && file
+            .corner
+            .iter()
+            .all(|c| c.gain.is_some() || c.inline_gain.is_some());
+    let (set, key, gain_file, span) = match (&file.gain, &file.inline_gain) {
+        (Some(g), None) => {
+            let resolved = resolve(base, g.get_ref());
+            (GainSet::load(&resolved)?, "gain", Some(resolved), g.span())
+        }
+        (None, Some(k)) if k.get_ref().iter().all(|v| v.is_finite() && v.abs() < 1e9) => (
+            inline_gain(k.get_ref(), td_s),
+            "inline_gain",
+            None,
+            k.span(),
+        ),
+        (None, Some(k)) => return Err(at.at("inline_gain", k, "gain entries must be finite")),
+        (None, None) if every_corner_has_its_own => return Ok((None, Vec::new())),
+        (gain, _) => {
+            return Err(at.error(
+                "gain",
+                gain.as_ref().map(Spanned::span),
+                "give exactly one of `gain` (a gain file) or `inline_gain`",
+            ))
+        }
+    };
+    let (radius, warnings) = check_gain_set(&set, vehicle, td_s, gain_file.as_deref(), None)
+        .map_err(|e| at.error(key, Some(span), e))?;
+    let gain = ResolvedGain {
+        set,
+        key,
+        file: gain_file,
+        radius,
+    };
+    Ok((Some(gain), warnings))
+}
+
+/// The control law of `controller`, but for each corner's gain.
+#[derive(Debug, Clone, Copy)]
+enum ControlLaw {
+    /// K and the inverse model of this damper (its current range the limits').
+    SemiActive(MrDamperParams),
+    /// A fixed current, A.
+    Passive(f64),
+}
+
+impl ControlLaw {
+    fn with_gain(self, gain: &GainFile) -> Controller {
+        match self {
+            ControlLaw::SemiActive(damper) => Controller::SemiActive {
+                gain: gain.gain(),
+                damper: MrDamper::new(damper),
+            },
+            ControlLaw::Passive(current_a) => Controller::Passive { current_a },
+        }
+    }
+}
+
+/// `controller`: the vehicle's damper within the limits, or a passive
+/// current within the limits.
+fn check_controller(
+    file: &EcuFile,
+    vehicle: &Vehicle,
+    at: &Locator,
+) -> Result<ControlLaw, FileError> {
+    let l = &file.limits;
+    let (min, max) = (*l.min_current_a.get_ref(), *l.max_current_a.get_ref());
+    match file.controller {
+        ControllerKind::SemiActive => {
+            let mut damper = vehicle.damper;
+            damper.min_current_a = min;
+            damper.max_current_a = max;
+            Ok(ControlLaw::SemiActive(damper))
+        }
+        ControllerKind::Passive => {
+            let current = *file.passive_current_a.get_ref();
+            if current < min || current > max {
+                return Err(at.at(
+                    "passive_current_a",
+                    &file.passive_current_a,
+                    "must lie within the limits",
+                ));
+            }
+            Ok(ControlLaw::Passive(current))
+        }
+    }
+}
+
+/// What the corners are resolved against.
+struct Resolved<'a> {
+    db: &'a Database,
+    vehicle: &'a Vehicle,
+    td_s: f64,
+    top_gain: Option<&'a ResolvedGain>,
+    law: ControlLaw,
+    base: &'a Path,
+}
+
+/// The `[[corner]]` entries, resolved: the core's corners, the gain each
+/// runs, and the warnings about those gains.
+struct Corners {
+    corners: Vec<CornerConfig>,
+    gains: Vec<CornerGain>,
+    warnings: Vec<String>,
+}
+
+/// `[[corner]]`: one to four distinct corners, each resolved against the
+/// DBC with its gain ([`check_corner`]); then what concerns several
+/// corners: no signal shared, every slot of a command message owned.
+fn check_corners(file: &EcuFile, with: &Resolved, at: &Locator) -> Result<Corners, FileError> {
+    if file.corner.is_empty() || file.corner.len() > MAX_CORNERS {
+        return Err(at.error(
+            "corner",
+            None,
+            format!(
+                "need 1 to {MAX_CORNERS} [[corner]] entries, got {}",
+                file.corner.len()
+            ),
+        ));
+    }
+    let mut out = Corners {
+        corners: Vec::with_capacity(file.corner.len()),
+        gains: Vec::with_capacity(file.corner.len()),
+        warnings: Vec::new(),
+    };
+    // (message, signal, role, corner) of every command signal a corner owns.
+    let mut owned_command_signals: Vec<(String, String, &str, &str)> = Vec::new();
+    for entry in &file.corner {
+        let Some(position) = CORNER_NAMES.iter().position(|n| n == entry.name.get_ref()) else {
+            return Err(at.at(
+                "corner.name",
+                &entry.name,
+                format!("`{}`: expected one of FL, FR, RL, RR", entry.name.get_ref()),
+            ));
+        };
+        if out.corners.iter().any(|c| c.position == position) {
+            return Err(at.at(
+                "corner.name",
+                &entry.name,
+                format!("corner {} configured twice", entry.name.get_ref()),
+            ));
+        }
+        let name = CORNER_NAMES[position];
+        let messages = check_corner_messages(entry, name, file, with.db, &out.corners, at)?;
+        for (role, signal) in [
+            ("setpoint", &messages.setpoint_signal),
+            ("mode", &messages.mode_signal),
+        ] {
+            owned_command_signals.push((
+                entry.command_message.get_ref().clone(),
+                signal.clone(),
+                role,
+                name,
+            ));
+        }
+        let (gain, warnings) = check_corner_gain(entry, name, position, with, at)?;
+        out.warnings.extend(warnings);
+        out.corners.push(CornerConfig {
+            name,
+            position,
+            lvdt: messages.lvdt,
+            command: messages.command,
+            controller: with.law.with_gain(&gain.gain),
+        });
+        out.gains.push(gain);
+    }
+    check_signals_not_shared(&out.corners, file, at)?;
+    // Every signal of a command message the daemon sends is written by
+    // a corner it controls: a slot left to the zeroed payload would be a
+    // valid 0 A `passive` setpoint for a damper nobody controls, and its
+    // driver would never fall back to its own safe current.
+    check_command_slots_owned(with.db, &owned_command_signals).map_err(|(message, reason)| {
+        let entry = file
+            .corner
+            .iter()
+            .find(|c| *c.command_message.get_ref() == message);
+        at.error(
+            "corner.command_message",
+            entry.map(|c| c.command_message.span()),
+            reason,
+        )
+    })?;
+    Ok(out)
+}
+
+/// One corner's LVDT and command messages, resolved against the DBC.
+struct CornerMessages {
+    lvdt: LvdtLayout,
+    command: CommandLayout,
+    /// The names of its setpoint and mode signals.
+    setpoint_signal: String,
+    mode_signal: String,
+}
+
+/// One corner's LVDT and command messages from the DBC: their layouts,
+/// 11-bit ids, classic frames unless the bus is CAN FD, 4-bit counters, no
+/// message both an LVDT and a command message (of this corner or one
+/// `before` it), and a setpoint signal that carries the limits.
+fn check_corner_messages(
+    entry: &CornerEntry,
+    name: &'static str,
+    file: &EcuFile,
+    db: &Database,
+    before: &[CornerConfig],
+    at: &Locator,
+) -> Result<CornerMessages, FileError> {
+    let (lvdt_key, command_key) = ("corner.lvdt_message", "corner.command_message");
+    let (lvdt_message, command_message) = (
+        entry.lvdt_message.get_ref(),
+        entry.command_message.get_ref(),
+    );
+    let command_err = |reason: String| at.at(command_key, &entry.command_message, reason);
+    let signal = |given: &Option<String>, message: &str, plain: &str| {
+        given
+            .clone()
+            .unwrap_or_else(|| corner_signal_name(db, message, plain, name))
+    };
+    let deflection_signal = signal(&entry.deflection_signal, lvdt_message, "Deflection");
+    let rate_signal = signal(
+        &entry.deflection_rate_signal,
+        lvdt_message,
+        "DeflectionRate",
+    );
+    let setpoint_signal = signal(&entry.setpoint_signal, command_message, "CurrentSetpoint");
+    let mode_signal = signal(&entry.mode_signal, command_message, "Mode");
+    let lvdt = LvdtLayout::from_dbc(
+        db,
+        lvdt_message,
+        &deflection_signal,
+        (!file.plausibility.derive_rate).then_some(rate_signal.as_str()),
+    )
+    // The DBC's kind (a missing message or signal) is kept for callers.
+    .map_err(|e| {
+        at.at(lvdt_key, &entry.lvdt_message, e.to_string())
+            .with_kind(e.kind)
+    })?;
+    let command = CommandLayout::from_dbc(db, command_message, &setpoint_signal, &mode_signal)
+        .map_err(|e| command_err(e.to_string()).with_kind(e.kind))?;
+    let messages = [
+        (lvdt_key, &entry.lvdt_message, lvdt.counter),
+        (command_key, &entry.command_message, command.counter),
+    ];
+    for (key, message, _) in messages {
+        let Some(def) = db.message(message.get_ref()) else {
+            continue;
+        };
+        if def.extended {
+            return Err(at.at(key, message, format!("{} has an extended id: the bus contract uses 11-bit ids (its CRC covers an 11-bit id)", message.get_ref())));
+        }
+        if def.dlc > 8 && !file.uses_fd() {
+            return Err(at.at(key, message, format!("{} is {} bytes, a CAN FD frame: set [bus] data_bitrate (which opens CAN FD sockets)", message.get_ref(), def.dlc)));
+        }
+    }
+    // Corners may share a message (one counter and CRC for all), but
+    // never a signal: checked once every corner is resolved.
+    if before
+        .iter()
+        .any(|other| other.lvdt.id == command.id || other.command.id == lvdt.id)
+    {
+        return Err(command_err(
+            "one message cannot be both an LVDT message and a command message".into(),
+        ));
+    }
+    // The rolling counters are 4-bit on both sides (0..15, +1 per frame).
+    for (key, message, counter) in messages {
+        if counter.length != 4 || counter.signed {
+            return Err(at.at(key, message, format!("{}.Counter must be a 4-bit unsigned signal (the contract's rolling counter), got {} bits", message.get_ref(), counter.length)));
+        }
+    }
+    if lvdt.id == command.id {
+        return Err(command_err(
+            "the command message is the LVDT message".into(),
+        ));
+    }
+    // Every current the daemon may send must come back from the frame as
+    // itself within the setpoint resolution, and the largest never above
+    // the limit: a setpoint signal too short, too coarse or offset cannot
+    // carry the limits.
+    check_setpoint_signal(&command, &file.limits)
+        .map_err(|reason| command_err(format!("{command_message}.{setpoint_signal}: {reason}")))?;
+    Ok(CornerMessages {
+        lvdt,
+        command,
+        setpoint_signal,
+        mode_signal,
+    })
+}
+
+/// The gain `corner` runs: its own (`corner.gain` or `corner.inline_gain`,
+/// at most one, checked on its plant), or the top-level one; a per-axle
+/// set gives it its axle's.
+fn check_corner_gain(
+    entry: &CornerEntry,
+    name: &'static str,
+    position: usize,
+    with: &Resolved,
+    at: &Locator,
+) -> Result<(CornerGain, Vec<String>), FileError> {
+    let axle = crate::model::full_car::Corner::ALL[position].axle();
+    let own = match (&entry.gain, &entry.inline_gain) {
+        (Some(g), Some(_)) => {
+            return Err(at.at(
+                "corner.gain",
+                g,
+                format!("corner {name}: give at most one of `gain` (a gain file) or `inline_gain`"),
+            ))
+        }
+        (Some(g), None) => {
+            let resolved = resolve(with.base, g.get_ref());
+            let set = GainSet::load(&resolved)?;
+            Some((set, "corner.gain", Some(resolved), g.span()))
+        }
+        (None, Some(k)) => {
+            if k.get_ref().len() != 2 {
+                return Err(at.at(
+                    "corner.inline_gain",
+                    k,
+                    "must have exactly two entries [K1 (N/m), K2 (N·s/m)]",
+                ));
+            }
+            if !k.get_ref().iter().all(|v| v.is_finite() && v.abs() < 1e9) {
+                return Err(at.at(
+                    "corner.inline_gain",
+                    k,
+                    "gain entries must be finite numbers below 1e9 in magnitude",
+                ));
+            }
+            let set = inline_gain(k.get_ref(), with.td_s);
+            Some((set, "corner.inline_gain", None, k.span()))
+        }
+        (None, None) => None,
+    };
+    let (resolved, warnings) = match own {
+        Some((set, key, file, span)) => {
+            let (radius, warnings) =
+                check_gain_set(&set, with.vehicle, with.td_s, file.as_deref(), Some(name))
+                    .map_err(|e| at.error(key, Some(span), e))?;
+            let gain = ResolvedGain {
+                set,
+                key,
+                file,
+                radius,
+            };
+            (gain, warnings)
+        }
+        None => {
+            let top = with
+                .top_gain
+                .expect("a corner without its own gain has the top-level one");
+            (top.clone(), Vec::new())
+        }
+    };
+    let gain = CornerGain {
+        corner: name,
+        axle,
+        key: resolved.key,
+        file: resolved.file,
+        table: matches!(resolved.set, GainSet::PerAxle(_)).then_some(axle),
+        spectral_radius: resolved.radius[axle as usize],
+        gain: resolved.set.for_axle(axle).clone(),
+    };
+    Ok((gain, warnings))
+}
+
+/// Within a message every corner's signals are its own and none is the
+/// counter or the CRC (the DBC already refuses overlapping signals, so the
+/// same signal named twice is what is left); every mode signal carries
+/// every mode.
+fn check_signals_not_shared(
+    corners: &[CornerConfig],
+    file: &EcuFile,
+    at: &Locator,
+) -> Result<(), FileError> {
+    let mut used: Vec<(u32, crate::core::codec::SignalCodec, &str)> = Vec::new();
+    for (c, entry) in corners.iter().zip(&file.corner) {
+        let (lvdt, command) = (&entry.lvdt_message, &entry.command_message);
+        let roles = [
+            (
+                c.lvdt.id,
+                Some(c.lvdt.deflection),
+                lvdt,
+                "corner.lvdt_message",
+            ),
+            (
+                c.lvdt.id,
+                c.lvdt.deflection_rate,
+                lvdt,
+                "corner.lvdt_message",
+            ),
+            (
+                c.command.id,
+                Some(c.command.current_setpoint),
+                command,
+                "corner.command_message",
+            ),
+            (
+                c.command.id,
+                Some(c.command.mode),
+                command,
+                "corner.command_message",
+            ),
+        ];
+        for (id, codec, message, key) in roles {
+            let Some(codec) = codec else { continue };
+            let clash = used
+                .iter()
+                .find(|(i, u, _)| *i == id && *u == codec)
+                .map(|(_, _, who)| *who);
+            let reserved =
+                [c.lvdt.counter, c.lvdt.crc, c.command.counter, c.command.crc].contains(&codec);
+            if clash.is_some() || reserved {
+                return Err(at.at(
+                    key,
+                    &entry.name,
+                    format!(
+                        "corner {} uses a signal of {} that {}: each corner of a shared message needs its own signals (deflection_signal, deflection_rate_signal, setpoint_signal, mode_signal)",
+                        c.name,
+                        message.get_ref(),
+                        clash.map_or("is the message's Counter or CRC".to_string(), |who| format!("corner {who} uses too"))
+                    ),
+                ));
+            }
+            used.push((id, codec, c.name));
+        }
+        // Every mode value must come back from the frame as itself.
+        for mode in [Mode::Passive, Mode::SemiActive, Mode::FailSafe] {
+            let mut data = [0u8; crate::core::contract::MAX_PAYLOAD];
+            c.command.mode.write_raw(mode as u64, &mut data);
+            if c.command.mode.raw(&data) != mode as u64 || c.command.mode.signed {
+                return Err(at.error(
+                    "corner",
+                    None,
+                    format!("{}: the mode signal of corner {} cannot carry {:?} ({}): it needs 2 unsigned bits or more", command.get_ref(), c.name, mode, mode as u8),
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// `status_message`: an 11-bit message of the DBC with the status layout,
+/// whose id no corner's message has.
+fn check_status_message(
+    file: &EcuFile,
+    db: &Database,
+    corners: &[CornerConfig],
+    at: &Locator,
+) -> Result<Option<StatusLayout>, FileError> {
+    let Some(message) = &file.status_message else {
+        return Ok(None);
+    };
+    let name = message.get_ref();
+    let err = |reason: String| at.at("status_message", message, reason);
+    if db.message(name).is_some_and(|m| m.extended) {
+        return Err(err(format!(
+            "{name} has an extended id: the daemon sends 11-bit ids only"
+        )));
+    }
+    let status = StatusLayout::from_dbc(db, name).map_err(|e| err(e.to_string()))?;
+    if corners
+        .iter()
+        .any(|c| c.lvdt.id == status.id || c.command.id == status.id)
+    {
+        return Err(err(format!("{name} shares its id with a corner's message")));
+    }
+    Ok(Some(status))
+}
+
+/// `[bus]`: the bit rates and the load limit in range, and the budget of
+/// the schedule on it, refused over `max_load` when `budget` says so. With
+/// the warning of a limit above the whole bus.
+fn check_bus(
+    table: &BusTable,
+    settings: &EcuSettings,
+    db: &Database,
+    budget: BusBudget,
+    at: &Locator,
+) -> Result<(BusReport, Vec<String>), FileError> {
+    let mut warnings = Vec::new();
+    at.in_range(
+        "bus.bitrate",
+        &table.bitrate,
+        (10_000.0, 1_000_000.0),
+        "bit/s (the nominal rate: 10 k to 1 M)",
+    )?;
+    at.in_range(
+        "bus.max_load",
+        &table.max_load,
+        (0.01, MAX_MAX_LOAD),
+        "(a fraction of the bus; above 1 only to study an overloaded bus)",
+    )?;
+    if *table.max_load.get_ref() > 1.0 {
+        warnings.push(format!(
+            "[bus] max_load = {} lets a schedule start that needs more than the whole bus: frames will queue, setpoints come late, LVDT periods are missed (for studying overload on an emulated bus, never for a vehicle)",
+            table.max_load.get_ref()
+        ));
+    }
+    if let Some(d) = &table.data_bitrate {
+        at.in_range(
+            "bus.data_bitrate",
+            d,
+            (*table.bitrate.get_ref(), 8_000_000.0),
+            "bit/s (CAN FD data phase: from bitrate to 8 M)",
+        )?;
+    }
+    let report = bus_report(table, settings, db);
+    if budget == BusBudget::Refuse && !report.fits() {
+        return Err(at.at("bus.max_load", &table.max_load, report.refusal()));
+    }
+    Ok((report, warnings))
 }
 
 /// Checks every gain of `set` against the plant it runs on at `td_s`: a
@@ -1357,26 +1649,12 @@ fn check_gain_set(
     Ok((radius, warnings))
 }
 
-/// The length of `inline_gain` in the `index`-th `[[corner]]` as written
-/// (an array longer than two must not be cut to two silently).
-fn raw_corner_inline_len(text: &str, index: usize) -> Option<usize> {
-    let raw: toml::Table = toml::from_str(text).ok()?;
-    raw.get("corner")?
-        .as_array()?
-        .get(index)?
-        .get("inline_gain")?
-        .as_array()
-        .map(Vec::len)
-}
-
-/// The worst-case budget of the schedule `settings` puts on the bus: each
-/// corner's LVDT frame and setpoint per period, `ECU_STATUS` per status period.
 /// The setpoint signal of `command` carries `limits`: the minimum, the
 /// maximum and the fail-safe current encode within the setpoint resolution,
 /// and the maximum never above itself (rounding to the signal's steps is
 /// monotonic, so no current within the limits encodes above the maximum).
 pub fn check_setpoint_signal(command: &CommandLayout, limits: &Limits) -> Result<(), String> {
-    let tolerance = limits.setpoint_resolution_a;
+    let tolerance = *limits.setpoint_resolution_a.get_ref();
     // Every current between the limits is rounded to the signal's step:
     // half a step at most from what the controller meant.
     let step = command.current_setpoint.resolution();
@@ -1399,9 +1677,9 @@ pub fn check_setpoint_signal(command: &CommandLayout, limits: &Limits) -> Result
         (fits, command.decode(data.payload()).map(|s| s.0))
     };
     for (what, current) in [
-        ("min_current_a", limits.min_current_a),
-        ("max_current_a", limits.max_current_a),
-        ("fail_safe_current_a", limits.fail_safe_current_a),
+        ("min_current_a", *limits.min_current_a.get_ref()),
+        ("max_current_a", *limits.max_current_a.get_ref()),
+        ("fail_safe_current_a", *limits.fail_safe_current_a.get_ref()),
     ] {
         let (fits, back) = encoded(current);
         match back {
@@ -1415,11 +1693,11 @@ pub fn check_setpoint_signal(command: &CommandLayout, limits: &Limits) -> Result
             }
         }
     }
-    let (_, top) = encoded(limits.max_current_a);
-    if top.is_some_and(|t| t > limits.max_current_a + 1e-12) {
+    let (_, top) = encoded(*limits.max_current_a.get_ref());
+    if top.is_some_and(|t| t > *limits.max_current_a.get_ref() + 1e-12) {
         return Err(format!(
             "max_current_a = {} A encodes as {} A, above the limit",
-            limits.max_current_a,
+            *limits.max_current_a.get_ref(),
             top.unwrap_or_default()
         ));
     }
@@ -1467,6 +1745,8 @@ fn check_command_slots_owned(
     Ok(())
 }
 
+/// The worst-case budget of the schedule `settings` puts on the bus: each
+/// corner's LVDT frame and setpoint per period, `ECU_STATUS` per status period.
 fn bus_report(table: &BusTable, settings: &EcuSettings, db: &Database) -> BusReport {
     use crate::core::bus::{
         bus_budget, required_bitrates, schedule_at_period, shortest_control_period_s, BusBitrates,
@@ -1510,7 +1790,9 @@ fn bus_report(table: &BusTable, settings: &EcuSettings, db: &Database) -> BusRep
             rate: *rate,
         })
         .collect();
-    let rates = BusBitrates::new(table.bitrate, table.data_bitrate);
+    let (bitrate, data_bitrate) = table.bitrates();
+    let max_load = *table.max_load.get_ref();
+    let rates = BusBitrates::new(bitrate, data_bitrate);
     let period_s = settings.period.as_secs_f64();
     let periodic = schedule_at_period(&schedule, period_s);
     let (messages, load) = match bus_budget(&periodic, rates) {
@@ -1533,20 +1815,20 @@ fn bus_report(table: &BusTable, settings: &EcuSettings, db: &Database) -> BusRep
         ),
         Err(_) => (Vec::new(), f64::INFINITY),
     };
-    let ratio = table.data_bitrate.map_or(1.0, |d| d / table.bitrate);
-    let needed = required_bitrates(&schedule, period_s, table.max_load, ratio).ok();
+    let ratio = data_bitrate.map_or(1.0, |d| d / bitrate);
+    let needed = required_bitrates(&schedule, period_s, max_load, ratio).ok();
     BusReport {
-        bitrate: table.bitrate,
-        data_bitrate: table.data_bitrate,
+        bitrate,
+        data_bitrate,
         load,
-        max_load: table.max_load,
+        max_load,
         messages,
-        shortest_period_ms: shortest_control_period_s(&schedule, rates, table.max_load)
+        shortest_period_ms: shortest_control_period_s(&schedule, rates, max_load)
             .ok()
             .map(|s| s * 1000.0),
         bitrate_needed: needed.map(|r| r.nominal_bitrate_bps),
         data_bitrate_needed: needed
-            .filter(|_| table.data_bitrate.is_some())
+            .filter(|_| data_bitrate.is_some())
             .map(|r| r.data_bitrate_bps),
     }
 }
@@ -2257,5 +2539,95 @@ pub(crate) mod bus_budget {
             td[0].contains("[front]") && td[1].contains("[rear]"),
             "{td:?}"
         );
+    }
+    #[test]
+    fn a_key_is_located_however_it_is_spelled() {
+        // `[limits]` written as dotted keys at the top level.
+        let dotted = |t: String| {
+            t.replacen("[limits]\n", "", 1)
+                .replacen("min_current_a =", "limits.min_current_a =", 1)
+                .replacen("max_current_a =", "limits.max_current_a =", 1)
+                .replacen("fail_safe_current_a =", "limits.fail_safe_current_a =", 1)
+        };
+        let (_d, path) = shipped("damper-ecu-per-corner.toml", dotted);
+        LoadedConfig::load(&path).unwrap();
+        // No spaces, a quoted key, a dotted key: each refusal names the
+        // line where the value is written.
+        for to in [
+            "max_current_a=9",
+            "\"max_current_a\" = 9",
+            "limits.max_current_a = 9",
+        ] {
+            let (_d, path) = shipped("damper-ecu-per-corner.toml", |t| {
+                let t = if to.starts_with("limits.") {
+                    dotted(t)
+                } else {
+                    t
+                };
+                t.replacen("limits.max_current_a = 1.8", to, 1).replacen(
+                    "max_current_a = 1.8",
+                    to,
+                    1,
+                )
+            });
+            let text = std::fs::read_to_string(&path).unwrap();
+            let err = LoadedConfig::load(&path).unwrap_err();
+            assert_eq!(
+                err.key.as_deref(),
+                Some("limits.max_current_a"),
+                "{to}: {err}"
+            );
+            let written = text.lines().position(|l| l == to).map(|i| i + 1);
+            assert!(written.is_some(), "{to} not written: {text}");
+            assert_eq!(err.line, written, "{to}: {err}");
+        }
+    }
+
+    #[test]
+    fn a_refused_default_is_located_at_its_tables_header() {
+        // derive_rate at 10 ms: the default 100 Hz cut-off is above the
+        // loop's 50 Hz Nyquist frequency.
+        let (_d, path) = shipped("damper-ecu-per-corner.toml", |t| {
+            t.replace("period_ms = 1.0", "period_ms = 10.0")
+                .replace("derive_rate = false", "derive_rate = true")
+                .replace("rate_filter_cutoff_hz = 100.0\n", "")
+        });
+        let err = LoadedConfig::load(&path).unwrap_err();
+        assert_eq!(
+            err.key.as_deref(),
+            Some("plausibility.rate_filter_cutoff_hz"),
+            "{err}"
+        );
+        assert_eq!(
+            err.line,
+            Some(line_after(&path, "[timing]", "[plausibility]")),
+            "{err}"
+        );
+        // The bus budget refused at [bus] when max_load is its default.
+        let (_d, path) = shipped("damper-ecu-per-corner.toml", |t| {
+            t.replace("[limits]", "[bus]\nbitrate = 500_000\n\n[limits]")
+        });
+        let err = LoadedConfig::load(&path).unwrap_err();
+        assert_eq!(err.key.as_deref(), Some("bus.max_load"), "{err}");
+        assert_eq!(
+            err.line,
+            Some(line_after(&path, "log_level", "[bus]")),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn an_unknown_controller_is_refused_at_its_key_with_the_names_it_may_be() {
+        let (_d, path) = shipped("damper-ecu.toml", |t| {
+            t.replace("controller = \"semi_active\"", "controller = \"activ`e\"")
+        });
+        let err = LoadedConfig::load(&path).unwrap_err();
+        assert_eq!(err.key.as_deref(), Some("controller"), "{err}");
+        assert_eq!(err.kind, crate::files::error::FileErrorKind::Invalid);
+        assert_eq!(
+            err.reason, "`activ`e`: expected \"semi_active\" or \"passive\"",
+            "{err}"
+        );
+        assert!(err.line.is_some(), "{err}");
     }
 }

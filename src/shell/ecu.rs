@@ -343,7 +343,7 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
         let watchdog_period = sd_notify::watchdog_enabled(false, &mut watchdog_usec)
             .then(|| Duration::from_micros(watchdog_usec / 2))
             .filter(|p| !p.is_zero());
-        arm_fail_safe(&config.file.interface, &ecu);
+        arm_fail_safe(config.file.interface.get_ref(), &ecu);
         Daemon {
             next_stats_log: now + config.stats_log_period,
             config,
@@ -400,8 +400,11 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
 
     fn open_bus(&self) -> io::Result<O::Bus> {
         let rx_ids: Vec<u32> = self.ecu.rx_ids().collect();
-        self.opener
-            .open(&self.config.file.interface, &rx_ids, self.config.uses_fd())
+        self.opener.open(
+            self.config.file.interface.get_ref(),
+            &rx_ids,
+            self.config.uses_fd(),
+        )
     }
 
     /// Runs until a [`ControlRequest::Shutdown`], with fail-safe sent on
@@ -420,12 +423,12 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
                     Ok(bus) => bus,
                     Err(e) if open_error_is_final(&e) => {
                         return Err(ShellError::InterfaceUnusable {
-                            interface: self.config.file.interface.clone(),
+                            interface: self.config.file.interface.get_ref().clone(),
                             source: e,
                         });
                     }
                     Err(e) => {
-                        warn!(interface = %self.config.file.interface, error = %e, retry_ms = self.backoff.as_millis() as u64, "cannot open CAN interface");
+                        warn!(interface = %self.config.file.interface.get_ref(), error = %e, retry_ms = self.backoff.as_millis() as u64, "cannot open CAN interface");
                         // No socket: nothing can be sent, so a shutdown ends here.
                         match self.wait_to_reopen(&mut timer, &mut requests, true).await {
                             Some(Served::Shutdown) => return Ok(self.stopped()),
@@ -511,15 +514,15 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
         // an interface that is down still opens, and would otherwise be
         // reopened every few milliseconds for as long as it stays down.
         if !self.ready_sent {
-            info!(interface = %self.config.file.interface, corners = self.ecu.settings().corners.len(), gains = %self.config.gains_summary(), "damper-ecu running");
+            info!(interface = %self.config.file.interface.get_ref(), corners = self.ecu.settings().corners.len(), gains = %self.config.gains_summary(), "damper-ecu running");
             systemd_notify(&[sd_notify::NotifyState::Ready]);
             self.ready_sent = true;
         } else if switched {
             self.summary.switched += 1;
-            info!(interface = %self.config.file.interface, "moved to the socket of the new configuration");
+            info!(interface = %self.config.file.interface.get_ref(), "moved to the socket of the new configuration");
         } else {
             self.summary.reopened += 1;
-            info!(interface = %self.config.file.interface, "CAN interface reopened");
+            info!(interface = %self.config.file.interface.get_ref(), "CAN interface reopened");
         }
         self.rx_clock.socket_opened(self.now());
         self.consecutive_tx_failures = 0;
@@ -774,7 +777,7 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
         match self.open_bus() {
             Ok(new) => Some(Served::Switch(new)),
             Err(e) => {
-                warn!(interface = %self.config.file.interface, error = %e, "cannot open the socket of the new configuration; reopening");
+                warn!(interface = %self.config.file.interface.get_ref(), error = %e, "cannot open the socket of the new configuration; reopening");
                 Some(Served::Reopen)
             }
         }
@@ -829,7 +832,7 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
                     self.next_stats_log = now + new.stats_log_period;
                 }
                 self.config = new;
-                arm_fail_safe(&self.config.file.interface, &self.ecu);
+                arm_fail_safe(self.config.file.interface.get_ref(), &self.ecu);
                 self.summary.reloads += 1;
                 info!(gains = %self.config.gains_summary(), "configuration reloaded");
                 new_socket

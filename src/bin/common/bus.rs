@@ -23,7 +23,7 @@ pub fn bitrates(
         return Ok(None);
     };
     let data_bitrate =
-        data_bitrate.or_else(|| config.file.bus.as_ref().and_then(|b| b.data_bitrate));
+        data_bitrate.or_else(|| config.file.bus.as_ref().and_then(|b| b.bitrates().1));
     within("--bitrate", nominal, 10_000.0, 1_000_000.0)?;
     if let Some(d) = data_bitrate {
         within("--data-bitrate", d, nominal, 8_000_000.0)?;

@@ -520,7 +520,7 @@ fn sim_full_car_layout(args: &SimArgs, layout: &Path) -> anyhow::Result<()> {
         ))
         .into());
     }
-    if config.file.controller != "semi_active" {
+    if config.file.controller != damper_ecu::files::config::ControllerKind::SemiActive {
         return Err(crate::InvalidInput(format!(
             "{}: controller = \"{}\": --full-car --layout compares the configured semi-active gains against passive",
             layout.display(),
@@ -548,7 +548,7 @@ fn sim_full_car_layout(args: &SimArgs, layout: &Path) -> anyhow::Result<()> {
         .map(|ms| ms / 1000.0);
     let mut passive = config.settings.clone();
     passive.set_controller(Controller::Passive {
-        current_a: config.file.passive_current_a,
+        current_a: *config.file.passive_current_a.get_ref(),
     });
     let mut results = serde_json::Map::new();
     let mut rows = Vec::new();
@@ -623,7 +623,7 @@ fn sim_full_car_layout(args: &SimArgs, layout: &Path) -> anyhow::Result<()> {
     print_full_car_table(&rows, false);
     println!(
         "(m/s², rad/s², m; passive: every corner at passive_current_a = {} A)",
-        config.file.passive_current_a
+        config.file.passive_current_a.get_ref()
     );
     Ok(())
 }
