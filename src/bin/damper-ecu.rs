@@ -13,6 +13,7 @@ use clap::Parser;
 mod man;
 #[path = "common/refusal.rs"]
 mod refusal;
+use damper_ecu::files::check::ConfigCheck;
 use damper_ecu::files::config::LoadedConfig;
 use damper_ecu::shell::can::SocketCanOpener;
 use damper_ecu::shell::ecu::{
@@ -184,146 +185,31 @@ fn check_config(args: &Args) -> ExitCode {
 /// The exit code and what goes to stdout; human lines meant for stderr are
 /// written there as they come.
 fn check_config_report(args: &Args) -> (u8, String) {
-    use std::fmt::Write as _;
-    let mut out = String::new();
-    let config = match LoadedConfig::load_without_bus_check(&args.config) {
-        Ok(c) => c,
-        Err(e) => {
+    let check = ConfigCheck::of(&args.config);
+    if check.loaded.is_none() {
+        if let Some(e) = &check.error {
             say(format_args!("damper-ecu: invalid configuration: {e}"));
-            if args.json {
-                let _ = writeln!(
-                    out,
-                    "{}",
-                    serde_json::json!({"valid": false, "error": e.to_string(), "warnings": [], "bus": null})
-                );
-            }
-            return (2, out);
         }
-    };
-    let mut warnings = config.warnings.clone();
-    if config.bus.is_none() {
-        warnings.push("no [bus] table: the schedule's bus load is not checked".to_string());
     }
-    for w in &warnings {
+    for w in &check.warnings {
         say(format_args!("damper-ecu: warning: {w}"));
     }
-    let fits = config.bus.as_ref().is_none_or(|b| b.fits());
-    let refusal = (!fits).then(|| {
-        let reason = config.bus.as_ref().map(|b| b.refusal()).unwrap_or_default();
-        format!("{}: bus.max_load: {reason}", args.config.display())
-    });
-    if let Some(r) = &refusal {
-        say(format_args!("damper-ecu: invalid configuration: {r}"));
+    if check.loaded.is_some() {
+        if let Some(r) = &check.error {
+            say(format_args!("damper-ecu: invalid configuration: {r}"));
+        }
     }
-    // One K for every corner is said as before; gains per axle or per
-    // corner are listed, one line per corner, after the summary.
-    let gains = &config.corner_gains;
-    let one_k = gains.windows(2).all(|w| w[0].gain.k == w[1].gain.k);
-    let k_text = match gains.first() {
-        Some(g) if one_k => format!("K = [{}, {}]", g.gain.k[0], g.gain.k[1]),
-        _ => "K per corner".to_string(),
-    };
-    let mut summary = format!(
-        "{}: ok ({} corner(s) on {}, {k_text}, current {}..{} A, fail-safe {} A)",
-        args.config.display(),
-        config.settings.corners.len(),
-        config.file.interface.get_ref(),
-        config.settings.min_current_a,
-        config.settings.max_current_a,
-        config.settings.fail_safe_current_a
-    );
-    for g in gains {
-        summary.push_str(&format!("\n  {}", g.describe()));
-    }
-    let gain_reports: Vec<_> = gains.iter().map(|g| g.report()).collect();
     if args.json {
-        let _ = writeln!(
-            out,
-            "{}",
-            serde_json::json!({
-                "valid": fits,
-                "error": refusal,
-                "warnings": warnings,
-                "bus": config.bus,
-                "corners": config.settings.corners.len(),
-                "interface": config.file.interface.get_ref(),
-                "controller": config.file.controller,
-                "gains": gain_reports,
-            })
-        );
-        if fits {
+        if let Some(summary) = check.summary() {
             say(format_args!("{summary}"));
         }
-        return (if fits { 0 } else { 2 }, out);
-    }
-    if let Some(bus) = &config.bus {
-        write_bus_budget(&mut out, bus);
-    }
-    if !fits {
-        return (2, out);
-    }
-    let _ = writeln!(out, "{summary}");
-    (0, out)
-}
-
-/// The bus budget as a table.
-fn write_bus_budget(out: &mut String, bus: &damper_ecu::files::config::BusReport) {
-    use std::fmt::Write as _;
-    let kind = match bus.data_bitrate {
-        Some(d) => {
-            format!("CAN FD, data phase {d} bit/s (frames over 8 bytes with bit-rate switch)")
-        }
-        None => "Classical CAN".to_string(),
-    };
-    let _ = writeln!(
-        out,
-        "bus budget: {} bit/s {kind}, worst-case stuffing, max_load {:.0} %",
-        bus.bitrate,
-        100.0 * bus.max_load
-    );
-    let _ = writeln!(
-        out,
-        "  {:<16} {:>10} {:>6} {:>9} {:>9}",
-        "message", "frames/s", "bits", "time", "load"
-    );
-    for m in &bus.messages {
-        let _ = writeln!(
-            out,
-            "  {:<16} {:>10.1} {:>6} {:>6.1} µs {:>8.2} %",
-            m.name,
-            m.frames_per_s,
-            m.bits,
-            m.tx_time_us,
-            100.0 * m.load
+        let json = serde_json::to_value(&check).map_or_else(
+            |e| format!("{{\"valid\": false, \"error\": \"cannot write the report: {e}\"}}"),
+            |v| v.to_string(),
         );
+        return (check.exit_code(), format!("{json}\n"));
     }
-    let _ = writeln!(
-        out,
-        "  {:<16} {:>10} {:>6} {:>9} {:>8.2} %",
-        "total",
-        "",
-        "",
-        "",
-        100.0 * bus.load
-    );
-    if let Some(p) = bus.shortest_period_ms {
-        let _ = writeln!(
-            out,
-            "  shortest period that fits at this bit rate: {p:.3} ms"
-        );
-    }
-    match (bus.bitrate_needed, bus.data_bitrate_needed) {
-        (Some(b), Some(d)) => {
-            let _ = writeln!(
-                out,
-                "  bit rates this period needs (same data/nominal ratio): {b:.0} / {d:.0} bit/s"
-            );
-        }
-        (Some(b), None) => {
-            let _ = writeln!(out, "  bit rate this period needs: {b:.0} bit/s");
-        }
-        _ => {}
-    }
+    (check.exit_code(), check.stdout_text())
 }
 
 /// The man page damper-ecu(8) with the daemon's EXIT STATUS, SIGNALS and

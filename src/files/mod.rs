@@ -2,6 +2,7 @@
 //! vehicle and gain files. Each parser validates as a whole and fails with
 //! the file, the line, the key and the reason ([`error::FileError`]).
 
+pub mod check;
 pub mod config;
 pub mod dbc;
 pub mod error;
