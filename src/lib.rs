@@ -57,7 +57,7 @@
 //! // received at t = 1 ms is answered at once with a semi-active setpoint
 //! // (mode 1), within the configured limits.
 //! let frame = lvdt.encode(-0.0123, 0.5, 0);
-//! let out = ecu.on_frame(Duration::from_millis(1), frame.id, frame.payload());
+//! let out = ecu.on_frame(Duration::from_millis(1), frame.id(), frame.payload());
 //! let (current_a, mode) = setpoint(&out).expect("an answer");
 //! assert_eq!(mode, 1);
 //! assert!((0.0..=1.8).contains(&current_a));

@@ -63,7 +63,7 @@ fn frames_per_message(config: &LoadedConfig) -> Vec<(u32, Vec<Frame>)> {
                     }
                     let layout = config.settings.corners[corners[0]].lvdt;
                     layout.seal(k, &mut data);
-                    Frame::new(id, &data[..layout.dlc as usize])
+                    Frame::new(id, &data[..layout.dlc as usize]).expect("a CAN length")
                 })
                 .collect();
             (id, frames)

@@ -50,7 +50,7 @@ impl BusOpener for OnceOpener {
 
 fn frame(config: &LoadedConfig, deflection: f64, rate: f64, counter: u8) -> RxFrame {
     let lvdt = config.settings.corners[0].lvdt;
-    RxFrame::data(lvdt.id, lvdt.encode(deflection, rate, counter).payload())
+    RxFrame::data(lvdt.id, lvdt.encode(deflection, rate, counter).payload()).expect("a CAN length")
 }
 
 #[tokio::test(start_paused = true)]
@@ -295,7 +295,7 @@ impl CanIo for FloodBus {
         let k = self.next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         let (id, payloads) = &self.frames[k % self.frames.len()];
         let round = k / self.frames.len();
-        Ok(RxFrame::data(*id, &payloads[round % payloads.len()]))
+        RxFrame::data(*id, &payloads[round % payloads.len()]).map_err(io::Error::other)
     }
     async fn send(&self, id: u32, data: &[u8]) -> io::Result<()> {
         self.sent

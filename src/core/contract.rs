@@ -64,15 +64,26 @@ pub const MAX_PAYLOAD: usize = 64;
 
 /// One CAN frame as the cores see it: an id and a payload, classic (0–8
 /// bytes) or CAN FD (up to 64). The one frame type of the project: the ECU's
-/// outputs, the emulator's LVDT frames and what the shell received.
+/// outputs, the emulator's LVDT frames and what the shell received. Its
+/// payload is never longer than [`MAX_PAYLOAD`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Frame {
     /// Identifier (11-bit; the cores handle standard ids only).
-    pub id: u32,
-    /// Payload length in bytes.
-    pub len: u8,
-    /// Payload, the first `len` bytes used.
-    pub data: [u8; MAX_PAYLOAD],
+    id: u32,
+    /// Payload length in bytes, at most [`MAX_PAYLOAD`].
+    len: u8,
+    /// Payload, the first `len` bytes used, the rest zero.
+    data: [u8; MAX_PAYLOAD],
+}
+
+/// A payload no CAN frame can carry.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "{len} bytes is not a CAN frame length: 0 to 8 (Classical CAN or CAN FD), or 12, 16, 20, 24, 32, 48 or 64 (CAN FD)"
+)]
+pub struct FrameLengthError {
+    /// The payload's length in bytes.
+    pub len: usize,
 }
 
 impl Default for Frame {
@@ -86,16 +97,33 @@ impl Default for Frame {
 }
 
 impl Frame {
-    /// A frame with `payload` (cut at [`MAX_PAYLOAD`] bytes).
-    pub fn new(id: u32, payload: &[u8]) -> Self {
-        let len = payload.len().min(MAX_PAYLOAD);
-        let mut data = [0; MAX_PAYLOAD];
-        data[..len].copy_from_slice(&payload[..len]);
-        Frame {
-            id,
-            len: len as u8,
-            data,
+    /// A frame with `payload`, if its length is one a CAN frame has: 0 to 8
+    /// bytes, or CAN FD's 12, 16, 20, 24, 32, 48 or 64.
+    pub fn new(id: u32, payload: &[u8]) -> Result<Self, FrameLengthError> {
+        if !crate::core::bus::is_valid_payload_len(payload.len() as u64) {
+            return Err(FrameLengthError { len: payload.len() });
         }
+        let mut data = [0; MAX_PAYLOAD];
+        data[..payload.len()].copy_from_slice(payload);
+        Ok(Frame {
+            id,
+            len: payload.len() as u8,
+            data,
+        })
+    }
+
+    /// A frame of the first `len` bytes of `data` (at most all of them),
+    /// for the encoders, whose lengths come from a checked layout; bytes
+    /// past `len` are cleared.
+    pub(crate) fn from_buffer(id: u32, mut data: [u8; MAX_PAYLOAD], len: u8) -> Self {
+        let len = len.min(MAX_PAYLOAD as u8);
+        data[len as usize..].fill(0);
+        Frame { id, len, data }
+    }
+
+    /// The identifier.
+    pub fn id(&self) -> u32 {
+        self.id
     }
 
     /// The payload.
@@ -217,7 +245,7 @@ impl LvdtLayout {
         let mut data = [0u8; MAX_PAYLOAD];
         self.write_signals(deflection_m, deflection_rate_mps, &mut data);
         self.seal(counter, &mut data);
-        Frame::new(self.id, &data[..self.dlc as usize])
+        Frame::from_buffer(self.id, data, self.dlc)
     }
 }
 
@@ -246,7 +274,7 @@ impl CommandLayout {
         let mut data = [0u8; MAX_PAYLOAD];
         let fits = self.write_signals(current_a, mode, &mut data);
         self.seal(counter, &mut data);
-        (Frame::new(self.id, &data[..self.dlc as usize]), fits)
+        (Frame::from_buffer(self.id, data, self.dlc), fits)
     }
 
     /// Decodes this corner's (current, mode raw, counter) if the frame has
@@ -264,5 +292,39 @@ impl CommandLayout {
             self.mode.raw(data) as u8,
             self.counter.raw(data) as u8,
         ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_frame_takes_every_can_length_and_refuses_the_others() {
+        let bytes = [0xA5u8; MAX_PAYLOAD + 1];
+        for len in 0..=MAX_PAYLOAD + 1 {
+            let valid = len <= 8 || [12, 16, 20, 24, 32, 48, 64].contains(&len);
+            match Frame::new(0x123, &bytes[..len]) {
+                Ok(frame) => {
+                    assert!(valid, "{len} bytes accepted");
+                    assert_eq!(frame.id(), 0x123);
+                    assert_eq!(frame.payload(), &bytes[..len]);
+                    assert_eq!(frame.len(), len);
+                }
+                Err(e) => {
+                    assert!(!valid, "{len} bytes refused");
+                    assert_eq!(e, FrameLengthError { len });
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn an_encoder_frame_is_cut_at_the_largest_payload() {
+        let frame = Frame::from_buffer(0x10, [7; MAX_PAYLOAD], 200);
+        assert_eq!(frame.len(), MAX_PAYLOAD);
+        let frame = Frame::from_buffer(0x10, [7; MAX_PAYLOAD], 3);
+        assert_eq!(frame.payload(), &[7, 7, 7]);
+        assert_eq!(frame, Frame::new(0x10, &[7, 7, 7]).unwrap());
     }
 }

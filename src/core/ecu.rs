@@ -346,7 +346,7 @@ impl Outgoing {
 
     /// `(id, payload)` of each frame.
     pub fn iter(&self) -> impl Iterator<Item = (u32, &[u8])> {
-        self.frames().iter().map(|f| (f.id, f.payload()))
+        self.frames().iter().map(|f| (f.id(), f.payload()))
     }
 
     /// Number of frames.
@@ -828,7 +828,7 @@ impl Ecu {
         layout.seal(message.tx_counter, &mut data);
         message.tx_counter = (message.tx_counter + 1) & 0xF;
         message.gathering_since = None;
-        out.push(Frame::new(layout.id, &data[..layout.dlc as usize]));
+        out.push(Frame::from_buffer(layout.id, data, layout.dlc));
     }
 
     /// Whether every corner of command message `index` that is `Ok`, or
@@ -1177,7 +1177,7 @@ impl Ecu {
             .counter
             .write_raw(self.status_counter as u64, &mut data);
         self.status_counter = (self.status_counter + 1) & 0xF;
-        Some(Frame::new(layout.id, &data[..layout.dlc as usize]))
+        Some(Frame::from_buffer(layout.id, data, layout.dlc))
     }
 
     /// Fail-safe on every corner at once (shutdown, or a fault of the
@@ -1708,7 +1708,7 @@ mod shared_messages {
             .write_signals(deflection[1], -0.1, &mut data);
         let layout = s.corners[a].lvdt;
         layout.seal(counter, &mut data);
-        Frame::new(layout.id, &data[..layout.dlc as usize])
+        Frame::from_buffer(layout.id, data, layout.dlc)
     }
 
     /// `periods` periods of both axle frames (counters 0, 1, ...) at 1, 2, ...
@@ -1719,8 +1719,8 @@ mod shared_messages {
                 let t = MS * (k as u32 + 1);
                 let front = axle(s, 0, 1, [0.01, -0.01], k);
                 let rear = axle(s, 2, 3, [0.02, -0.02], k);
-                ecu.on_frame(t, front.id, front.payload());
-                ecu.on_frame(t, rear.id, rear.payload()).len()
+                ecu.on_frame(t, front.id(), front.payload());
+                ecu.on_frame(t, rear.id(), rear.payload()).len()
             })
             .collect()
     }
@@ -1742,13 +1742,13 @@ mod shared_messages {
         let front = axle(&s, 0, 1, [0.01, -0.01], 0);
         let rear = axle(&s, 2, 3, [0.02, -0.02], 0);
         assert!(
-            ecu.on_frame(MS, front.id, front.payload()).is_empty(),
+            ecu.on_frame(MS, front.id(), front.payload()).is_empty(),
             "waits for the rear axle"
         );
-        let out = ecu.on_frame(MS, rear.id, rear.payload());
+        let out = ecu.on_frame(MS, rear.id(), rear.payload());
         assert_eq!(out.len(), 1);
         let cmd = out.frames()[0];
-        assert_eq!(cmd.id, s.corners[0].command.id);
+        assert_eq!(cmd.id(), s.corners[0].command.id);
         let setpoints = decoded(&s, &cmd);
         assert!(
             setpoints.iter().all(|&(_, m)| m == Mode::SemiActive as u8),
@@ -1788,7 +1788,7 @@ mod shared_messages {
         let mut ecu = Ecu::new(s.clone(), Duration::ZERO);
         let mut front = axle(&s, 0, 1, [0.01, -0.01], 0);
         front[7] ^= 0x5A;
-        assert!(ecu.on_frame(MS, front.id, front.payload()).is_empty());
+        assert!(ecu.on_frame(MS, front.id(), front.payload()).is_empty());
         let stats: Vec<(&str, CornerStats)> =
             ecu.corner_stats().map(|(n, _, st)| (n, st)).collect();
         assert_eq!(stats[0].1.wrong_crc, 1);
@@ -1807,7 +1807,7 @@ mod shared_messages {
         let handled = received + Duration::from_micros(400);
         let front = axle(&s, 0, 1, [0.011, -0.011], 3);
         assert!(ecu
-            .on_frame_received(handled, received, front.id, front.payload())
+            .on_frame_received(handled, received, front.id(), front.payload())
             .is_empty());
         assert_eq!(ecu.next_deadline(), received + s.command_holdoff);
         // The rear frame that arrived inside the hold-off completes it.
@@ -1815,7 +1815,7 @@ mod shared_messages {
         let out = ecu.on_frame_received(
             handled + Duration::from_micros(10),
             received + Duration::from_micros(450),
-            rear.id,
+            rear.id(),
             rear.payload(),
         );
         assert_eq!(out.len(), 1);
@@ -1831,7 +1831,7 @@ mod shared_messages {
         // The rear frame of the fourth period is lost.
         let t = MS * 4;
         let front = axle(&s, 0, 1, [0.011, -0.011], 3);
-        assert!(ecu.on_frame(t, front.id, front.payload()).is_empty());
+        assert!(ecu.on_frame(t, front.id(), front.payload()).is_empty());
         let due = t + s.command_holdoff;
         assert_eq!(ecu.next_deadline(), due);
         assert!(ecu.on_timer(due - Duration::from_micros(1)).is_empty());
@@ -1868,15 +1868,15 @@ mod shared_messages {
                 // The setpoints the rear corners were last sent.
                 let front = axle(&s, 0, 1, [0.01, -0.01], 3);
                 let rear = axle(&s, 2, 3, [0.02, -0.02], 3);
-                ecu.on_frame(MS * 4, front.id, front.payload());
-                ecu.on_frame(MS * 4, rear.id, rear.payload()).frames()[0]
+                ecu.on_frame(MS * 4, front.id(), front.payload());
+                ecu.on_frame(MS * 4, rear.id(), rear.payload()).frames()[0]
             });
             assert!(ecu.reconfigure(new.clone(), MS * 4).is_empty());
             // Only the front axle's frame of the next period comes: the
             // hold-off sends the frame with the rear corners' held setpoint.
             let t = MS * 5;
             let front = axle(new, 0, 1, [0.011, -0.011], 4);
-            assert!(ecu.on_frame(t, front.id, front.payload()).is_empty());
+            assert!(ecu.on_frame(t, front.id(), front.payload()).is_empty());
             let out = ecu.on_timer(t + new.command_holdoff);
             assert_eq!(out.len(), 1);
             (held_rear, decoded(new, &out.frames()[0]))
@@ -1898,10 +1898,10 @@ mod shared_messages {
         let front = axle(&other, 0, 1, [0.01, -0.01], 0);
         // (-0.01 m at 0.1 m/s: about 0.6 A with the paper's K, inside the limits.)
         let rear = axle(&other, 2, 3, [-0.01, -0.02], 0);
-        ecu.on_frame(MS, front.id, front.payload());
+        ecu.on_frame(MS, front.id(), front.payload());
         let setpoints = decoded(
             &other,
-            &ecu.on_frame(MS, rear.id, rear.payload()).frames()[0],
+            &ecu.on_frame(MS, rear.id(), rear.payload()).frames()[0],
         );
         for (c, d, r) in [(0, 0.01, 0.1), (2, -0.01, 0.1)] {
             let want = |settings: &EcuSettings| {
@@ -1933,7 +1933,7 @@ mod shared_messages {
             let t = MS * (k as u32 + 1);
             ecu.on_timer(t);
             let front = axle(&s, 0, 1, [0.01, -0.01], k);
-            let out = ecu.on_frame(t, front.id, front.payload());
+            let out = ecu.on_frame(t, front.id(), front.payload());
             if k >= 8 {
                 assert_eq!(out.len(), 1, "period {k}");
                 let setpoints = decoded(&s, &out.frames()[0]);
@@ -1965,7 +1965,7 @@ mod shared_messages {
         for k in 0..8u8 {
             let t = MS * (k as u32 + 1);
             let front = axle(&s, 0, 1, [0.01, -0.01], k);
-            answered_at_once.push(ecu.on_frame(t, front.id, front.payload()).len());
+            answered_at_once.push(ecu.on_frame(t, front.id(), front.payload()).len());
             ecu.on_timer(t + s.command_holdoff);
         }
         let timeout_periods = (s.lvdt_timeout.as_nanos() / s.period.as_nanos()) as usize;
@@ -1990,9 +1990,9 @@ mod shared_messages {
         // setpoints go out before the second's replace them.
         let t = MS * 3;
         let first = axle(&s, 0, 1, [0.01, -0.01], 2);
-        assert!(ecu.on_frame(t, first.id, first.payload()).is_empty());
+        assert!(ecu.on_frame(t, first.id(), first.payload()).is_empty());
         let second = axle(&s, 0, 1, [0.012, -0.012], 3);
-        let out = ecu.on_frame(t + Duration::from_micros(100), second.id, second.payload());
+        let out = ecu.on_frame(t + Duration::from_micros(100), second.id(), second.payload());
         assert_eq!(out.len(), 1, "the gathered frame is flushed");
         let stats: Vec<CornerStats> = ecu.corner_stats().map(|(_, _, st)| st).collect();
         assert_eq!(stats[0].setpoints_sent, 3);
@@ -2008,7 +2008,7 @@ mod shared_messages {
         for k in 0..3u8 {
             let t = MS * (k as u32 + 1) + offset;
             let front = axle(&s, 0, 1, [0.01, -0.01], k);
-            ecu.on_frame(t, front.id, front.payload());
+            ecu.on_frame(t, front.id(), front.payload());
             ecu.on_timer(t + s.command_holdoff);
         }
         let mut sends = Vec::new();

@@ -8,7 +8,7 @@ use std::future::Future;
 use std::io;
 use std::time::SystemTime;
 
-use crate::core::contract::Frame;
+use crate::core::contract::{Frame, FrameLengthError};
 
 /// One received frame, copied out of the socket (no allocation), with what
 /// the kernel said about it.
@@ -25,18 +25,19 @@ pub struct RxFrame {
 }
 
 impl RxFrame {
-    /// A data frame received now (no kernel timestamp).
-    pub fn data(id: u32, payload: &[u8]) -> Self {
-        RxFrame {
-            frame: Frame::new(id, payload),
+    /// A data frame received now (no kernel timestamp), if `payload` has
+    /// the length of a CAN frame.
+    pub fn data(id: u32, payload: &[u8]) -> Result<Self, FrameLengthError> {
+        Ok(RxFrame {
+            frame: Frame::new(id, payload)?,
             error: false,
             rx_time: None,
-        }
+        })
     }
 
     /// The identifier.
     pub fn id(&self) -> u32 {
-        self.frame.id
+        self.frame.id()
     }
 
     /// The payload.
@@ -108,7 +109,9 @@ impl SocketCanBus {
     }
 }
 
-fn copy_frame(frame: &CanFrame, rx_time: Option<SystemTime>) -> RxFrame {
+/// The frame the socket returned, copied out; a payload of a length no CAN
+/// frame has (which the kernel never returns) is an `InvalidData` error.
+fn copy_frame(frame: &CanFrame, rx_time: Option<SystemTime>) -> io::Result<RxFrame> {
     let error = matches!(frame, CanFrame::Error(_));
     let id = if error {
         // The raw can_id of an error frame carries the error classes.
@@ -116,11 +119,15 @@ fn copy_frame(frame: &CanFrame, rx_time: Option<SystemTime>) -> RxFrame {
     } else {
         raw_id(frame.id())
     };
-    RxFrame {
-        frame: Frame::new(id, frame.data()),
+    Ok(RxFrame {
+        frame: Frame::new(id, frame.data()).map_err(received_invalid)?,
         error,
         rx_time,
-    }
+    })
+}
+
+fn received_invalid(e: FrameLengthError) -> io::Error {
+    io::Error::new(io::ErrorKind::InvalidData, e)
 }
 
 fn raw_id(id: Id) -> u32 {
@@ -130,16 +137,16 @@ fn raw_id(id: Id) -> u32 {
     }
 }
 
-fn copy_any_frame(frame: CanAnyFrame, rx_time: Option<SystemTime>) -> RxFrame {
+fn copy_any_frame(frame: CanAnyFrame, rx_time: Option<SystemTime>) -> io::Result<RxFrame> {
     match frame {
         CanAnyFrame::Normal(f) => copy_frame(&CanFrame::Data(f), rx_time),
         CanAnyFrame::Remote(f) => copy_frame(&CanFrame::Remote(f), rx_time),
         CanAnyFrame::Error(f) => copy_frame(&CanFrame::Error(f), rx_time),
-        CanAnyFrame::Fd(f) => RxFrame {
-            frame: Frame::new(raw_id(f.id()), f.data()),
+        CanAnyFrame::Fd(f) => Ok(RxFrame {
+            frame: Frame::new(raw_id(f.id()), f.data()).map_err(received_invalid)?,
             error: false,
             rx_time,
-        },
+        }),
     }
 }
 
@@ -152,11 +159,11 @@ impl CanIo for SocketCanBus {
         match self {
             SocketCanBus::Classic(socket) => {
                 let (frame, ts) = socket.read_frame_with_timestamp().await?;
-                Ok(copy_frame(&frame, Some(ts)))
+                copy_frame(&frame, Some(ts))
             }
             SocketCanBus::Fd(socket) => {
                 let (frame, ts) = socket.read_frame_with_timestamp().await?;
-                Ok(copy_any_frame(frame, Some(ts)))
+                copy_any_frame(frame, Some(ts))
             }
         }
     }
@@ -211,7 +218,7 @@ impl BusOpener for SocketCanOpener {
 /// where the async runtime may be gone. Returns the frames sent.
 pub fn send_blocking(interface: &str, frames: &[Frame], rounds: usize) -> usize {
     use socketcan::Socket;
-    let fd = frames.iter().any(|f| f.len > 8);
+    let fd = frames.iter().any(|f| f.len() > 8);
     let classic = if fd {
         None
     } else {
@@ -228,13 +235,13 @@ pub fn send_blocking(interface: &str, frames: &[Frame], rounds: usize) -> usize 
     let mut sent = 0;
     for _ in 0..rounds {
         for f in frames {
-            let Some(id) = embedded_can::StandardId::new(f.id as u16) else {
+            let Some(id) = embedded_can::StandardId::new(f.id() as u16) else {
                 continue;
             };
             let ok = match (&classic, &flexible) {
                 (Some(socket), _) => CanFrame::new(id, f.payload())
                     .is_some_and(|frame| socket.write_frame(&frame).is_ok()),
-                (None, Some(socket)) if f.len > 8 => {
+                (None, Some(socket)) if f.len() > 8 => {
                     CanFdFrame::with_flags(id, f.payload(), FdFlags::BRS)
                         .is_some_and(|frame| socket.write_frame(&frame).is_ok())
                 }

@@ -83,7 +83,7 @@ async fn drain_ecu(bus: &impl CanIo, link: &mut PlantOnBus, at_ns: u64) -> io::R
 }
 
 async fn send(bus: &impl CanIo, frame: &Frame) -> io::Result<()> {
-    bus.send(frame.id, frame.payload()).await
+    bus.send(frame.id(), frame.payload()).await
 }
 
 /// Runs the emulated vehicle for `steps` control periods on `bus`.

@@ -111,14 +111,14 @@ impl ModelledBus {
     pub fn tx_time_ns(&self, frame: &Frame) -> u64 {
         match self.rates {
             None => 0,
-            Some(rates) => FrameSpec::for_payload(frame.id, frame.len).worst_case_tx_time_ns(rates),
+            Some(rates) => FrameSpec::for_payload(frame.id(), frame.len() as u8).worst_case_tx_time_ns(rates),
         }
     }
 
     /// `sender` wants `frame` on the bus from `ready_ns`. A frame with an id
     /// that is not an 11-bit id is ignored (the shells never send one).
     pub fn offer(&mut self, sender: Sender, frame: Frame, ready_ns: u64) {
-        let Some(id) = ArbitrationId::standard(frame.id) else {
+        let Some(id) = ArbitrationId::standard(frame.id()) else {
             return;
         };
         let tx = self.tx_time_ns(&frame);
@@ -249,10 +249,10 @@ impl PlantOnBus {
     /// The ECU sent `frame` at `now_ns`: it waits for the bus from then (on
     /// the ideal bus it is delivered at once).
     pub fn from_ecu(&mut self, frame: Frame, now_ns: u64) {
-        if self.plant.is_command_id(frame.id) {
-            self.plant.on_sent_by_ecu(frame.id, frame.payload());
+        if self.plant.is_command_id(frame.id()) {
+            self.plant.on_sent_by_ecu(frame.id(), frame.payload());
             if self.bus.is_ideal() {
-                self.plant.on_frame(frame.id, frame.payload());
+                self.plant.on_frame(frame.id(), frame.payload());
                 return;
             }
         }
@@ -267,16 +267,16 @@ impl PlantOnBus {
     pub fn poll(&mut self, until_ns: u64) -> Option<(Frame, u64)> {
         if self.bus.is_ideal() {
             let (frame, at_ns) = self.ideal_pending.pop_front()?;
-            self.plant.on_delivered_to_ecu(frame.id);
+            self.plant.on_delivered_to_ecu(frame.id());
             return Some((frame, at_ns));
         }
         while let Some((sender, frame, at_ns)) = self.bus.next_delivery(until_ns) {
             match sender {
                 Sender::Ecu => {
-                    self.plant.on_frame(frame.id, frame.payload());
+                    self.plant.on_frame(frame.id(), frame.payload());
                 }
                 Sender::Plant => {
-                    self.plant.on_delivered_to_ecu(frame.id);
+                    self.plant.on_delivered_to_ecu(frame.id());
                     return Some((frame, at_ns));
                 }
             }
@@ -411,7 +411,7 @@ pub fn run_with_ecu_core(
             let deadline = ns(ecu.next_deadline()).max(now);
             let until = deadline.min(t1);
             while let Some((frame, at_ns)) = link.poll(until) {
-                let out = ecu.on_frame(Duration::from_nanos(at_ns), frame.id, frame.payload());
+                let out = ecu.on_frame(Duration::from_nanos(at_ns), frame.id(), frame.payload());
                 for answer in out.frames() {
                     link.from_ecu(*answer, at_ns);
                 }

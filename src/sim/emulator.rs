@@ -412,7 +412,7 @@ impl PlantEmulator {
                 self.corners[index].answer_due = intact;
             }
             self.figures.frames_sent += 1;
-            out.push(Frame::new(layout.id, &data[..layout.dlc as usize]));
+            out.push(Frame::from_buffer(layout.id, data, layout.dlc));
         }
         out
     }

@@ -75,7 +75,7 @@ fn per_axle_gains_on_vcan_give_each_corner_eq13_of_its_own_axles_k() {
     for (corner, (deflection, rate)) in loaded.settings.corners.iter().zip(inputs) {
         let frame = corner.lvdt.encode(deflection, rate, 5);
         let hex: String = frame.payload().iter().map(|b| format!("{b:02X}")).collect();
-        cansend(&format!("{:03X}#{hex}", frame.id));
+        cansend(&format!("{:03X}#{hex}", frame.id()));
     }
     std::thread::sleep(Duration::from_millis(400));
     let stopped = daemon.stop();
