@@ -35,6 +35,7 @@
 //!
 //! ```
 //! use damper_ecu::files::config::LoadedConfig;
+//! use damper_ecu::core::contract::Mode;
 //! use damper_ecu::core::ecu::Ecu;
 //! use std::path::Path;
 //! use std::time::Duration;
@@ -49,25 +50,25 @@
 //! let setpoint = |out: &damper_ecu::core::ecu::Outgoing| {
 //!     out.iter()
 //!         .find(|(id, _)| *id == command.id)
-//!         .and_then(|(_, data)| command.decode(data))
-//!         .map(|(current_a, mode, _counter)| (current_a, mode))
+//!         .and_then(|(_, data)| command.decode(data).ok())
+//!         .map(|setpoint| (setpoint.current_a, setpoint.mode))
 //! };
 //!
 //! // A valid LVDT frame (deflection −12.3 mm, rate 0.5 m/s, counter 0)
 //! // received at t = 1 ms is answered at once with a semi-active setpoint
-//! // (mode 1), within the configured limits.
+//! // within the configured limits.
 //! let frame = lvdt.encode(-0.0123, 0.5, 0);
 //! let out = ecu.on_frame(Duration::from_millis(1), frame.id(), frame.payload());
 //! let (current_a, mode) = setpoint(&out).expect("an answer");
-//! assert_eq!(mode, 1);
+//! assert_eq!(mode, Mode::SemiActive);
 //! assert!((0.0..=1.8).contains(&current_a));
 //!
 //! // Time passes with nothing received: the shell sleeps until
 //! // `next_deadline`; past the LVDT timeout the timer sends the fail-safe
-//! // current (0.5 A, mode 2).
+//! // current (0.5 A).
 //! let deadline = ecu.next_deadline();
 //! let out = ecu.on_timer(deadline + Duration::from_millis(10));
-//! assert_eq!(setpoint(&out), Some((0.5, 2)));
+//! assert_eq!(setpoint(&out), Some((0.5, Mode::FailSafe)));
 //! # Ok::<(), damper_ecu::files::error::FileError>(())
 //! ```
 // `unsafe` only in small functions that allow it by name, each with its

@@ -25,7 +25,7 @@
 
 mod common;
 
-use damper_ecu::core::contract::Mode;
+use damper_ecu::core::contract::{Mode, Setpoint};
 use damper_ecu::core::ecu::{Ecu, EcuSettings};
 use damper_ecu::files::config::LoadedConfig;
 use proptest::prelude::*;
@@ -117,10 +117,15 @@ fn check_out(settings: &EcuSettings, out: &damper_ecu::core::ecu::Outgoing) -> (
     let (mut commands, mut semi_active) = (0, 0);
     for (id, data) in out.iter() {
         if let Some(c) = settings.corners.iter().find(|c| c.command.id == id) {
-            let (current, mode, _) = c
+            // A mode outside the `Mode` table does not decode.
+            let Setpoint {
+                current_a: current,
+                mode,
+                ..
+            } = c
                 .command
                 .decode(data)
-                .expect("every command frame has a valid CRC");
+                .expect("every command frame has a valid CRC and mode");
             assert!(current.is_finite(), "NaN on the bus");
             assert!(
                 current >= settings.min_current_a - 1e-9
@@ -129,9 +134,8 @@ fn check_out(settings: &EcuSettings, out: &damper_ecu::core::ecu::Outgoing) -> (
                 settings.min_current_a,
                 settings.max_current_a
             );
-            assert!(mode <= Mode::FailSafe as u8);
             commands += 1;
-            semi_active += u64::from(mode == Mode::SemiActive as u8);
+            semi_active += u64::from(mode == Mode::SemiActive);
         } else {
             let status = settings.status.expect("only commands and status go out");
             assert_eq!(id, status.id, "unexpected id {id:#X} sent");
@@ -713,7 +717,12 @@ fn check_shared_out(settings: &EcuSettings, out: &damper_ecu::core::ecu::Outgoin
             continue;
         }
         for c in carried {
-            let (current, mode, _) = c.command.decode(data).expect("a valid CRC");
+            // A mode outside the `Mode` table does not decode.
+            let current = c
+                .command
+                .decode(data)
+                .expect("a valid CRC and mode")
+                .current_a;
             assert!(current.is_finite(), "NaN on the bus");
             assert!(
                 current >= settings.min_current_a - 1e-9
@@ -721,7 +730,6 @@ fn check_shared_out(settings: &EcuSettings, out: &damper_ecu::core::ecu::Outgoin
                 "{}: current {current} A outside the limits",
                 c.name
             );
-            assert!(mode <= Mode::FailSafe as u8);
             pairs += 1;
         }
     }

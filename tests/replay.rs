@@ -6,6 +6,7 @@
 mod common;
 
 use common::{json, run, ROOT};
+use damper_ecu::core::contract::Mode;
 use damper_ecu::core::ecu::{Ecu, EcuSettings};
 use damper_ecu::files::config::LoadedConfig;
 use std::fmt::Write as _;
@@ -178,24 +179,24 @@ fn another_gain_diverges_at_the_first_setpoint_it_changes() {
         }
         _ => panic!("the shipped config is semi-active"),
     }
-    let live = |text: &str| -> Vec<(f64, Vec<(f64, u8)>)> {
+    let live = |text: &str| -> Vec<(f64, Vec<(f64, Mode)>)> {
         let (frames, _) = damper_ecu::offline::candump::parse_log(text.as_bytes());
         let cmd = base.corners[0].command;
         frames
             .iter()
             .filter(|f| f.id == cmd.id)
             .map(|f| {
-                let sp: Vec<(f64, u8)> = base
+                let sp: Vec<(f64, Mode)> = base
                     .corners
                     .iter()
                     .map(|c| {
-                        let (a, m, _) = c.command.decode(&f.data).unwrap();
-                        (a, m)
+                        let setpoint = c.command.decode(&f.data).unwrap();
+                        (setpoint.current_a, setpoint.mode)
                     })
                     .collect();
                 (f.timestamp_s.unwrap() - T0_S, sp)
             })
-            .filter(|(_, sp)| sp.iter().all(|&(_, m)| m != 2))
+            .filter(|(_, sp)| sp.iter().all(|&(_, m)| m != Mode::FailSafe))
             .collect()
     };
     let recorded = live(&std::fs::read_to_string(&log).unwrap());

@@ -4,6 +4,7 @@
 
 mod common;
 
+use damper_ecu::core::contract::Mode;
 use damper_ecu::files::config::LoadedConfig;
 use damper_ecu::shell::can::{BusOpener, CanIo, RxFrame};
 use damper_ecu::shell::ecu::{run_ecu, run_ecu_with_clock, ControlRequest, TokioClock};
@@ -89,7 +90,7 @@ async fn silence_gives_fail_safe_exactly_at_the_timeout_then_shutdown_is_fail_sa
     );
     assert!(startup
         .iter()
-        .all(|(_, id, d)| *id == command.id && command.decode(d).unwrap().1 == 2));
+        .all(|(_, id, d)| *id == command.id && command.decode(d).unwrap().mode == Mode::FailSafe));
 
     // Five valid frames, 1 ms apart: five semi-active setpoints at once.
     let mut last = Instant::now();
@@ -99,8 +100,8 @@ async fn silence_gives_fail_safe_exactly_at_the_timeout_then_shutdown_is_fail_sa
         tokio::time::sleep(Duration::from_millis(1)).await;
         loop {
             let (at, _, data) = sent_rx.recv().await.unwrap();
-            let mode = command.decode(&data).unwrap().1;
-            if mode == 1 {
+            let mode = command.decode(&data).unwrap().mode;
+            if mode == Mode::SemiActive {
                 // Answered at the instant it arrived.
                 assert_eq!(at, sent_at, "semi-active setpoint delayed");
                 last = at;
@@ -110,16 +111,17 @@ async fn silence_gives_fail_safe_exactly_at_the_timeout_then_shutdown_is_fail_sa
             // out before the frame is handled; never once data is trusted.
             assert_eq!(
                 (k, mode),
-                (0, 2),
+                (0, Mode::FailSafe),
                 "only start-up fail-safe before the first answer"
             );
         }
     }
     // Silence: the first fail-safe frame exactly one timeout after the last frame.
     let (at, _, data) = sent_rx.recv().await.unwrap();
+    let setpoint = command.decode(&data).unwrap();
     assert_eq!(
-        command.decode(&data).unwrap(),
-        (0.5, 2, command.decode(&data).unwrap().2)
+        (setpoint.current_a, setpoint.mode),
+        (0.5, Mode::FailSafe)
     );
     let timeout = config.settings.lvdt_timeout;
     let after = at.duration_since(last);
@@ -140,7 +142,7 @@ async fn silence_gives_fail_safe_exactly_at_the_timeout_then_shutdown_is_fail_sa
         tail.push(f);
     }
     let (_, _, last_frame) = tail.last().expect("fail-safe on shutdown");
-    assert_eq!(command.decode(last_frame).unwrap().1, 2);
+    assert_eq!(command.decode(last_frame).unwrap().mode, Mode::FailSafe);
 }
 
 /// The daemon's loop on tokio's (paused) clock over an in-memory bus: the

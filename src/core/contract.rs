@@ -182,7 +182,7 @@ pub struct CommandLayout {
     pub dlc: u8,
     /// This corner's setpoint signal (`CurrentSetpoint`, `CurrentSetpoint_FL` …), A.
     pub current_setpoint: SignalCodec,
-    /// This corner's mode signal (`Mode`, `Mode_FL` …): the raw [`Mode`] value.
+    /// This corner's mode signal (`Mode`, `Mode_FL` …): the [`Mode`] value.
     pub mode: SignalCodec,
     /// `Counter`: rolling counter, +1 per frame of the message, 0..15.
     pub counter: SignalCodec,
@@ -277,22 +277,61 @@ impl CommandLayout {
         (Frame::from_buffer(self.id, data, self.dlc), fits)
     }
 
-    /// Decodes this corner's (current, mode raw, counter) if the frame has
-    /// the message's length or more and its CRC is right.
-    pub fn decode(&self, data: &[u8]) -> Option<(f64, u8, u8)> {
+    /// Decodes this corner's setpoint if the frame has the message's length
+    /// or more, its CRC is right and its mode is one of the [`Mode`] table.
+    pub fn decode(&self, data: &[u8]) -> Result<Setpoint, CommandDecodeError> {
         if data.len() < self.dlc as usize {
-            return None;
+            return Err(CommandDecodeError::Short {
+                len: data.len(),
+                dlc: self.dlc,
+            });
         }
         let data = &data[..self.dlc as usize];
         if frame_crc(self.id, data, self.crc.first_byte()) as u64 != self.crc.raw(data) {
-            return None;
+            return Err(CommandDecodeError::WrongCrc);
         }
-        Some((
-            self.current_setpoint.decode(data),
-            self.mode.raw(data) as u8,
-            self.counter.raw(data) as u8,
-        ))
+        let mode = match self.mode.raw(data) {
+            0 => Mode::Passive,
+            1 => Mode::SemiActive,
+            2 => Mode::FailSafe,
+            raw => return Err(CommandDecodeError::UnknownMode(raw)),
+        };
+        Ok(Setpoint {
+            current_a: self.current_setpoint.decode(data),
+            mode,
+            counter: self.counter.raw(data) as u8,
+        })
     }
+}
+
+/// One corner's setpoint as a command frame carries it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Setpoint {
+    /// The damper current, A.
+    pub current_a: f64,
+    /// What the current is: passive, from the control law, or fail-safe.
+    pub mode: Mode,
+    /// The message's rolling counter, 0..15.
+    pub counter: u8,
+}
+
+/// Why a command frame does not decode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum CommandDecodeError {
+    /// Shorter than the DBC's length for the message.
+    #[error("{len} bytes, shorter than the message's {dlc}")]
+    Short {
+        /// The frame's length, bytes.
+        len: usize,
+        /// The message's length in the DBC, bytes.
+        dlc: u8,
+    },
+    /// The CRC byte does not match the frame.
+    #[error("wrong CRC")]
+    WrongCrc,
+    /// The mode signal holds a value outside the `Mode` table.
+    #[error("mode {0} is not passive (0), semi-active (1) or fail-safe (2)")]
+    UnknownMode(u64),
 }
 
 #[cfg(test)]
@@ -326,5 +365,41 @@ mod tests {
         let frame = Frame::from_buffer(0x10, [7; MAX_PAYLOAD], 3);
         assert_eq!(frame.payload(), &[7, 7, 7]);
         assert_eq!(frame, Frame::new(0x10, &[7, 7, 7]).unwrap());
+    }
+
+    #[test]
+    fn a_command_frame_decodes_as_its_setpoint_and_an_unknown_mode_as_an_error() {
+        let settings = crate::files::config::test_support::load_shipped("damper-ecu.toml").settings;
+        let command = settings.corners[0].command;
+        for mode in [Mode::Passive, Mode::SemiActive, Mode::FailSafe] {
+            let (frame, fits) = command.encode(0.75, mode, 5);
+            assert!(fits);
+            let setpoint = command.decode(frame.payload()).expect("decodes");
+            assert_eq!(setpoint.mode, mode);
+            assert_eq!(setpoint.counter, 5);
+            assert!((setpoint.current_a - 0.75).abs() <= command.current_setpoint.resolution());
+        }
+        // Mode 3 with a right CRC: refused, never read as some mode.
+        let mut data = [0u8; MAX_PAYLOAD];
+        command.write_signals(0.75, Mode::SemiActive, &mut data);
+        command.mode.write_raw(3, &mut data);
+        command.seal(0, &mut data);
+        assert_eq!(
+            command.decode(&data[..command.dlc as usize]),
+            Err(CommandDecodeError::UnknownMode(3))
+        );
+        let (mut frame, _) = command.encode(0.75, Mode::SemiActive, 0);
+        assert_eq!(
+            command.decode(&frame[..command.dlc as usize - 1]),
+            Err(CommandDecodeError::Short {
+                len: command.dlc as usize - 1,
+                dlc: command.dlc
+            })
+        );
+        frame[command.crc.first_byte()] ^= 1;
+        assert_eq!(
+            command.decode(frame.payload()),
+            Err(CommandDecodeError::WrongCrc)
+        );
     }
 }

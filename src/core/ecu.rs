@@ -1239,13 +1239,13 @@ mod tests {
         layout.encode(deflection, rate, counter).payload().to_vec()
     }
 
-    fn commands(s: &EcuSettings, out: &Outgoing) -> Vec<(f64, u8)> {
+    fn commands(s: &EcuSettings, out: &Outgoing) -> Vec<(f64, Mode)> {
         let layout = s.corners[0].command;
         out.iter()
             .filter(|(id, _)| *id == layout.id)
             .map(|(_, d)| {
-                let (i, mode, _) = layout.decode(d).expect("valid CRC");
-                (i, mode)
+                let setpoint = layout.decode(d).expect("valid CRC");
+                (setpoint.current_a, setpoint.mode)
             })
             .collect()
     }
@@ -1307,8 +1307,8 @@ mod tests {
             let frame = rr.lvdt.encode(0.01, 0.3, k);
             let out = ecu.on_frame(MS * (k as u32 + 1), rr.lvdt.id, frame.payload());
             assert_eq!(
-                rr.command.decode(out.frames()[0].payload()).unwrap().1,
-                Mode::SemiActive as u8
+                rr.command.decode(out.frames()[0].payload()).unwrap().mode,
+                Mode::SemiActive
             );
         }
         let mut fewer = s.clone();
@@ -1317,10 +1317,10 @@ mod tests {
         let frames: Vec<_> = left.iter().collect();
         assert_eq!(frames.len(), 1, "one frame on the command id left behind");
         assert_eq!(frames[0].0, rr.command.id);
-        let (current, mode, _) = rr.command.decode(frames[0].1).expect("valid CRC");
+        let setpoint = rr.command.decode(frames[0].1).expect("valid CRC");
         assert_eq!(
-            (current, mode),
-            (s.fail_safe_current_a, Mode::FailSafe as u8)
+            (setpoint.current_a, setpoint.mode),
+            (s.fail_safe_current_a, Mode::FailSafe)
         );
         assert!(ecu.rx_ids().all(|id| id != rr.lvdt.id));
     }
@@ -1375,7 +1375,7 @@ mod tests {
             "{} vs {i}",
             cmds[0].0
         );
-        assert_eq!(cmds[0].1, Mode::SemiActive as u8);
+        assert_eq!(cmds[0].1, Mode::SemiActive);
     }
 
     #[test]
@@ -1453,7 +1453,7 @@ mod tests {
             t += MS;
             assert_eq!(
                 commands(&s, &ecu.on_frame(t, 0x110, &lvdt(&s, 0.01, 0.2, counter)))[0].1,
-                Mode::SemiActive as u8
+                Mode::SemiActive
             );
             counter = (counter + 1) & 15;
         }
@@ -1462,7 +1462,7 @@ mod tests {
         assert_eq!(ecu.next_deadline(), last_frame + s.lvdt_timeout);
         let out = ecu.on_timer(last_frame + s.lvdt_timeout);
         let cmds = commands(&s, &out);
-        assert_eq!(cmds, vec![(0.5, Mode::FailSafe as u8)]);
+        assert_eq!(cmds, vec![(0.5, Mode::FailSafe)]);
         // Then at the nominal period.
         assert_eq!(ecu.next_deadline(), last_frame + s.lvdt_timeout + s.period);
         assert!(ecu
@@ -1481,9 +1481,9 @@ mod tests {
             let fail_safe_timer = ecu.on_timer(t);
             if n < s.recovery_frames {
                 assert!(commands(&s, &out).is_empty(), "frame {n}: not trusted yet");
-                assert_eq!(commands(&s, &fail_safe_timer)[0].1, Mode::FailSafe as u8);
+                assert_eq!(commands(&s, &fail_safe_timer)[0].1, Mode::FailSafe);
             } else {
-                assert_eq!(commands(&s, &out)[0].1, Mode::SemiActive as u8, "recovered");
+                assert_eq!(commands(&s, &out)[0].1, Mode::SemiActive, "recovered");
             }
         }
         assert_eq!(ecu.corner_stats().next().unwrap().2.recoveries, 1);
@@ -1509,7 +1509,7 @@ mod tests {
             let out = ecu.on_frame(t, 0x110, &lvdt(&s, defl, rate, counter));
             counter = (counter + 1) & 15;
             for (_, d) in out.iter() {
-                let (i, _, _) = layout.decode(d).unwrap();
+                let i = layout.decode(d).unwrap().current_a;
                 assert!(i >= s.min_current_a && i <= s.max_current_a, "{i}");
             }
         }
@@ -1558,15 +1558,15 @@ mod robustness {
         super::shipped_settings("damper-ecu-per-corner.toml")
     }
 
-    fn modes(s: &EcuSettings, out: &Outgoing) -> Vec<u8> {
+    fn modes(s: &EcuSettings, out: &Outgoing) -> Vec<Mode> {
         out.iter()
             .filter_map(|(id, d)| {
                 s.corners
                     .iter()
                     .find(|c| c.command.id == id)
-                    .and_then(|c| c.command.decode(d))
+                    .and_then(|c| c.command.decode(d).ok())
             })
-            .map(|(_, mode, _)| mode)
+            .map(|setpoint| setpoint.mode)
             .collect()
     }
 
@@ -1591,7 +1591,7 @@ mod robustness {
         // A fresh frame right after is answered (the counter stayed in step).
         let t = Duration::from_secs(1) + 2 * MS;
         let out = ecu.on_frame_received(t, t, lvdt.id, lvdt.encode(0.01, 0.1, 1).payload());
-        assert_eq!(modes(&s, &out), [Mode::SemiActive as u8]);
+        assert_eq!(modes(&s, &out), [Mode::SemiActive]);
         // As old as the timeout is stale (the timer would have timed the
         // corner out at that instant); just younger is fresh.
         let t2 = t + MS;
@@ -1633,7 +1633,7 @@ mod robustness {
             .corner_stats()
             .all(|(_, st, _)| st == CornerState::FailSafe));
         let out = ecu.on_timer(10 * MS);
-        assert_eq!(modes(&s, &out), vec![Mode::FailSafe as u8; s.corners.len()]);
+        assert_eq!(modes(&s, &out), vec![Mode::FailSafe; s.corners.len()]);
         assert_eq!(ecu.bus_errors.bus_off, 1);
         assert_eq!(
             ecu.on_error_frame(20 * MS, CAN_ERR_RESTARTED, &[0; 8]),
@@ -1725,12 +1725,12 @@ mod shared_messages {
             .collect()
     }
 
-    fn decoded(s: &EcuSettings, frame: &Frame) -> Vec<(f64, u8)> {
+    fn decoded(s: &EcuSettings, frame: &Frame) -> Vec<(f64, Mode)> {
         s.corners
             .iter()
             .map(|c| {
-                let (i, mode, _) = c.command.decode(frame.payload()).expect("valid CRC");
-                (i, mode)
+                let setpoint = c.command.decode(frame.payload()).expect("valid CRC");
+                (setpoint.current_a, setpoint.mode)
             })
             .collect()
     }
@@ -1751,7 +1751,7 @@ mod shared_messages {
         assert_eq!(cmd.id(), s.corners[0].command.id);
         let setpoints = decoded(&s, &cmd);
         assert!(
-            setpoints.iter().all(|&(_, m)| m == Mode::SemiActive as u8),
+            setpoints.iter().all(|&(_, m)| m == Mode::SemiActive),
             "{setpoints:?}"
         );
         // Each corner's own setpoint: the same law on its own data.
@@ -1839,7 +1839,7 @@ mod shared_messages {
         assert_eq!(out.len(), 1);
         let setpoints = decoded(&s, &out.frames()[0]);
         // Fresh front setpoints, the rear's held: all still semi-active.
-        assert!(setpoints.iter().all(|&(_, m)| m == Mode::SemiActive as u8));
+        assert!(setpoints.iter().all(|&(_, m)| m == Mode::SemiActive));
         let stats: Vec<CornerStats> = ecu.corner_stats().map(|(_, _, st)| st).collect();
         assert_eq!(stats[0].setpoints_sent, 4);
         assert_eq!(stats[2].setpoints_sent, 3);
@@ -1884,14 +1884,14 @@ mod shared_messages {
         // The same gains: the rear's last setpoints are repeated.
         let (held, same) = run(&s);
         assert_eq!(&same[2..], &held[2..]);
-        assert!(same.iter().all(|&(_, m)| m == Mode::SemiActive as u8));
+        assert!(same.iter().all(|&(_, m)| m == Mode::SemiActive));
         // The rear gain changed: the rear corners' setpoints of the old law
         // are not repeated as the new one's (fail-safe until fresh data);
         // the front corners, whose gain is the same, are not touched.
         let (_, changed) = run(&other);
         assert_eq!(&changed[..2], &same[..2]);
         for c in 2..4 {
-            assert_eq!(changed[c], (s.fail_safe_current_a, Mode::FailSafe as u8));
+            assert_eq!(changed[c], (s.fail_safe_current_a, Mode::FailSafe));
         }
         // And fresh rear data runs the rear's new K, the front's its own.
         let mut ecu = Ecu::new(other.clone(), Duration::ZERO);
@@ -1937,9 +1937,9 @@ mod shared_messages {
             if k >= 8 {
                 assert_eq!(out.len(), 1, "period {k}");
                 let setpoints = decoded(&s, &out.frames()[0]);
-                assert_eq!(setpoints[0].1, Mode::SemiActive as u8);
-                assert_eq!(setpoints[2], (s.fail_safe_current_a, Mode::FailSafe as u8));
-                assert_eq!(setpoints[3], (s.fail_safe_current_a, Mode::FailSafe as u8));
+                assert_eq!(setpoints[0].1, Mode::SemiActive);
+                assert_eq!(setpoints[2], (s.fail_safe_current_a, Mode::FailSafe));
+                assert_eq!(setpoints[3], (s.fail_safe_current_a, Mode::FailSafe));
             }
         }
         let states: Vec<CornerState> = ecu.corner_stats().map(|(_, st, _)| st).collect();

@@ -1396,7 +1396,7 @@ pub fn check_setpoint_signal(command: &CommandLayout, limits: &Limits) -> Result
     }
     let encoded = |current: f64| {
         let (data, fits) = command.encode(current, crate::core::contract::Mode::FailSafe, 0);
-        (fits, command.decode(data.payload()).map(|s| s.0))
+        (fits, command.decode(data.payload()).ok().map(|s| s.current_a))
     };
     for (what, current) in [
         ("min_current_a", limits.min_current_a),
@@ -1829,7 +1829,7 @@ pub(crate) mod bus_budget {
                 let mut current = s.min_current_a;
                 while current <= s.max_current_a {
                     let (frame, fits) = command.encode(current, Mode::SemiActive, 0);
-                    let back = command.decode(frame.payload()).unwrap().0;
+                    let back = command.decode(frame.payload()).unwrap().current_a;
                     assert!(fits, "{name} {}: {current} A", corner.name);
                     assert!(
                         back <= s.max_current_a + 1e-12,
@@ -1845,7 +1845,7 @@ pub(crate) mod bus_budget {
                 }
                 for limit in [s.min_current_a, s.max_current_a, s.fail_safe_current_a] {
                     let (frame, _) = command.encode(limit, Mode::FailSafe, 0);
-                    let back = command.decode(frame.payload()).unwrap().0;
+                    let back = command.decode(frame.payload()).unwrap().current_a;
                     assert!(
                         (back - limit).abs() <= 0.001,
                         "{name} {}: {limit} A as {back}",

@@ -32,17 +32,16 @@ pub struct Setpoint {
     pub corner: usize,
     /// Coil current, A, as the frame carries it.
     pub current_a: f64,
-    /// The mode signal's raw value (see [`Mode`]).
-    pub mode: u8,
+    /// The mode the frame carries.
+    pub mode: Mode,
 }
 
-/// The name of a raw mode value.
-pub fn mode_name(raw: u8) -> &'static str {
-    match raw {
-        x if x == Mode::Passive as u8 => "passive",
-        x if x == Mode::SemiActive as u8 => "semi_active",
-        x if x == Mode::FailSafe as u8 => "fail_safe",
-        _ => "unknown",
+/// The name of a mode, as the replay's output writes it.
+pub fn mode_name(mode: Mode) -> &'static str {
+    match mode {
+        Mode::Passive => "passive",
+        Mode::SemiActive => "semi_active",
+        Mode::FailSafe => "fail_safe",
     }
 }
 
@@ -62,11 +61,11 @@ pub struct CornerSummary {
 }
 
 impl CornerSummary {
-    fn add(&mut self, current_a: f64, mode: u8) {
+    fn add(&mut self, current_a: f64, mode: Mode) {
         match mode {
-            x if x == Mode::Passive as u8 => self.passive += 1,
-            x if x == Mode::SemiActive as u8 => self.semi_active += 1,
-            _ => self.fail_safe += 1,
+            Mode::Passive => self.passive += 1,
+            Mode::SemiActive => self.semi_active += 1,
+            Mode::FailSafe => self.fail_safe += 1,
         }
         self.min_current_a = Some(self.min_current_a.map_or(current_a, |m| m.min(current_a)));
         self.max_current_a = Some(self.max_current_a.map_or(current_a, |m| m.max(current_a)));
@@ -97,7 +96,8 @@ pub struct EpisodeCounts {
 pub struct Comparison {
     /// Recorded command frames read (CRC right).
     pub recorded_frames: u64,
-    /// Recorded command frames with a wrong CRC or length (not compared).
+    /// Recorded command frames with a wrong CRC or length, or a mode outside
+    /// the `Mode` table (not compared).
     pub recorded_unreadable: u64,
     /// Live frames compared one for one, over all command messages.
     pub frames_compared: u64,
@@ -152,7 +152,7 @@ pub struct ReplayReport {
 struct CommandFrame {
     t: Duration,
     /// (current, mode) per corner of the message, in the order of `carried`.
-    setpoints: [(f64, u8); crate::core::contract::MAX_CORNERS],
+    setpoints: [(f64, Mode); crate::core::contract::MAX_CORNERS],
     live: bool,
 }
 
@@ -311,13 +311,13 @@ impl Replay {
     fn decode(&self, q: usize, t: Duration, data: &[u8]) -> Option<CommandFrame> {
         let mut frame = CommandFrame {
             t,
-            setpoints: [(0.0, 0); crate::core::contract::MAX_CORNERS],
+            setpoints: [(0.0, Mode::FailSafe); crate::core::contract::MAX_CORNERS],
             live: true,
         };
         for (k, &c) in self.queues[q].carried.iter().enumerate() {
-            let (current_a, mode, _) = self.corners[c].command.decode(data)?;
-            frame.setpoints[k] = (current_a, mode);
-            frame.live &= mode != Mode::FailSafe as u8;
+            let setpoint = self.corners[c].command.decode(data).ok()?;
+            frame.setpoints[k] = (setpoint.current_a, setpoint.mode);
+            frame.live &= setpoint.mode != Mode::FailSafe;
         }
         Some(frame)
     }

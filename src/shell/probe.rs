@@ -151,7 +151,7 @@ fn is_answer(answer: Answer, command: &CommandLayout, sent: &[u8], got: &[u8]) -
         }
         Answer::Setpoint => command
             .decode(got)
-            .is_some_and(|(_, mode, _)| mode != crate::core::contract::Mode::FailSafe as u8),
+            .is_ok_and(|s| s.mode != crate::core::contract::Mode::FailSafe),
     }
 }
 
@@ -405,8 +405,8 @@ pub async fn paced(
                         let n = lvdt.dlc as usize;
                         let hit = match answer {
                             Answer::Setpoint => match command.decode(frame.payload()) {
-                                Some((got, mode, _)) if mode != crate::core::contract::Mode::FailSafe as u8 => {
-                                    outstanding[i].iter().position(|(_, _, want)| (got - want).abs() <= SETPOINT_MATCH_A)
+                                Ok(got) if got.mode != crate::core::contract::Mode::FailSafe => {
+                                    outstanding[i].iter().position(|(_, _, want)| (got.current_a - want).abs() <= SETPOINT_MATCH_A)
                                 }
                                 _ => None,
                             },

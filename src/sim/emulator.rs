@@ -465,7 +465,7 @@ impl PlantEmulator {
         for c in self.corners.iter_mut().filter(|c| c.command.id == id) {
             if c.command
                 .decode(data)
-                .is_some_and(|(_, mode, _)| mode != Mode::FailSafe as u8)
+                .is_ok_and(|s| s.mode != Mode::FailSafe)
             {
                 c.awaiting_reply = false;
             }
@@ -480,7 +480,10 @@ impl PlantEmulator {
         let mut answered = 0;
         let mut decoded_any = false;
         for c in self.corners.iter_mut().filter(|c| c.command.id == id) {
-            let Some((current_a, mode, _)) = c.command.decode(data) else {
+            let Ok(crate::core::contract::Setpoint {
+                current_a, mode, ..
+            }) = c.command.decode(data)
+            else {
                 continue;
             };
             decoded_any = true;
@@ -488,7 +491,7 @@ impl PlantEmulator {
             c.latest_setpoint_a = current_a;
             c.last_setpoint_at_s = now;
             c.in_driver_fallback = false;
-            if mode == Mode::FailSafe as u8 {
+            if mode == Mode::FailSafe {
                 self.figures.fail_safe_setpoints += 1;
                 continue;
             }

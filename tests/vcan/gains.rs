@@ -103,9 +103,9 @@ fn per_axle_gains_on_vcan_give_each_corner_eq13_of_its_own_axles_k() {
         let semi: Vec<f64> = frames
             .iter()
             .filter(|f| f.id == corner.command.id)
-            .filter_map(|f| corner.command.decode(&f.data))
-            .filter(|(_, mode, _)| *mode == damper_ecu::core::contract::Mode::SemiActive as u8)
-            .map(|(current, _, _)| current)
+            .filter_map(|f| corner.command.decode(&f.data).ok())
+            .filter(|s| s.mode == damper_ecu::core::contract::Mode::SemiActive)
+            .map(|s| s.current_a)
             .collect();
         assert_eq!(
             semi.len(),

@@ -4,6 +4,7 @@
 //! cut short, and steps of the wall clock.
 
 use crate::support::*;
+use damper_ecu::core::contract::Mode;
 use damper_ecu::files::config::LoadedConfig;
 use damper_ecu::offline::candump::parse_log;
 use std::path::{Path, PathBuf};
@@ -512,7 +513,7 @@ fn under_a_flood_a_silent_corner_keeps_its_fail_safe_period_and_status_keeps_its
             .command
             .decode(out.frames()[0].payload())
             .expect("an answer")
-            .0
+            .current_a
     };
     let mut read = 0;
     let most = |name: &str| {
@@ -756,8 +757,15 @@ fn a_reload_of_a_file_cut_before_its_rear_corners_is_refused() {
     let command = settings.corners[2].command;
     for f in frames.iter().filter(|f| f.1 == 0x108) {
         for corner in &settings.corners {
-            let (current, mode, _) = corner.command.decode(&f.2).expect("valid CRC");
-            assert_eq!(mode, 2, "{} not fail-safe: {:?}", corner.name, f.2);
+            let setpoint = corner.command.decode(&f.2).expect("valid CRC");
+            let current = setpoint.current_a;
+            assert_eq!(
+                setpoint.mode,
+                Mode::FailSafe,
+                "{} not fail-safe: {:?}",
+                corner.name,
+                f.2
+            );
             assert!(
                 (current - 0.5).abs() < 1e-9 || (current - 0.6).abs() < 1e-9,
                 "{}: {current} A",
@@ -767,7 +775,7 @@ fn a_reload_of_a_file_cut_before_its_rear_corners_is_refused() {
     }
     let last = &frames.iter().rfind(|f| f.1 == 0x108).unwrap().2;
     assert!(
-        (command.decode(last).unwrap().0 - 0.6).abs() < 1e-9,
+        (command.decode(last).unwrap().current_a - 0.6).abs() < 1e-9,
         "the complete file applied"
     );
 }
@@ -840,11 +848,11 @@ fn commanded(config: &LoadedConfig, deflection: f64, rate: f64) -> f64 {
     let command = config.settings.corners[0].command;
     let frame = out.frames().first().copied();
     match frame {
-        Some(f) => command.decode(f.payload()).unwrap().0,
+        Some(f) => command.decode(f.payload()).unwrap().current_a,
         // The packed command waits for the rear axle: read it off the hold-off.
         None => {
             let out = ecu.on_timer(Duration::from_millis(2));
-            command.decode(out.frames()[0].payload()).unwrap().0
+            command.decode(out.frames()[0].payload()).unwrap().current_a
         }
     }
 }
@@ -930,8 +938,8 @@ fn wall_clock_steps_neither_freshen_stale_frames_nor_stale_fresh_ones() {
         heard
             .iter()
             .filter(|f| f.1 >= from && f.1 < to)
-            .filter_map(|f| fl.decode(&f.3))
-            .filter(|s| s.1 == 1 && (s.0 - current).abs() < 0.0015)
+            .filter_map(|f| fl.decode(&f.3).ok())
+            .filter(|s| s.mode == Mode::SemiActive && (s.current_a - current).abs() < 0.0015)
             .count()
     };
     let end = Instant::now();
@@ -954,7 +962,7 @@ fn wall_clock_steps_neither_freshen_stale_frames_nor_stale_fresh_ones() {
             heard
                 .iter()
                 .filter(|f| f.1 >= from && f.1 < to)
-                .filter(|f| fl.decode(&f.3).is_some_and(|s| s.1 == 1))
+                .filter(|f| fl.decode(&f.3).is_ok_and(|s| s.mode == Mode::SemiActive))
                 .map(|f| f.1)
                 .collect(),
         )
