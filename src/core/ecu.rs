@@ -270,6 +270,26 @@ struct CornerRuntime {
     stats: CornerStats,
 }
 
+impl CornerRuntime {
+    /// The corner stops trusting its data at `now` (an LVDT timeout, or
+    /// bus-off): a corner in `Ok` goes to `FailSafe` and counts a timeout,
+    /// one still in `Startup` stays there (it has nothing to recover from),
+    /// and either way it forgets its history and starts its fail-safe
+    /// repeats at `now`; recovery needs `recovery_frames` valid frames.
+    fn enter_fail_safe(&mut self, now: Duration) {
+        if self.state == CornerState::Ok {
+            self.stats.timeouts += 1;
+        }
+        if self.state != CornerState::Startup {
+            self.state = CornerState::FailSafe;
+        }
+        self.valid_in_row = 0;
+        self.last_deflection_m = None;
+        self.rate.reset();
+        self.next_fail_safe_at = now;
+    }
+}
+
 /// One corner: its resolved layout, its running state and the messages it
 /// is carried in, side by side so that a corner can never be configured
 /// without state or the reverse.
@@ -705,18 +725,8 @@ impl Ecu {
             self.bus_state = BusState::BusOff;
             self.window.faults |= fault::BUS_OFF;
             for corner in self.corners.iter_mut() {
-                let rt = &mut corner.runtime;
-                if rt.state != CornerState::Startup {
-                    if rt.state == CornerState::Ok {
-                        rt.stats.timeouts += 1;
-                    }
-                    rt.state = CornerState::FailSafe;
-                }
-                rt.valid_in_row = 0;
-                rt.last_deflection_m = None;
-                rt.rate.reset();
-                rt.next_fail_safe_at = now;
-                rt.fresh = None;
+                corner.runtime.enter_fail_safe(now);
+                corner.runtime.fresh = None;
             }
             for m in self.command_messages.iter_mut() {
                 m.gathering_since = None;
@@ -1067,12 +1077,7 @@ impl Ecu {
                     .last_valid_at
                     .is_some_and(|t| now >= t.saturating_add(timeout))
             {
-                rt.state = CornerState::FailSafe;
-                rt.valid_in_row = 0;
-                rt.stats.timeouts += 1;
-                rt.last_deflection_m = None;
-                rt.rate.reset();
-                rt.next_fail_safe_at = now;
+                rt.enter_fail_safe(now);
                 self.window.faults |= fault::TIMEOUT;
             }
             if rt.state != CornerState::Ok && now >= rt.next_fail_safe_at {
