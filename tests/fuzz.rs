@@ -267,7 +267,7 @@ fn frame_case(
         sent += s.setpoints_sent + s.fail_safe_sent;
     }
     prop_assert_eq!(checked, corner_frames);
-    prop_assert_eq!(ecu.unknown_frames, unknown);
+    prop_assert_eq!(ecu.stats().unknown_frames, unknown);
     prop_assert_eq!(sent, commands);
     prop_assert_eq!(ecu.error_frames(), error_frames);
     prop_assert_eq!(data_frames + error_frames, events.len() as u64);

@@ -98,7 +98,7 @@ impl CornerStats {
 }
 
 /// Receive-to-send latency histogram: power-of-two microsecond buckets.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
 pub struct LatencyHistogram {
     /// Bucket 0 counts 0 µs, bucket i ≥ 1 counts 2^(i−1) to 2^i − 1 µs; the
     /// last bucket also takes everything longer.
@@ -496,11 +496,19 @@ pub struct Ecu {
     status_counter: u8,
     window: StatusWindow,
     bus_state: BusState,
-    /// Receive-to-send latency of handled frames since start.
-    pub latency: LatencyHistogram,
-    /// The same since the last [`Ecu::take_latency_window`]: one outlier
-    /// (a stall, a clock step) marks one stats period, not the process's life.
+    /// The receive-to-send latency since the last
+    /// [`Ecu::take_latency_window`]: one outlier (a stall, a clock step)
+    /// marks one stats period, not the process's life.
     latency_window: LatencyHistogram,
+    stats: EcuStats,
+}
+
+/// The core's counters since start, beside each corner's
+/// ([`Ecu::corner_stats`]).
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+pub struct EcuStats {
+    /// Receive-to-send latency of handled frames.
+    pub latency: LatencyHistogram,
     /// Periods skipped because their deadline (a fail-safe repeat of a
     /// command message, a status frame) was handled a period or more late:
     /// the cadence restarts from then, nothing is sent in a burst to catch up.
@@ -578,13 +586,14 @@ impl Ecu {
             status_counter: 0,
             window: StatusWindow::default(),
             bus_state: BusState::ErrorActive,
-            latency: LatencyHistogram::default(),
             latency_window: LatencyHistogram::default(),
-            missed_deadlines: 0,
-            bus_errors: BusErrorCounts::default(),
-            tx_errors: 0,
-            unknown_frames: 0,
+            stats: EcuStats::default(),
         }
+    }
+
+    /// The core's counters since start.
+    pub fn stats(&self) -> EcuStats {
+        self.stats
     }
 
     /// The settings the core runs with.
@@ -665,13 +674,9 @@ impl Ecu {
             fresh.status_counter = self.status_counter;
             fresh.window = self.window;
         }
-        fresh.latency = self.latency;
         fresh.latency_window = self.latency_window;
-        fresh.missed_deadlines = self.missed_deadlines;
-        fresh.bus_errors = self.bus_errors;
+        fresh.stats = self.stats;
         fresh.bus_state = self.bus_state;
-        fresh.tx_errors = self.tx_errors;
-        fresh.unknown_frames = self.unknown_frames;
         *self = fresh;
         out
     }
@@ -692,7 +697,7 @@ impl Ecu {
 
     /// The total number of error frames received.
     pub fn error_frames(&self) -> u64 {
-        self.bus_errors.error_frames
+        self.stats.bus_errors.error_frames
     }
 
     /// A CAN error frame (`can_id` with CAN_ERR_FLAG, its 8 data bytes) was
@@ -702,23 +707,23 @@ impl Ecu {
     /// bus-off asks the shell to reopen the interface.
     pub fn on_error_frame(&mut self, now: Duration, can_id: u32, data: &[u8]) -> BusAction {
         use crate::core::can_error::{decode_error_frame, CanErrorKind as K};
-        self.bus_errors.error_frames += 1;
+        self.stats.bus_errors.error_frames += 1;
         self.window.faults |= fault::BUS_ERROR;
         let Some(decoded) = decode_error_frame(can_id | crate::core::can_error::CAN_ERR_FLAG, data)
         else {
-            self.bus_errors.other += 1;
+            self.stats.bus_errors.other += 1;
             return BusAction::None;
         };
         let was_bus_off = self.bus_state == BusState::BusOff;
         for kind in decoded.kinds.iter() {
             match kind {
-                K::BusOff => self.bus_errors.bus_off += 1,
-                K::ErrorPassiveRx | K::ErrorPassiveTx => self.bus_errors.error_passive += 1,
-                K::ErrorWarningRx | K::ErrorWarningTx => self.bus_errors.error_warning += 1,
-                K::NoAck => self.bus_errors.no_ack += 1,
-                K::Restarted => self.bus_errors.restarted += 1,
-                K::BackToErrorActive => self.bus_errors.back_to_active += 1,
-                _ => self.bus_errors.other += 1,
+                K::BusOff => self.stats.bus_errors.bus_off += 1,
+                K::ErrorPassiveRx | K::ErrorPassiveTx => self.stats.bus_errors.error_passive += 1,
+                K::ErrorWarningRx | K::ErrorWarningTx => self.stats.bus_errors.error_warning += 1,
+                K::NoAck => self.stats.bus_errors.no_ack += 1,
+                K::Restarted => self.stats.bus_errors.restarted += 1,
+                K::BackToErrorActive => self.stats.bus_errors.back_to_active += 1,
+                _ => self.stats.bus_errors.other += 1,
             }
         }
         if decoded.counts_as_bus_off() {
@@ -751,13 +756,13 @@ impl Ecu {
 
     /// A send failed (interface down, buffer full).
     pub fn on_tx_error(&mut self) {
-        self.tx_errors += 1;
+        self.stats.tx_errors += 1;
         self.window.faults |= fault::TX_ERROR;
     }
 
     /// Receive-to-send latency of one handled frame, µs.
     pub fn record_latency(&mut self, us: u64) {
-        self.latency.record(us);
+        self.stats.latency.record(us);
         self.latency_window.record(us);
         self.window.worst_latency_us = self.window.worst_latency_us.max(us);
     }
@@ -891,7 +896,7 @@ impl Ecu {
     ) -> Outgoing {
         let mut out = Outgoing::default();
         let Some(message_index) = self.lvdt_messages.iter().position(|m| m.id == id) else {
-            self.unknown_frames += 1;
+            self.stats.unknown_frames += 1;
             return out;
         };
         let received_at = received_at.min(now);
@@ -1110,7 +1115,7 @@ impl Ecu {
                 *c = Some(c.map_or(rt.next_fail_safe_at, |t| t.max(rt.next_fail_safe_at)));
             }
         }
-        self.missed_deadlines += skipped_periods.iter().sum::<u64>();
+        self.stats.missed_deadlines += skipped_periods.iter().sum::<u64>();
         let holdoff = self.settings.command_holdoff;
         for (index, message) in self.command_messages.iter().enumerate() {
             // A frame is being gathered: it goes when complete or when the
@@ -1132,7 +1137,7 @@ impl Ecu {
                 .next_status_at
                 .saturating_add(self.settings.status_period);
             if self.next_status_at <= now {
-                self.missed_deadlines += periods_between(
+                self.stats.missed_deadlines += periods_between(
                     self.next_status_at
                         .saturating_sub(self.settings.status_period),
                     now,
@@ -1287,7 +1292,7 @@ mod tests {
         );
         let gaps: Vec<Duration> = fail_safe_at.windows(2).map(|w| w[1] - w[0]).collect();
         assert!(gaps.iter().all(|g| *g == MS), "fail-safe gaps {gaps:?}");
-        assert_eq!(ecu.missed_deadlines, 0);
+        assert_eq!(ecu.stats().missed_deadlines, 0);
     }
 
     #[test]
@@ -1340,7 +1345,7 @@ mod tests {
         // ms) are counted.
         let late = Duration::from_micros(5_500);
         assert_eq!(commands(&s, &ecu.on_timer(late)).len(), 1);
-        assert_eq!(ecu.missed_deadlines, 4);
+        assert_eq!(ecu.stats().missed_deadlines, 4);
         assert_eq!(ecu.next_deadline(), late + MS);
     }
 
@@ -1361,7 +1366,7 @@ mod tests {
         ecu.record_latency(150);
         let window = ecu.take_latency_window();
         assert_eq!((window.count, window.max_us), (1, 150));
-        assert_eq!(ecu.latency.max_us, 3_598_902_991);
+        assert_eq!(ecu.stats().latency.max_us, 3_598_902_991);
     }
 
     #[test]
@@ -1639,13 +1644,13 @@ mod robustness {
             .all(|(_, st, _)| st == CornerState::FailSafe));
         let out = ecu.on_timer(10 * MS);
         assert_eq!(modes(&s, &out), vec![Mode::FailSafe; s.corners.len()]);
-        assert_eq!(ecu.bus_errors.bus_off, 1);
+        assert_eq!(ecu.stats().bus_errors.bus_off, 1);
         assert_eq!(
             ecu.on_error_frame(20 * MS, CAN_ERR_RESTARTED, &[0; 8]),
             BusAction::Reopen
         );
         assert_eq!(ecu.bus_state(), BusState::ErrorActive);
-        assert_eq!(ecu.bus_errors.restarted, 1);
+        assert_eq!(ecu.stats().bus_errors.restarted, 1);
         // Data must be trusted again the slow way: recovery_frames in a row.
         let c = s.corners[0];
         let out = ecu.on_frame(21 * MS, c.lvdt.id, c.lvdt.encode(0.0, 0.0, 1).payload());
@@ -1659,7 +1664,7 @@ mod robustness {
         let mut ecu = Ecu::new(s.clone(), Duration::ZERO);
         // CAN_ERR_CRTL with data[1] = CAN_ERR_CRTL_RX_PASSIVE (0x10).
         ecu.on_error_frame(MS, CAN_ERR_CRTL, &[0, 0x10, 0, 0, 0, 0, 0, 0]);
-        assert_eq!(ecu.bus_errors.error_passive, 1);
+        assert_eq!(ecu.stats().bus_errors.error_passive, 1);
         assert_eq!(ecu.bus_state(), BusState::ErrorPassive);
         let out = ecu.on_timer(s.status_period);
         let (_, data) = out.iter().find(|(id, _)| *id == status.id).unwrap();

@@ -884,12 +884,13 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
 
     fn stopped(&self) -> RunSummary {
         systemd_notify(&[sd_notify::NotifyState::Stopping]);
+        let stats = self.ecu.stats();
         RunSummary {
-            missed_deadlines: self.ecu.missed_deadlines,
-            unknown_frames: self.ecu.unknown_frames,
-            tx_errors: self.ecu.tx_errors,
-            max_latency_us: self.ecu.latency.max_us,
-            bus_errors: self.ecu.bus_errors,
+            missed_deadlines: stats.missed_deadlines,
+            unknown_frames: stats.unknown_frames,
+            tx_errors: stats.tx_errors,
+            max_latency_us: stats.latency.max_us,
+            bus_errors: stats.bus_errors,
             corners: self
                 .ecu
                 .corner_stats()
@@ -965,25 +966,26 @@ fn log_stats(ecu: &mut Ecu, summary: &RunSummary) {
     // The quantiles and maximum of this stats period, and the maximum since
     // start beside them: one outlier marks one period, not every line after.
     let window = ecu.take_latency_window();
+    let stats = ecu.stats();
     info!(
         frames = window.count,
         p50_us = window.quantile_us(0.5),
         p99_us = window.quantile_us(0.99),
         max_us = window.max_us,
-        max_since_start_us = ecu.latency.max_us,
-        missed_deadlines = ecu.missed_deadlines,
+        max_since_start_us = stats.latency.max_us,
+        missed_deadlines = stats.missed_deadlines,
         clock_steps = summary.clock_steps,
         reloads = summary.reloads,
         reload_requests_coalesced = summary.coalesced_reloads,
-        error_frames = ecu.bus_errors.error_frames,
-        bus_off = ecu.bus_errors.bus_off,
-        error_passive = ecu.bus_errors.error_passive,
-        error_warning = ecu.bus_errors.error_warning,
-        no_ack = ecu.bus_errors.no_ack,
-        restarted = ecu.bus_errors.restarted,
+        error_frames = stats.bus_errors.error_frames,
+        bus_off = stats.bus_errors.bus_off,
+        error_passive = stats.bus_errors.error_passive,
+        error_warning = stats.bus_errors.error_warning,
+        no_ack = stats.bus_errors.no_ack,
+        restarted = stats.bus_errors.restarted,
         bus_state = ?ecu.bus_state(),
-        tx_errors = ecu.tx_errors,
-        unknown_frames = ecu.unknown_frames,
+        tx_errors = stats.tx_errors,
+        unknown_frames = stats.unknown_frames,
         "latency (kernel rx to send)"
     );
 }
