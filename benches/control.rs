@@ -45,7 +45,7 @@ fn benches(c: &mut Criterion) {
         b.iter(|| {
             k += 1;
             let out = ecu.on_frame(Duration::from_micros(k as u64), layout.id, &frames[k & 15]);
-            black_box(out)
+            black_box(out.frames());
         })
     });
 

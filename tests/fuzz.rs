@@ -213,7 +213,7 @@ fn frame_case(
         let age = Duration::from_micros(e.age_us.unwrap_or(0)).min(now);
         let received_at = now - age;
         let stale = age >= settings.lvdt_timeout;
-        let out = match &e.frame {
+        let (sent, semi_active) = match &e.frame {
             Frame::Valid {
                 corner,
                 counter_step,
@@ -226,7 +226,10 @@ fn frame_case(
                 corner_frames += 1;
                 data_frames += 1;
                 let data = lvdt.encode(*deflection_m, *rate_mps, counters[k]);
-                ecu.on_frame_received(now, received_at, lvdt.id, data.payload())
+                check_out(
+                    settings,
+                    &ecu.on_frame_received(now, received_at, lvdt.id, data.payload()),
+                )
             }
             Frame::Raw { id, payload } => {
                 if settings.corners.iter().any(|c| c.lvdt.id == *id) {
@@ -235,15 +238,19 @@ fn frame_case(
                     unknown += 1;
                 }
                 data_frames += 1;
-                ecu.on_frame_received(now, received_at, *id, payload)
+                check_out(
+                    settings,
+                    &ecu.on_frame_received(now, received_at, *id, payload),
+                )
             }
             Frame::Error { class, data } => {
                 error_frames += 1;
-                ecu.on_error_frame(now, *class, data);
-                damper_ecu::core::ecu::Outgoing::default()
+                // No interface to reopen here: what the core does on the
+                // restart after bus-off is all this checks.
+                let _ = ecu.on_error_frame(now, *class, data);
+                (0, 0)
             }
         };
-        let (sent, semi_active) = check_out(settings, &out);
         commands += sent;
         if stale && !matches!(e.frame, Frame::Error { .. }) {
             stale_frames += 1;

@@ -343,40 +343,51 @@ struct CommandMessage {
 }
 
 /// The frames one event produces, at most nine (a gathered command message
-/// flushed and a fresh one per corner, and a status frame): a fixed array,
-/// so handling a frame never allocates.
+/// flushed and a fresh one per corner, and a status frame): a fixed array
+/// the core owns and reuses, so handling a frame never allocates nor copies
+/// its frames out.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Outgoing {
+struct OutBuffer {
     frames: [Frame; 2 * MAX_CORNERS + 1],
     len: usize,
 }
 
-impl Outgoing {
+impl OutBuffer {
     fn push(&mut self, frame: Frame) {
         if self.len < self.frames.len() {
             self.frames[self.len] = frame;
             self.len += 1;
         }
     }
+}
 
+/// The frames one event of the core produces, in the order they are to be
+/// sent: a view of the core's own buffer, valid until the core's next event.
+#[must_use = "the core's frames (setpoints, fail-safe, status) must be sent"]
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Outgoing<'a> {
+    frames: &'a [Frame],
+}
+
+impl<'a> Outgoing<'a> {
     /// The frames, in the order they are to be sent.
-    pub fn frames(&self) -> &[Frame] {
-        &self.frames[..self.len]
+    pub fn frames(&self) -> &'a [Frame] {
+        self.frames
     }
 
     /// `(id, payload)` of each frame.
-    pub fn iter(&self) -> impl Iterator<Item = (u32, &[u8])> {
-        self.frames().iter().map(|f| (f.id(), f.payload()))
+    pub fn iter(&self) -> impl Iterator<Item = (u32, &'a [u8])> {
+        self.frames.iter().map(|f| (f.id(), f.payload()))
     }
 
     /// Number of frames.
     pub fn len(&self) -> usize {
-        self.len
+        self.frames.len()
     }
 
     /// No frame to send.
     pub fn is_empty(&self) -> bool {
-        self.len == 0
+        self.frames.is_empty()
     }
 }
 
@@ -501,6 +512,8 @@ pub struct Ecu {
     /// marks one stats period, not the process's life.
     latency_window: LatencyHistogram,
     stats: EcuStats,
+    /// The frames of the event being handled, returned as [`Outgoing`].
+    out: OutBuffer,
 }
 
 /// The core's counters since start, beside each corner's
@@ -588,6 +601,7 @@ impl Ecu {
             bus_state: BusState::ErrorActive,
             latency_window: LatencyHistogram::default(),
             stats: EcuStats::default(),
+            out: OutBuffer::default(),
         }
     }
 
@@ -617,16 +631,16 @@ impl Ecu {
     /// on every command message the new settings no longer send, so that no
     /// damper driver is left with a semi-active setpoint as the last word.
     #[must_use = "the fail-safe frames on the command messages left behind must be sent"]
-    pub fn reconfigure(&mut self, settings: EcuSettings, now: Duration) -> Outgoing {
-        let mut out = Outgoing::default();
+    pub fn reconfigure(&mut self, settings: EcuSettings, now: Duration) -> Outgoing<'_> {
         let mut leaving = self.clone();
+        leaving.out.len = 0;
         for index in 0..leaving.command_messages.len() {
             let id = leaving.command_messages[index].id;
             if settings.corners.iter().all(|c| c.command.id != id) {
                 for c in leaving.command_messages[index].carried.iter() {
                     leaving.corners[c].runtime.state = CornerState::FailSafe;
                 }
-                leaving.send_command(index, None, &mut out);
+                leaving.send_command(index, None);
             }
         }
         let period_kept = settings.period == self.settings.period;
@@ -677,8 +691,16 @@ impl Ecu {
         fresh.latency_window = self.latency_window;
         fresh.stats = self.stats;
         fresh.bus_state = self.bus_state;
+        fresh.out = leaving.out;
         *self = fresh;
-        out
+        self.outgoing()
+    }
+
+    /// The frames of the event just handled.
+    fn outgoing(&self) -> Outgoing<'_> {
+        Outgoing {
+            frames: &self.out.frames[..self.out.len],
+        }
     }
 
     /// The ids the kernel filter should let through: each LVDT message once.
@@ -705,6 +727,7 @@ impl Ecu {
     /// controller is off the bus: the drivers fall back on their own, and
     /// nothing we computed before is trusted after), and the restart after
     /// bus-off asks the shell to reopen the interface.
+    #[must_use = "a restart after bus-off asks for the interface to be reopened"]
     pub fn on_error_frame(&mut self, now: Duration, can_id: u32, data: &[u8]) -> BusAction {
         use crate::core::can_error::{decode_error_frame, CanErrorKind as K};
         self.stats.bus_errors.error_frames += 1;
@@ -799,7 +822,7 @@ impl Ecu {
     /// `next_fail_safe` (unchanged with `None`), so the corners of one
     /// message share one cadence and the message goes once per period, not
     /// once per corner.
-    fn send_command(&mut self, index: usize, next_fail_safe: Option<Duration>, out: &mut Outgoing) {
+    fn send_command(&mut self, index: usize, next_fail_safe: Option<Duration>) {
         let settings = &self.settings;
         let message = &mut self.command_messages[index];
         let mut data = [0u8; MAX_PAYLOAD];
@@ -843,7 +866,7 @@ impl Ecu {
         layout.seal(message.tx_counter, &mut data);
         message.tx_counter = (message.tx_counter + 1) & 0xF;
         message.gathering_since = None;
-        out.push(Frame::from_buffer(layout.id, data, layout.dlc));
+        self.out.push(Frame::from_buffer(layout.id, data, layout.dlc));
     }
 
     /// Whether every corner of command message `index` that is `Ok`, or
@@ -870,7 +893,8 @@ impl Ecu {
 
     /// Handles one frame received and handled at `now`; see
     /// [`Ecu::on_frame_received`].
-    pub fn on_frame(&mut self, now: Duration, id: u32, data: &[u8]) -> Outgoing {
+    #[must_use = "the command frames to send"]
+    pub fn on_frame(&mut self, now: Duration, id: u32, data: &[u8]) -> Outgoing<'_> {
         self.on_frame_received(now, now, id, data)
     }
 
@@ -887,17 +911,18 @@ impl Ecu {
     /// fresh data, so one setpoint frame answers each period even when its
     /// corners' data comes in several LVDT messages; if some never comes,
     /// [`EcuSettings::command_holdoff`] after the first the timer sends it.
+    #[must_use = "the command frames to send"]
     pub fn on_frame_received(
         &mut self,
         now: Duration,
         received_at: Duration,
         id: u32,
         data: &[u8],
-    ) -> Outgoing {
-        let mut out = Outgoing::default();
+    ) -> Outgoing<'_> {
+        self.out.len = 0;
         let Some(message_index) = self.lvdt_messages.iter().position(|m| m.id == id) else {
             self.stats.unknown_frames += 1;
-            return out;
+            return self.outgoing();
         };
         let received_at = received_at.min(now);
         let stale = now.saturating_sub(received_at) >= self.settings.lvdt_timeout;
@@ -907,7 +932,7 @@ impl Ecu {
             for c in carried.iter() {
                 self.corners[c].runtime.stats.record(check);
             }
-            return out;
+            return self.outgoing();
         }
         // A corner with a setpoint still unsent (its message is being
         // gathered and this is its next frame): the gathered frame goes
@@ -923,7 +948,6 @@ impl Ecu {
             self.send_command(
                 index,
                 Some(now.saturating_add(self.settings.period)),
-                &mut out,
             );
         }
         let mut touched = [false; MAX_CORNERS];
@@ -937,7 +961,6 @@ impl Ecu {
                 self.send_command(
                     index,
                     Some(now.saturating_add(self.settings.period)),
-                    &mut out,
                 );
             } else {
                 // The hold-off runs from when the first data arrived, not
@@ -948,7 +971,7 @@ impl Ecu {
                 message.gathering_since.get_or_insert(received_at);
             }
         }
-        out
+        self.outgoing()
     }
 
     /// One corner's data in a frame that passed the message checks:
@@ -1066,8 +1089,9 @@ impl Ecu {
 
     /// Timeouts, fail-safe repeats, command messages whose hold-off has run
     /// out and the status frame, at time `now`.
-    pub fn on_timer(&mut self, now: Duration) -> Outgoing {
-        let mut out = Outgoing::default();
+    #[must_use = "the frames to send: fail-safe repeats, held-off commands and the status frame"]
+    pub fn on_timer(&mut self, now: Duration) -> Outgoing<'_> {
+        self.out.len = 0;
         let timeout = self.settings.lvdt_timeout;
         let period = self.settings.period;
         let mut due = [false; MAX_CORNERS];
@@ -1129,7 +1153,7 @@ impl Ecu {
         for index in 0..self.command_messages.len() {
             if due[index] {
                 let next = cadence[index].unwrap_or(now.saturating_add(period));
-                self.send_command(index, Some(next), &mut out);
+                self.send_command(index, Some(next));
             }
         }
         if now >= self.next_status_at {
@@ -1146,10 +1170,10 @@ impl Ecu {
                 self.next_status_at = now.saturating_add(self.settings.status_period);
             }
             if let Some(frame) = self.status_frame() {
-                out.push(frame);
+                self.out.push(frame);
             }
         }
-        out
+        self.outgoing()
     }
 
     fn status_frame(&mut self) -> Option<Frame> {
@@ -1192,15 +1216,16 @@ impl Ecu {
 
     /// Fail-safe on every corner at once (shutdown, or a fault of the
     /// process): each command message once, every corner at fail-safe.
-    pub fn fail_safe_all(&mut self) -> Outgoing {
-        let mut out = Outgoing::default();
+    #[must_use = "the fail-safe frames must be sent"]
+    pub fn fail_safe_all(&mut self) -> Outgoing<'_> {
+        self.out.len = 0;
         for corner in self.corners.iter_mut() {
             corner.runtime.state = CornerState::FailSafe;
         }
         for index in 0..self.command_messages.len() {
-            self.send_command(index, None, &mut out);
+            self.send_command(index, None);
         }
-        out
+        self.outgoing()
     }
 }
 
@@ -1421,7 +1446,8 @@ mod tests {
         assert_eq!(st.frames_ok, 5);
         // Wrapping 15 -> 0 is in sequence.
         let mut ecu = Ecu::new(s.clone(), Duration::ZERO);
-        ecu.on_frame(MS, 0x110, &lvdt(&s, 0.0, 0.0, 15));
+        // the first frame's answer is not what is checked here.
+        let _ = ecu.on_frame(MS, 0x110, &lvdt(&s, 0.0, 0.0, 15));
         assert_eq!(ecu.on_frame(2 * MS, 0x110, &lvdt(&s, 0.0, 0.0, 0)).len(), 1);
     }
 
@@ -1486,14 +1512,14 @@ mod tests {
         t = last_frame + s.lvdt_timeout + s.period;
         for n in 1..=s.recovery_frames {
             t += MS;
-            let out = ecu.on_frame(t, 0x110, &lvdt(&s, 0.01, 0.2, counter));
+            let answered = commands(&s, &ecu.on_frame(t, 0x110, &lvdt(&s, 0.01, 0.2, counter)));
             counter = (counter + 1) & 15;
-            let fail_safe_timer = ecu.on_timer(t);
+            let fail_safe_timer = commands(&s, &ecu.on_timer(t));
             if n < s.recovery_frames {
-                assert!(commands(&s, &out).is_empty(), "frame {n}: not trusted yet");
-                assert_eq!(commands(&s, &fail_safe_timer)[0].1, Mode::FailSafe);
+                assert!(answered.is_empty(), "frame {n}: not trusted yet");
+                assert_eq!(fail_safe_timer[0].1, Mode::FailSafe);
             } else {
-                assert_eq!(commands(&s, &out)[0].1, Mode::SemiActive, "recovered");
+                assert_eq!(answered[0].1, Mode::SemiActive, "recovered");
             }
         }
         assert_eq!(ecu.corner_stats().next().unwrap().2.recoveries, 1);
@@ -1529,10 +1555,12 @@ mod tests {
     fn status_frame_reports_states_and_drops() {
         let s = settings();
         let mut ecu = Ecu::new(s.clone(), Duration::ZERO);
-        ecu.on_frame(MS, 0x110, &lvdt(&s, 0.0, 0.0, 0));
+        // only the status frame is checked.
+        let _ = ecu.on_frame(MS, 0x110, &lvdt(&s, 0.0, 0.0, 0));
         let mut bad = lvdt(&s, 0.0, 0.0, 1);
         bad[0] ^= 1;
-        ecu.on_frame(2 * MS, 0x110, &bad);
+        // dropped: nothing to send.
+        let _ = ecu.on_frame(2 * MS, 0x110, &bad);
         let out = ecu.on_timer(s.status_period);
         let status = s.status.unwrap();
         let (_, data) = out
@@ -1627,7 +1655,8 @@ mod robustness {
         let s = settings();
         let mut ecu = Ecu::new(s.clone(), Duration::ZERO);
         for (k, c) in s.corners.iter().enumerate() {
-            ecu.on_frame(
+            // only the counters are checked.
+            let _ = ecu.on_frame(
                 MS * (k as u32 + 1),
                 c.lvdt.id,
                 c.lvdt.encode(0.0, 0.0, 0).payload(),
@@ -1663,7 +1692,10 @@ mod robustness {
         let status = s.status.unwrap();
         let mut ecu = Ecu::new(s.clone(), Duration::ZERO);
         // CAN_ERR_CRTL with data[1] = CAN_ERR_CRTL_RX_PASSIVE (0x10).
-        ecu.on_error_frame(MS, CAN_ERR_CRTL, &[0, 0x10, 0, 0, 0, 0, 0, 0]);
+        assert_eq!(
+            ecu.on_error_frame(MS, CAN_ERR_CRTL, &[0, 0x10, 0, 0, 0, 0, 0, 0]),
+            BusAction::None
+        );
         assert_eq!(ecu.stats().bus_errors.error_passive, 1);
         assert_eq!(ecu.bus_state(), BusState::ErrorPassive);
         let out = ecu.on_timer(s.status_period);
@@ -1729,7 +1761,8 @@ mod shared_messages {
                 let t = MS * (k as u32 + 1);
                 let front = axle(s, 0, 1, [0.01, -0.01], k);
                 let rear = axle(s, 2, 3, [0.02, -0.02], k);
-                ecu.on_frame(t, front.id(), front.payload());
+                // the front frame waits for the rear: the command goes on the rear's.
+                let _ = ecu.on_frame(t, front.id(), front.payload());
                 ecu.on_frame(t, rear.id(), rear.payload()).len()
             })
             .collect()
@@ -1878,7 +1911,8 @@ mod shared_messages {
                 // The setpoints the rear corners were last sent.
                 let front = axle(&s, 0, 1, [0.01, -0.01], 3);
                 let rear = axle(&s, 2, 3, [0.02, -0.02], 3);
-                ecu.on_frame(MS * 4, front.id(), front.payload());
+                // the front frame waits for the rear: the command goes on the rear's.
+                let _ = ecu.on_frame(MS * 4, front.id(), front.payload());
                 ecu.on_frame(MS * 4, rear.id(), rear.payload()).frames()[0]
             });
             assert!(ecu.reconfigure(new.clone(), MS * 4).is_empty());
@@ -1908,7 +1942,8 @@ mod shared_messages {
         let front = axle(&other, 0, 1, [0.01, -0.01], 0);
         // (-0.01 m at 0.1 m/s: about 0.6 A with the paper's K, inside the limits.)
         let rear = axle(&other, 2, 3, [-0.01, -0.02], 0);
-        ecu.on_frame(MS, front.id(), front.payload());
+        // the front frame waits for the rear: the command goes on the rear's.
+        let _ = ecu.on_frame(MS, front.id(), front.payload());
         let setpoints = decoded(
             &other,
             &ecu.on_frame(MS, rear.id(), rear.payload()).frames()[0],
@@ -1941,7 +1976,8 @@ mod shared_messages {
         // fail-safe, and the front's frames are answered at once again.
         for k in 3..12u8 {
             let t = MS * (k as u32 + 1);
-            ecu.on_timer(t);
+            // the timer moves the rear corners on; the front's answers are checked.
+            let _ = ecu.on_timer(t);
             let front = axle(&s, 0, 1, [0.01, -0.01], k);
             let out = ecu.on_frame(t, front.id(), front.payload());
             if k >= 8 {
@@ -1976,7 +2012,8 @@ mod shared_messages {
             let t = MS * (k as u32 + 1);
             let front = axle(&s, 0, 1, [0.01, -0.01], k);
             answered_at_once.push(ecu.on_frame(t, front.id(), front.payload()).len());
-            ecu.on_timer(t + s.command_holdoff);
+            // the hold-off's frame is not what is checked here.
+            let _ = ecu.on_timer(t + s.command_holdoff);
         }
         let timeout_periods = (s.lvdt_timeout.as_nanos() / s.period.as_nanos()) as usize;
         assert!(
@@ -2018,8 +2055,9 @@ mod shared_messages {
         for k in 0..3u8 {
             let t = MS * (k as u32 + 1) + offset;
             let front = axle(&s, 0, 1, [0.01, -0.01], k);
-            ecu.on_frame(t, front.id(), front.payload());
-            ecu.on_timer(t + s.command_holdoff);
+            // the start-up frames are not what is checked here.
+            let _ = ecu.on_frame(t, front.id(), front.payload());
+            let _ = ecu.on_timer(t + s.command_holdoff);
         }
         let mut sends = Vec::new();
         let mut t = MS * 4;

@@ -264,17 +264,22 @@ impl Replay {
             self.ecu = Some(Ecu::new(settings, now));
         }
         self.timers_until(now, each);
-        let ecu = self.ecu.as_mut().expect("started");
         if error {
-            ecu.on_error_frame(now, id, data);
+            let ecu = self.ecu.as_mut().expect("started");
+            // A recording has no interface to reopen: the restart after
+            // bus-off is the core's state alone.
+            let _ = ecu.on_error_frame(now, id, data);
             return;
         }
         if self.rx_ids.contains(&id) {
             self.report.lvdt_frames += 1;
-            let out = ecu.on_frame_received(now, now, id, data);
-            for (id, d) in out.iter() {
+            // The core is set aside while its frames are compared (they
+            // borrow it).
+            let mut ecu = self.ecu.take().expect("started");
+            for (id, d) in ecu.on_frame_received(now, now, id, data).iter() {
                 self.replayed(now, id, d, each);
             }
+            self.ecu = Some(ecu);
             return;
         }
         if let Some(q) = self.queues.iter().position(|q| q.id == id) {
@@ -285,25 +290,24 @@ impl Replay {
     /// Runs the core's timers due at or before `until`.
     fn timers_until(&mut self, until: Duration, each: &mut impl FnMut(&Setpoint)) {
         loop {
-            let Some(ecu) = self.ecu.as_mut() else {
+            let Some(mut ecu) = self.ecu.take() else {
                 return;
             };
             let deadline = ecu.next_deadline();
             if deadline > until {
+                self.ecu = Some(ecu);
                 return;
             }
-            let out = ecu.on_timer(deadline);
-            if ecu.next_deadline() <= deadline {
+            for (id, d) in ecu.on_timer(deadline).iter() {
+                self.replayed(deadline, id, d, each);
+            }
+            let stuck = ecu.next_deadline() <= deadline;
+            self.ecu = Some(ecu);
+            if stuck {
                 // A timer that does not move on would hold the replay here
                 // for ever; the daemon's loop would spin on it as well.
                 self.report.stuck_timers += 1;
-                for (id, d) in out.iter() {
-                    self.replayed(deadline, id, d, each);
-                }
                 return;
-            }
-            for (id, d) in out.iter() {
-                self.replayed(deadline, id, d, each);
             }
         }
     }

@@ -715,7 +715,8 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
             .ecu
             .on_frame_received(now, received_at, frame.id(), frame.payload());
         if !out.is_empty() {
-            self.send(bus, &out).await;
+            let sent = send_frames(bus, out).await;
+            self.count_sent(sent);
             let latency = self.now().saturating_sub(received_at);
             self.ecu
                 .record_latency(latency.as_micros().min(u64::MAX as u128) as u64);
@@ -726,9 +727,9 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
     /// waiting to be handled after them), the watchdog, the stats line and
     /// a pending reload.
     async fn on_timer(&mut self, bus: &O::Bus, at: Duration) -> Option<Served<O::Bus>> {
-        let out = self.ecu.on_timer(at);
-        let failures = self.send(bus, &out).await;
-        if failures == 0 && !out.is_empty() {
+        let sent = send_frames(bus, self.ecu.on_timer(at)).await;
+        let (frames, failures) = (sent.frames, self.count_sent(sent));
+        if failures == 0 && frames > 0 {
             self.backoff = REOPEN_BACKOFF_MIN;
         }
         let now = self.now();
@@ -819,11 +820,12 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
                 // Another interface: every command message leaves this one,
                 // whatever its id; fail-safe on all of them, here, first.
                 if new.file.interface != self.config.file.interface {
-                    let out = self.ecu.clone().fail_safe_all();
-                    self.send(bus, &out).await;
+                    let mut copy = self.ecu.clone();
+                    let sent = send_frames(bus, copy.fail_safe_all()).await;
+                    self.count_sent(sent);
                 }
-                let leaving = self.ecu.reconfigure(new.settings.clone(), now);
-                self.send(bus, &leaving).await;
+                let sent = send_frames(bus, self.ecu.reconfigure(new.settings.clone(), now)).await;
+                self.count_sent(sent);
                 let new_socket = new_socket || self.ecu.rx_ids().ne(old_rx_ids);
                 if new.stats_log_period != self.config.stats_log_period {
                     self.next_stats_log = now + new.stats_log_period;
@@ -842,22 +844,19 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
         }
     }
 
-    /// Sends everything in `out`; failures are counted by the core.
-    async fn send(&mut self, bus: &O::Bus, out: &Outgoing) -> usize {
-        let mut failures = 0;
-        for (id, data) in out.iter() {
-            if let Err(e) = bus.send(id, data).await {
-                self.ecu.on_tx_error();
-                failures += 1;
-                debug!(error = %e, id, "send failed");
-                if e.raw_os_error() == Some(libc::ENODEV) {
-                    // The interface was deleted: this socket will never work
-                    // again, reopen now rather than after many failed sends.
-                    self.consecutive_tx_failures = MAX_CONSECUTIVE_TX_FAILURES + 1;
-                }
-            }
+    /// Counts what [`send_frames`] did: each failure in the core, and the
+    /// run of failing sends (reopen after too many). Returns the failures.
+    fn count_sent(&mut self, sent: Sent) -> usize {
+        let failures = sent.failures;
+        for _ in 0..failures {
+            self.ecu.on_tx_error();
         }
-        if !out.is_empty() {
+        if sent.no_device {
+            // The interface was deleted: this socket will never work
+            // again, reopen now rather than after many failed sends.
+            self.consecutive_tx_failures = MAX_CONSECUTIVE_TX_FAILURES + 1;
+        }
+        if sent.frames > 0 {
             if failures > 0 {
                 self.consecutive_tx_failures += 1;
                 let now = self.now();
@@ -872,8 +871,8 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
 
     async fn shutdown(&mut self, bus: &O::Bus) {
         systemd_notify(&[sd_notify::NotifyState::Stopping]);
-        let out = self.ecu.fail_safe_all();
-        self.send(bus, &out).await;
+        let sent = send_frames(bus, self.ecu.fail_safe_all()).await;
+        self.count_sent(sent);
         info!(
             reopened = self.summary.reopened,
             reloads = self.summary.reloads,
@@ -903,6 +902,35 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
             ..self.summary.clone()
         }
     }
+}
+
+/// What sending one event's frames came to.
+struct Sent {
+    /// Frames there were to send.
+    frames: usize,
+    /// Sends that failed.
+    failures: usize,
+    /// A send failed because the interface is gone (`ENODEV`).
+    no_device: bool,
+}
+
+/// Sends everything in `out` on `bus`, in order, each failure logged; the
+/// caller counts them ([`Daemon::count_sent`]) once the core's frames are
+/// no longer borrowed.
+async fn send_frames(bus: &impl crate::shell::can::CanIo, out: Outgoing<'_>) -> Sent {
+    let mut sent = Sent {
+        frames: out.len(),
+        failures: 0,
+        no_device: false,
+    };
+    for (id, data) in out.iter() {
+        if let Err(e) = bus.send(id, data).await {
+            sent.failures += 1;
+            debug!(error = %e, id, "send failed");
+            sent.no_device |= e.raw_os_error() == Some(libc::ENODEV);
+        }
+    }
+    sent
 }
 
 /// The next frame if one is already waiting in the socket, without waiting.
