@@ -25,7 +25,7 @@
 
 mod common;
 
-use damper_ecu::core::contract::Mode;
+use damper_ecu::core::contract::{Mode, Setpoint};
 use damper_ecu::core::ecu::{Ecu, EcuSettings};
 use damper_ecu::files::config::LoadedConfig;
 use proptest::prelude::*;
@@ -117,10 +117,15 @@ fn check_out(settings: &EcuSettings, out: &damper_ecu::core::ecu::Outgoing) -> (
     let (mut commands, mut semi_active) = (0, 0);
     for (id, data) in out.iter() {
         if let Some(c) = settings.corners.iter().find(|c| c.command.id == id) {
-            let (current, mode, _) = c
+            // A mode outside the `Mode` table does not decode.
+            let Setpoint {
+                current_a: current,
+                mode,
+                ..
+            } = c
                 .command
                 .decode(data)
-                .expect("every command frame has a valid CRC");
+                .expect("every command frame has a valid CRC and mode");
             assert!(current.is_finite(), "NaN on the bus");
             assert!(
                 current >= settings.min_current_a - 1e-9
@@ -129,9 +134,8 @@ fn check_out(settings: &EcuSettings, out: &damper_ecu::core::ecu::Outgoing) -> (
                 settings.min_current_a,
                 settings.max_current_a
             );
-            assert!(mode <= Mode::FailSafe as u8);
             commands += 1;
-            semi_active += u64::from(mode == Mode::SemiActive as u8);
+            semi_active += u64::from(mode == Mode::SemiActive);
         } else {
             let status = settings.status.expect("only commands and status go out");
             assert_eq!(id, status.id, "unexpected id {id:#X} sent");
@@ -209,7 +213,7 @@ fn frame_case(
         let age = Duration::from_micros(e.age_us.unwrap_or(0)).min(now);
         let received_at = now - age;
         let stale = age >= settings.lvdt_timeout;
-        let out = match &e.frame {
+        let (sent, semi_active) = match &e.frame {
             Frame::Valid {
                 corner,
                 counter_step,
@@ -222,7 +226,10 @@ fn frame_case(
                 corner_frames += 1;
                 data_frames += 1;
                 let data = lvdt.encode(*deflection_m, *rate_mps, counters[k]);
-                ecu.on_frame_received(now, received_at, lvdt.id, data.payload())
+                check_out(
+                    settings,
+                    &ecu.on_frame_received(now, received_at, lvdt.id, data.payload()),
+                )
             }
             Frame::Raw { id, payload } => {
                 if settings.corners.iter().any(|c| c.lvdt.id == *id) {
@@ -231,15 +238,19 @@ fn frame_case(
                     unknown += 1;
                 }
                 data_frames += 1;
-                ecu.on_frame_received(now, received_at, *id, payload)
+                check_out(
+                    settings,
+                    &ecu.on_frame_received(now, received_at, *id, payload),
+                )
             }
             Frame::Error { class, data } => {
                 error_frames += 1;
-                ecu.on_error_frame(now, *class, data);
-                damper_ecu::core::ecu::Outgoing::default()
+                // No interface to reopen here: what the core does on the
+                // restart after bus-off is all this checks.
+                let _ = ecu.on_error_frame(now, *class, data);
+                (0, 0)
             }
         };
-        let (sent, semi_active) = check_out(settings, &out);
         commands += sent;
         if stale && !matches!(e.frame, Frame::Error { .. }) {
             stale_frames += 1;
@@ -263,7 +274,7 @@ fn frame_case(
         sent += s.setpoints_sent + s.fail_safe_sent;
     }
     prop_assert_eq!(checked, corner_frames);
-    prop_assert_eq!(ecu.unknown_frames, unknown);
+    prop_assert_eq!(ecu.stats().unknown_frames, unknown);
     prop_assert_eq!(sent, commands);
     prop_assert_eq!(ecu.error_frames(), error_frames);
     prop_assert_eq!(data_frames + error_frames, events.len() as u64);
@@ -713,7 +724,12 @@ fn check_shared_out(settings: &EcuSettings, out: &damper_ecu::core::ecu::Outgoin
             continue;
         }
         for c in carried {
-            let (current, mode, _) = c.command.decode(data).expect("a valid CRC");
+            // A mode outside the `Mode` table does not decode.
+            let current = c
+                .command
+                .decode(data)
+                .expect("a valid CRC and mode")
+                .current_a;
             assert!(current.is_finite(), "NaN on the bus");
             assert!(
                 current >= settings.min_current_a - 1e-9
@@ -721,7 +737,6 @@ fn check_shared_out(settings: &EcuSettings, out: &damper_ecu::core::ecu::Outgoin
                 "{}: current {current} A outside the limits",
                 c.name
             );
-            assert!(mode <= Mode::FailSafe as u8);
             pairs += 1;
         }
     }

@@ -64,15 +64,26 @@ pub const MAX_PAYLOAD: usize = 64;
 
 /// One CAN frame as the cores see it: an id and a payload, classic (0–8
 /// bytes) or CAN FD (up to 64). The one frame type of the project: the ECU's
-/// outputs, the emulator's LVDT frames and what the shell received.
+/// outputs, the emulator's LVDT frames and what the shell received. Its
+/// payload is never longer than [`MAX_PAYLOAD`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Frame {
     /// Identifier (11-bit; the cores handle standard ids only).
-    pub id: u32,
-    /// Payload length in bytes.
-    pub len: u8,
-    /// Payload, the first `len` bytes used.
-    pub data: [u8; MAX_PAYLOAD],
+    id: u32,
+    /// Payload length in bytes, at most [`MAX_PAYLOAD`].
+    len: u8,
+    /// Payload, the first `len` bytes used, the rest zero.
+    data: [u8; MAX_PAYLOAD],
+}
+
+/// A payload no CAN frame can carry.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "{len} bytes is not a CAN frame length: 0 to 8 (Classical CAN or CAN FD), or 12, 16, 20, 24, 32, 48 or 64 (CAN FD)"
+)]
+pub struct FrameLengthError {
+    /// The payload's length in bytes.
+    pub len: usize,
 }
 
 impl Default for Frame {
@@ -86,16 +97,33 @@ impl Default for Frame {
 }
 
 impl Frame {
-    /// A frame with `payload` (cut at [`MAX_PAYLOAD`] bytes).
-    pub fn new(id: u32, payload: &[u8]) -> Self {
-        let len = payload.len().min(MAX_PAYLOAD);
-        let mut data = [0; MAX_PAYLOAD];
-        data[..len].copy_from_slice(&payload[..len]);
-        Frame {
-            id,
-            len: len as u8,
-            data,
+    /// A frame with `payload`, if its length is one a CAN frame has: 0 to 8
+    /// bytes, or CAN FD's 12, 16, 20, 24, 32, 48 or 64.
+    pub fn new(id: u32, payload: &[u8]) -> Result<Self, FrameLengthError> {
+        if !crate::core::bus::is_valid_payload_len(payload.len() as u64) {
+            return Err(FrameLengthError { len: payload.len() });
         }
+        let mut data = [0; MAX_PAYLOAD];
+        data[..payload.len()].copy_from_slice(payload);
+        Ok(Frame {
+            id,
+            len: payload.len() as u8,
+            data,
+        })
+    }
+
+    /// A frame of the first `len` bytes of `data` (at most all of them),
+    /// for the encoders, whose lengths come from a checked layout; bytes
+    /// past `len` are cleared.
+    pub(crate) fn from_buffer(id: u32, mut data: [u8; MAX_PAYLOAD], len: u8) -> Self {
+        let len = len.min(MAX_PAYLOAD as u8);
+        data[len as usize..].fill(0);
+        Frame { id, len, data }
+    }
+
+    /// The identifier.
+    pub fn id(&self) -> u32 {
+        self.id
     }
 
     /// The payload.
@@ -154,7 +182,7 @@ pub struct CommandLayout {
     pub dlc: u8,
     /// This corner's setpoint signal (`CurrentSetpoint`, `CurrentSetpoint_FL` …), A.
     pub current_setpoint: SignalCodec,
-    /// This corner's mode signal (`Mode`, `Mode_FL` …): the raw [`Mode`] value.
+    /// This corner's mode signal (`Mode`, `Mode_FL` …): the [`Mode`] value.
     pub mode: SignalCodec,
     /// `Counter`: rolling counter, +1 per frame of the message, 0..15.
     pub counter: SignalCodec,
@@ -217,7 +245,7 @@ impl LvdtLayout {
         let mut data = [0u8; MAX_PAYLOAD];
         self.write_signals(deflection_m, deflection_rate_mps, &mut data);
         self.seal(counter, &mut data);
-        Frame::new(self.id, &data[..self.dlc as usize])
+        Frame::from_buffer(self.id, data, self.dlc)
     }
 }
 
@@ -246,23 +274,132 @@ impl CommandLayout {
         let mut data = [0u8; MAX_PAYLOAD];
         let fits = self.write_signals(current_a, mode, &mut data);
         self.seal(counter, &mut data);
-        (Frame::new(self.id, &data[..self.dlc as usize]), fits)
+        (Frame::from_buffer(self.id, data, self.dlc), fits)
     }
 
-    /// Decodes this corner's (current, mode raw, counter) if the frame has
-    /// the message's length or more and its CRC is right.
-    pub fn decode(&self, data: &[u8]) -> Option<(f64, u8, u8)> {
+    /// Decodes this corner's setpoint if the frame has the message's length
+    /// or more, its CRC is right and its mode is one of the [`Mode`] table.
+    pub fn decode(&self, data: &[u8]) -> Result<Setpoint, CommandDecodeError> {
         if data.len() < self.dlc as usize {
-            return None;
+            return Err(CommandDecodeError::Short {
+                len: data.len(),
+                dlc: self.dlc,
+            });
         }
         let data = &data[..self.dlc as usize];
         if frame_crc(self.id, data, self.crc.first_byte()) as u64 != self.crc.raw(data) {
-            return None;
+            return Err(CommandDecodeError::WrongCrc);
         }
-        Some((
-            self.current_setpoint.decode(data),
-            self.mode.raw(data) as u8,
-            self.counter.raw(data) as u8,
-        ))
+        let mode = match self.mode.raw(data) {
+            0 => Mode::Passive,
+            1 => Mode::SemiActive,
+            2 => Mode::FailSafe,
+            raw => return Err(CommandDecodeError::UnknownMode(raw)),
+        };
+        Ok(Setpoint {
+            current_a: self.current_setpoint.decode(data),
+            mode,
+            counter: self.counter.raw(data) as u8,
+        })
+    }
+}
+
+/// One corner's setpoint as a command frame carries it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Setpoint {
+    /// The damper current, A.
+    pub current_a: f64,
+    /// What the current is: passive, from the control law, or fail-safe.
+    pub mode: Mode,
+    /// The message's rolling counter, 0..15.
+    pub counter: u8,
+}
+
+/// Why a command frame does not decode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum CommandDecodeError {
+    /// Shorter than the DBC's length for the message.
+    #[error("{len} bytes, shorter than the message's {dlc}")]
+    Short {
+        /// The frame's length, bytes.
+        len: usize,
+        /// The message's length in the DBC, bytes.
+        dlc: u8,
+    },
+    /// The CRC byte does not match the frame.
+    #[error("wrong CRC")]
+    WrongCrc,
+    /// The mode signal holds a value outside the `Mode` table.
+    #[error("mode {0} is not passive (0), semi-active (1) or fail-safe (2)")]
+    UnknownMode(u64),
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_frame_takes_every_can_length_and_refuses_the_others() {
+        let bytes = [0xA5u8; MAX_PAYLOAD + 1];
+        for len in 0..=MAX_PAYLOAD + 1 {
+            let valid = len <= 8 || [12, 16, 20, 24, 32, 48, 64].contains(&len);
+            match Frame::new(0x123, &bytes[..len]) {
+                Ok(frame) => {
+                    assert!(valid, "{len} bytes accepted");
+                    assert_eq!(frame.id(), 0x123);
+                    assert_eq!(frame.payload(), &bytes[..len]);
+                    assert_eq!(frame.len(), len);
+                }
+                Err(e) => {
+                    assert!(!valid, "{len} bytes refused");
+                    assert_eq!(e, FrameLengthError { len });
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn an_encoder_frame_is_cut_at_the_largest_payload() {
+        let frame = Frame::from_buffer(0x10, [7; MAX_PAYLOAD], 200);
+        assert_eq!(frame.len(), MAX_PAYLOAD);
+        let frame = Frame::from_buffer(0x10, [7; MAX_PAYLOAD], 3);
+        assert_eq!(frame.payload(), &[7, 7, 7]);
+        assert_eq!(frame, Frame::new(0x10, &[7, 7, 7]).unwrap());
+    }
+
+    #[test]
+    fn a_command_frame_decodes_as_its_setpoint_and_an_unknown_mode_as_an_error() {
+        let settings = crate::files::config::test_support::load_shipped("damper-ecu.toml").settings;
+        let command = settings.corners[0].command;
+        for mode in [Mode::Passive, Mode::SemiActive, Mode::FailSafe] {
+            let (frame, fits) = command.encode(0.75, mode, 5);
+            assert!(fits);
+            let setpoint = command.decode(frame.payload()).expect("decodes");
+            assert_eq!(setpoint.mode, mode);
+            assert_eq!(setpoint.counter, 5);
+            assert!((setpoint.current_a - 0.75).abs() <= command.current_setpoint.resolution());
+        }
+        // Mode 3 with a right CRC: refused, never read as some mode.
+        let mut data = [0u8; MAX_PAYLOAD];
+        command.write_signals(0.75, Mode::SemiActive, &mut data);
+        command.mode.write_raw(3, &mut data);
+        command.seal(0, &mut data);
+        assert_eq!(
+            command.decode(&data[..command.dlc as usize]),
+            Err(CommandDecodeError::UnknownMode(3))
+        );
+        let (mut frame, _) = command.encode(0.75, Mode::SemiActive, 0);
+        assert_eq!(
+            command.decode(&frame[..command.dlc as usize - 1]),
+            Err(CommandDecodeError::Short {
+                len: command.dlc as usize - 1,
+                dlc: command.dlc
+            })
+        );
+        frame[command.crc.first_byte()] ^= 1;
+        assert_eq!(
+            command.decode(frame.payload()),
+            Err(CommandDecodeError::WrongCrc)
+        );
     }
 }

@@ -98,7 +98,7 @@ impl CornerStats {
 }
 
 /// Receive-to-send latency histogram: power-of-two microsecond buckets.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
 pub struct LatencyHistogram {
     /// Bucket 0 counts 0 µs, bucket i ≥ 1 counts 2^(i−1) to 2^i − 1 µs; the
     /// last bucket also takes everything longer.
@@ -270,6 +270,26 @@ struct CornerRuntime {
     stats: CornerStats,
 }
 
+impl CornerRuntime {
+    /// The corner stops trusting its data at `now` (an LVDT timeout, or
+    /// bus-off): a corner in `Ok` goes to `FailSafe` and counts a timeout,
+    /// one still in `Startup` stays there (it has nothing to recover from),
+    /// and either way it forgets its history and starts its fail-safe
+    /// repeats at `now`; recovery needs `recovery_frames` valid frames.
+    fn enter_fail_safe(&mut self, now: Duration) {
+        if self.state == CornerState::Ok {
+            self.stats.timeouts += 1;
+        }
+        if self.state != CornerState::Startup {
+            self.state = CornerState::FailSafe;
+        }
+        self.valid_in_row = 0;
+        self.last_deflection_m = None;
+        self.rate.reset();
+        self.next_fail_safe_at = now;
+    }
+}
+
 /// One corner: its resolved layout, its running state and the messages it
 /// is carried in, side by side so that a corner can never be configured
 /// without state or the reverse.
@@ -323,40 +343,51 @@ struct CommandMessage {
 }
 
 /// The frames one event produces, at most nine (a gathered command message
-/// flushed and a fresh one per corner, and a status frame): a fixed array,
-/// so handling a frame never allocates.
+/// flushed and a fresh one per corner, and a status frame): a fixed array
+/// the core owns and reuses, so handling a frame never allocates nor copies
+/// its frames out.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Outgoing {
+struct OutBuffer {
     frames: [Frame; 2 * MAX_CORNERS + 1],
     len: usize,
 }
 
-impl Outgoing {
+impl OutBuffer {
     fn push(&mut self, frame: Frame) {
         if self.len < self.frames.len() {
             self.frames[self.len] = frame;
             self.len += 1;
         }
     }
+}
 
+/// The frames one event of the core produces, in the order they are to be
+/// sent: a view of the core's own buffer, valid until the core's next event.
+#[must_use = "the core's frames (setpoints, fail-safe, status) must be sent"]
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Outgoing<'a> {
+    frames: &'a [Frame],
+}
+
+impl<'a> Outgoing<'a> {
     /// The frames, in the order they are to be sent.
-    pub fn frames(&self) -> &[Frame] {
-        &self.frames[..self.len]
+    pub fn frames(&self) -> &'a [Frame] {
+        self.frames
     }
 
     /// `(id, payload)` of each frame.
-    pub fn iter(&self) -> impl Iterator<Item = (u32, &[u8])> {
-        self.frames().iter().map(|f| (f.id, f.payload()))
+    pub fn iter(&self) -> impl Iterator<Item = (u32, &'a [u8])> {
+        self.frames.iter().map(|f| (f.id(), f.payload()))
     }
 
     /// Number of frames.
     pub fn len(&self) -> usize {
-        self.len
+        self.frames.len()
     }
 
     /// No frame to send.
     pub fn is_empty(&self) -> bool {
-        self.len == 0
+        self.frames.is_empty()
     }
 }
 
@@ -476,11 +507,21 @@ pub struct Ecu {
     status_counter: u8,
     window: StatusWindow,
     bus_state: BusState,
-    /// Receive-to-send latency of handled frames since start.
-    pub latency: LatencyHistogram,
-    /// The same since the last [`Ecu::take_latency_window`]: one outlier
-    /// (a stall, a clock step) marks one stats period, not the process's life.
+    /// The receive-to-send latency since the last
+    /// [`Ecu::take_latency_window`]: one outlier (a stall, a clock step)
+    /// marks one stats period, not the process's life.
     latency_window: LatencyHistogram,
+    stats: EcuStats,
+    /// The frames of the event being handled, returned as [`Outgoing`].
+    out: OutBuffer,
+}
+
+/// The core's counters since start, beside each corner's
+/// ([`Ecu::corner_stats`]).
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+pub struct EcuStats {
+    /// Receive-to-send latency of handled frames.
+    pub latency: LatencyHistogram,
     /// Periods skipped because their deadline (a fail-safe repeat of a
     /// command message, a status frame) was handled a period or more late:
     /// the cadence restarts from then, nothing is sent in a burst to catch up.
@@ -558,13 +599,15 @@ impl Ecu {
             status_counter: 0,
             window: StatusWindow::default(),
             bus_state: BusState::ErrorActive,
-            latency: LatencyHistogram::default(),
             latency_window: LatencyHistogram::default(),
-            missed_deadlines: 0,
-            bus_errors: BusErrorCounts::default(),
-            tx_errors: 0,
-            unknown_frames: 0,
+            stats: EcuStats::default(),
+            out: OutBuffer::default(),
         }
+    }
+
+    /// The core's counters since start.
+    pub fn stats(&self) -> EcuStats {
+        self.stats
     }
 
     /// The settings the core runs with.
@@ -588,16 +631,16 @@ impl Ecu {
     /// on every command message the new settings no longer send, so that no
     /// damper driver is left with a semi-active setpoint as the last word.
     #[must_use = "the fail-safe frames on the command messages left behind must be sent"]
-    pub fn reconfigure(&mut self, settings: EcuSettings, now: Duration) -> Outgoing {
-        let mut out = Outgoing::default();
+    pub fn reconfigure(&mut self, settings: EcuSettings, now: Duration) -> Outgoing<'_> {
         let mut leaving = self.clone();
+        leaving.out.len = 0;
         for index in 0..leaving.command_messages.len() {
             let id = leaving.command_messages[index].id;
             if settings.corners.iter().all(|c| c.command.id != id) {
                 for c in leaving.command_messages[index].carried.iter() {
                     leaving.corners[c].runtime.state = CornerState::FailSafe;
                 }
-                leaving.send_command(index, None, &mut out);
+                leaving.send_command(index, None);
             }
         }
         let period_kept = settings.period == self.settings.period;
@@ -645,15 +688,19 @@ impl Ecu {
             fresh.status_counter = self.status_counter;
             fresh.window = self.window;
         }
-        fresh.latency = self.latency;
         fresh.latency_window = self.latency_window;
-        fresh.missed_deadlines = self.missed_deadlines;
-        fresh.bus_errors = self.bus_errors;
+        fresh.stats = self.stats;
         fresh.bus_state = self.bus_state;
-        fresh.tx_errors = self.tx_errors;
-        fresh.unknown_frames = self.unknown_frames;
+        fresh.out = leaving.out;
         *self = fresh;
-        out
+        self.outgoing()
+    }
+
+    /// The frames of the event just handled.
+    fn outgoing(&self) -> Outgoing<'_> {
+        Outgoing {
+            frames: &self.out.frames[..self.out.len],
+        }
     }
 
     /// The ids the kernel filter should let through: each LVDT message once.
@@ -672,7 +719,7 @@ impl Ecu {
 
     /// The total number of error frames received.
     pub fn error_frames(&self) -> u64 {
-        self.bus_errors.error_frames
+        self.stats.bus_errors.error_frames
     }
 
     /// A CAN error frame (`can_id` with CAN_ERR_FLAG, its 8 data bytes) was
@@ -680,43 +727,34 @@ impl Ecu {
     /// controller is off the bus: the drivers fall back on their own, and
     /// nothing we computed before is trusted after), and the restart after
     /// bus-off asks the shell to reopen the interface.
+    #[must_use = "a restart after bus-off asks for the interface to be reopened"]
     pub fn on_error_frame(&mut self, now: Duration, can_id: u32, data: &[u8]) -> BusAction {
         use crate::core::can_error::{decode_error_frame, CanErrorKind as K};
-        self.bus_errors.error_frames += 1;
+        self.stats.bus_errors.error_frames += 1;
         self.window.faults |= fault::BUS_ERROR;
         let Some(decoded) = decode_error_frame(can_id | crate::core::can_error::CAN_ERR_FLAG, data)
         else {
-            self.bus_errors.other += 1;
+            self.stats.bus_errors.other += 1;
             return BusAction::None;
         };
         let was_bus_off = self.bus_state == BusState::BusOff;
         for kind in decoded.kinds.iter() {
             match kind {
-                K::BusOff => self.bus_errors.bus_off += 1,
-                K::ErrorPassiveRx | K::ErrorPassiveTx => self.bus_errors.error_passive += 1,
-                K::ErrorWarningRx | K::ErrorWarningTx => self.bus_errors.error_warning += 1,
-                K::NoAck => self.bus_errors.no_ack += 1,
-                K::Restarted => self.bus_errors.restarted += 1,
-                K::BackToErrorActive => self.bus_errors.back_to_active += 1,
-                _ => self.bus_errors.other += 1,
+                K::BusOff => self.stats.bus_errors.bus_off += 1,
+                K::ErrorPassiveRx | K::ErrorPassiveTx => self.stats.bus_errors.error_passive += 1,
+                K::ErrorWarningRx | K::ErrorWarningTx => self.stats.bus_errors.error_warning += 1,
+                K::NoAck => self.stats.bus_errors.no_ack += 1,
+                K::Restarted => self.stats.bus_errors.restarted += 1,
+                K::BackToErrorActive => self.stats.bus_errors.back_to_active += 1,
+                _ => self.stats.bus_errors.other += 1,
             }
         }
         if decoded.counts_as_bus_off() {
             self.bus_state = BusState::BusOff;
             self.window.faults |= fault::BUS_OFF;
             for corner in self.corners.iter_mut() {
-                let rt = &mut corner.runtime;
-                if rt.state != CornerState::Startup {
-                    if rt.state == CornerState::Ok {
-                        rt.stats.timeouts += 1;
-                    }
-                    rt.state = CornerState::FailSafe;
-                }
-                rt.valid_in_row = 0;
-                rt.last_deflection_m = None;
-                rt.rate.reset();
-                rt.next_fail_safe_at = now;
-                rt.fresh = None;
+                corner.runtime.enter_fail_safe(now);
+                corner.runtime.fresh = None;
             }
             for m in self.command_messages.iter_mut() {
                 m.gathering_since = None;
@@ -741,13 +779,13 @@ impl Ecu {
 
     /// A send failed (interface down, buffer full).
     pub fn on_tx_error(&mut self) {
-        self.tx_errors += 1;
+        self.stats.tx_errors += 1;
         self.window.faults |= fault::TX_ERROR;
     }
 
     /// Receive-to-send latency of one handled frame, µs.
     pub fn record_latency(&mut self, us: u64) {
-        self.latency.record(us);
+        self.stats.latency.record(us);
         self.latency_window.record(us);
         self.window.worst_latency_us = self.window.worst_latency_us.max(us);
     }
@@ -784,7 +822,7 @@ impl Ecu {
     /// `next_fail_safe` (unchanged with `None`), so the corners of one
     /// message share one cadence and the message goes once per period, not
     /// once per corner.
-    fn send_command(&mut self, index: usize, next_fail_safe: Option<Duration>, out: &mut Outgoing) {
+    fn send_command(&mut self, index: usize, next_fail_safe: Option<Duration>) {
         let settings = &self.settings;
         let message = &mut self.command_messages[index];
         let mut data = [0u8; MAX_PAYLOAD];
@@ -828,7 +866,7 @@ impl Ecu {
         layout.seal(message.tx_counter, &mut data);
         message.tx_counter = (message.tx_counter + 1) & 0xF;
         message.gathering_since = None;
-        out.push(Frame::new(layout.id, &data[..layout.dlc as usize]));
+        self.out.push(Frame::from_buffer(layout.id, data, layout.dlc));
     }
 
     /// Whether every corner of command message `index` that is `Ok`, or
@@ -855,7 +893,8 @@ impl Ecu {
 
     /// Handles one frame received and handled at `now`; see
     /// [`Ecu::on_frame_received`].
-    pub fn on_frame(&mut self, now: Duration, id: u32, data: &[u8]) -> Outgoing {
+    #[must_use = "the command frames to send"]
+    pub fn on_frame(&mut self, now: Duration, id: u32, data: &[u8]) -> Outgoing<'_> {
         self.on_frame_received(now, now, id, data)
     }
 
@@ -872,17 +911,18 @@ impl Ecu {
     /// fresh data, so one setpoint frame answers each period even when its
     /// corners' data comes in several LVDT messages; if some never comes,
     /// [`EcuSettings::command_holdoff`] after the first the timer sends it.
+    #[must_use = "the command frames to send"]
     pub fn on_frame_received(
         &mut self,
         now: Duration,
         received_at: Duration,
         id: u32,
         data: &[u8],
-    ) -> Outgoing {
-        let mut out = Outgoing::default();
+    ) -> Outgoing<'_> {
+        self.out.len = 0;
         let Some(message_index) = self.lvdt_messages.iter().position(|m| m.id == id) else {
-            self.unknown_frames += 1;
-            return out;
+            self.stats.unknown_frames += 1;
+            return self.outgoing();
         };
         let received_at = received_at.min(now);
         let stale = now.saturating_sub(received_at) >= self.settings.lvdt_timeout;
@@ -892,7 +932,7 @@ impl Ecu {
             for c in carried.iter() {
                 self.corners[c].runtime.stats.record(check);
             }
-            return out;
+            return self.outgoing();
         }
         // A corner with a setpoint still unsent (its message is being
         // gathered and this is its next frame): the gathered frame goes
@@ -908,7 +948,6 @@ impl Ecu {
             self.send_command(
                 index,
                 Some(now.saturating_add(self.settings.period)),
-                &mut out,
             );
         }
         let mut touched = [false; MAX_CORNERS];
@@ -922,7 +961,6 @@ impl Ecu {
                 self.send_command(
                     index,
                     Some(now.saturating_add(self.settings.period)),
-                    &mut out,
                 );
             } else {
                 // The hold-off runs from when the first data arrived, not
@@ -933,7 +971,7 @@ impl Ecu {
                 message.gathering_since.get_or_insert(received_at);
             }
         }
-        out
+        self.outgoing()
     }
 
     /// One corner's data in a frame that passed the message checks:
@@ -1051,8 +1089,9 @@ impl Ecu {
 
     /// Timeouts, fail-safe repeats, command messages whose hold-off has run
     /// out and the status frame, at time `now`.
-    pub fn on_timer(&mut self, now: Duration) -> Outgoing {
-        let mut out = Outgoing::default();
+    #[must_use = "the frames to send: fail-safe repeats, held-off commands and the status frame"]
+    pub fn on_timer(&mut self, now: Duration) -> Outgoing<'_> {
+        self.out.len = 0;
         let timeout = self.settings.lvdt_timeout;
         let period = self.settings.period;
         let mut due = [false; MAX_CORNERS];
@@ -1067,12 +1106,7 @@ impl Ecu {
                     .last_valid_at
                     .is_some_and(|t| now >= t.saturating_add(timeout))
             {
-                rt.state = CornerState::FailSafe;
-                rt.valid_in_row = 0;
-                rt.stats.timeouts += 1;
-                rt.last_deflection_m = None;
-                rt.rate.reset();
-                rt.next_fail_safe_at = now;
+                rt.enter_fail_safe(now);
                 self.window.faults |= fault::TIMEOUT;
             }
             if rt.state != CornerState::Ok && now >= rt.next_fail_safe_at {
@@ -1105,7 +1139,7 @@ impl Ecu {
                 *c = Some(c.map_or(rt.next_fail_safe_at, |t| t.max(rt.next_fail_safe_at)));
             }
         }
-        self.missed_deadlines += skipped_periods.iter().sum::<u64>();
+        self.stats.missed_deadlines += skipped_periods.iter().sum::<u64>();
         let holdoff = self.settings.command_holdoff;
         for (index, message) in self.command_messages.iter().enumerate() {
             // A frame is being gathered: it goes when complete or when the
@@ -1119,7 +1153,7 @@ impl Ecu {
         for index in 0..self.command_messages.len() {
             if due[index] {
                 let next = cadence[index].unwrap_or(now.saturating_add(period));
-                self.send_command(index, Some(next), &mut out);
+                self.send_command(index, Some(next));
             }
         }
         if now >= self.next_status_at {
@@ -1127,7 +1161,7 @@ impl Ecu {
                 .next_status_at
                 .saturating_add(self.settings.status_period);
             if self.next_status_at <= now {
-                self.missed_deadlines += periods_between(
+                self.stats.missed_deadlines += periods_between(
                     self.next_status_at
                         .saturating_sub(self.settings.status_period),
                     now,
@@ -1136,10 +1170,10 @@ impl Ecu {
                 self.next_status_at = now.saturating_add(self.settings.status_period);
             }
             if let Some(frame) = self.status_frame() {
-                out.push(frame);
+                self.out.push(frame);
             }
         }
-        out
+        self.outgoing()
     }
 
     fn status_frame(&mut self) -> Option<Frame> {
@@ -1177,20 +1211,21 @@ impl Ecu {
             .counter
             .write_raw(self.status_counter as u64, &mut data);
         self.status_counter = (self.status_counter + 1) & 0xF;
-        Some(Frame::new(layout.id, &data[..layout.dlc as usize]))
+        Some(Frame::from_buffer(layout.id, data, layout.dlc))
     }
 
     /// Fail-safe on every corner at once (shutdown, or a fault of the
     /// process): each command message once, every corner at fail-safe.
-    pub fn fail_safe_all(&mut self) -> Outgoing {
-        let mut out = Outgoing::default();
+    #[must_use = "the fail-safe frames must be sent"]
+    pub fn fail_safe_all(&mut self) -> Outgoing<'_> {
+        self.out.len = 0;
         for corner in self.corners.iter_mut() {
             corner.runtime.state = CornerState::FailSafe;
         }
         for index in 0..self.command_messages.len() {
-            self.send_command(index, None, &mut out);
+            self.send_command(index, None);
         }
-        out
+        self.outgoing()
     }
 }
 
@@ -1239,13 +1274,13 @@ mod tests {
         layout.encode(deflection, rate, counter).payload().to_vec()
     }
 
-    fn commands(s: &EcuSettings, out: &Outgoing) -> Vec<(f64, u8)> {
+    fn commands(s: &EcuSettings, out: &Outgoing) -> Vec<(f64, Mode)> {
         let layout = s.corners[0].command;
         out.iter()
             .filter(|(id, _)| *id == layout.id)
             .map(|(_, d)| {
-                let (i, mode, _) = layout.decode(d).expect("valid CRC");
-                (i, mode)
+                let setpoint = layout.decode(d).expect("valid CRC");
+                (setpoint.current_a, setpoint.mode)
             })
             .collect()
     }
@@ -1282,7 +1317,7 @@ mod tests {
         );
         let gaps: Vec<Duration> = fail_safe_at.windows(2).map(|w| w[1] - w[0]).collect();
         assert!(gaps.iter().all(|g| *g == MS), "fail-safe gaps {gaps:?}");
-        assert_eq!(ecu.missed_deadlines, 0);
+        assert_eq!(ecu.stats().missed_deadlines, 0);
     }
 
     #[test]
@@ -1307,8 +1342,8 @@ mod tests {
             let frame = rr.lvdt.encode(0.01, 0.3, k);
             let out = ecu.on_frame(MS * (k as u32 + 1), rr.lvdt.id, frame.payload());
             assert_eq!(
-                rr.command.decode(out.frames()[0].payload()).unwrap().1,
-                Mode::SemiActive as u8
+                rr.command.decode(out.frames()[0].payload()).unwrap().mode,
+                Mode::SemiActive
             );
         }
         let mut fewer = s.clone();
@@ -1317,10 +1352,10 @@ mod tests {
         let frames: Vec<_> = left.iter().collect();
         assert_eq!(frames.len(), 1, "one frame on the command id left behind");
         assert_eq!(frames[0].0, rr.command.id);
-        let (current, mode, _) = rr.command.decode(frames[0].1).expect("valid CRC");
+        let setpoint = rr.command.decode(frames[0].1).expect("valid CRC");
         assert_eq!(
-            (current, mode),
-            (s.fail_safe_current_a, Mode::FailSafe as u8)
+            (setpoint.current_a, setpoint.mode),
+            (s.fail_safe_current_a, Mode::FailSafe)
         );
         assert!(ecu.rx_ids().all(|id| id != rr.lvdt.id));
     }
@@ -1335,7 +1370,7 @@ mod tests {
         // ms) are counted.
         let late = Duration::from_micros(5_500);
         assert_eq!(commands(&s, &ecu.on_timer(late)).len(), 1);
-        assert_eq!(ecu.missed_deadlines, 4);
+        assert_eq!(ecu.stats().missed_deadlines, 4);
         assert_eq!(ecu.next_deadline(), late + MS);
     }
 
@@ -1356,7 +1391,7 @@ mod tests {
         ecu.record_latency(150);
         let window = ecu.take_latency_window();
         assert_eq!((window.count, window.max_us), (1, 150));
-        assert_eq!(ecu.latency.max_us, 3_598_902_991);
+        assert_eq!(ecu.stats().latency.max_us, 3_598_902_991);
     }
 
     #[test]
@@ -1375,7 +1410,7 @@ mod tests {
             "{} vs {i}",
             cmds[0].0
         );
-        assert_eq!(cmds[0].1, Mode::SemiActive as u8);
+        assert_eq!(cmds[0].1, Mode::SemiActive);
     }
 
     #[test]
@@ -1411,7 +1446,8 @@ mod tests {
         assert_eq!(st.frames_ok, 5);
         // Wrapping 15 -> 0 is in sequence.
         let mut ecu = Ecu::new(s.clone(), Duration::ZERO);
-        ecu.on_frame(MS, 0x110, &lvdt(&s, 0.0, 0.0, 15));
+        // the first frame's answer is not what is checked here.
+        let _ = ecu.on_frame(MS, 0x110, &lvdt(&s, 0.0, 0.0, 15));
         assert_eq!(ecu.on_frame(2 * MS, 0x110, &lvdt(&s, 0.0, 0.0, 0)).len(), 1);
     }
 
@@ -1453,7 +1489,7 @@ mod tests {
             t += MS;
             assert_eq!(
                 commands(&s, &ecu.on_frame(t, 0x110, &lvdt(&s, 0.01, 0.2, counter)))[0].1,
-                Mode::SemiActive as u8
+                Mode::SemiActive
             );
             counter = (counter + 1) & 15;
         }
@@ -1462,7 +1498,7 @@ mod tests {
         assert_eq!(ecu.next_deadline(), last_frame + s.lvdt_timeout);
         let out = ecu.on_timer(last_frame + s.lvdt_timeout);
         let cmds = commands(&s, &out);
-        assert_eq!(cmds, vec![(0.5, Mode::FailSafe as u8)]);
+        assert_eq!(cmds, vec![(0.5, Mode::FailSafe)]);
         // Then at the nominal period.
         assert_eq!(ecu.next_deadline(), last_frame + s.lvdt_timeout + s.period);
         assert!(ecu
@@ -1476,14 +1512,14 @@ mod tests {
         t = last_frame + s.lvdt_timeout + s.period;
         for n in 1..=s.recovery_frames {
             t += MS;
-            let out = ecu.on_frame(t, 0x110, &lvdt(&s, 0.01, 0.2, counter));
+            let answered = commands(&s, &ecu.on_frame(t, 0x110, &lvdt(&s, 0.01, 0.2, counter)));
             counter = (counter + 1) & 15;
-            let fail_safe_timer = ecu.on_timer(t);
+            let fail_safe_timer = commands(&s, &ecu.on_timer(t));
             if n < s.recovery_frames {
-                assert!(commands(&s, &out).is_empty(), "frame {n}: not trusted yet");
-                assert_eq!(commands(&s, &fail_safe_timer)[0].1, Mode::FailSafe as u8);
+                assert!(answered.is_empty(), "frame {n}: not trusted yet");
+                assert_eq!(fail_safe_timer[0].1, Mode::FailSafe);
             } else {
-                assert_eq!(commands(&s, &out)[0].1, Mode::SemiActive as u8, "recovered");
+                assert_eq!(answered[0].1, Mode::SemiActive, "recovered");
             }
         }
         assert_eq!(ecu.corner_stats().next().unwrap().2.recoveries, 1);
@@ -1509,7 +1545,7 @@ mod tests {
             let out = ecu.on_frame(t, 0x110, &lvdt(&s, defl, rate, counter));
             counter = (counter + 1) & 15;
             for (_, d) in out.iter() {
-                let (i, _, _) = layout.decode(d).unwrap();
+                let i = layout.decode(d).unwrap().current_a;
                 assert!(i >= s.min_current_a && i <= s.max_current_a, "{i}");
             }
         }
@@ -1519,10 +1555,12 @@ mod tests {
     fn status_frame_reports_states_and_drops() {
         let s = settings();
         let mut ecu = Ecu::new(s.clone(), Duration::ZERO);
-        ecu.on_frame(MS, 0x110, &lvdt(&s, 0.0, 0.0, 0));
+        // only the status frame is checked.
+        let _ = ecu.on_frame(MS, 0x110, &lvdt(&s, 0.0, 0.0, 0));
         let mut bad = lvdt(&s, 0.0, 0.0, 1);
         bad[0] ^= 1;
-        ecu.on_frame(2 * MS, 0x110, &bad);
+        // dropped: nothing to send.
+        let _ = ecu.on_frame(2 * MS, 0x110, &bad);
         let out = ecu.on_timer(s.status_period);
         let status = s.status.unwrap();
         let (_, data) = out
@@ -1558,15 +1596,15 @@ mod robustness {
         super::shipped_settings("damper-ecu-per-corner.toml")
     }
 
-    fn modes(s: &EcuSettings, out: &Outgoing) -> Vec<u8> {
+    fn modes(s: &EcuSettings, out: &Outgoing) -> Vec<Mode> {
         out.iter()
             .filter_map(|(id, d)| {
                 s.corners
                     .iter()
                     .find(|c| c.command.id == id)
-                    .and_then(|c| c.command.decode(d))
+                    .and_then(|c| c.command.decode(d).ok())
             })
-            .map(|(_, mode, _)| mode)
+            .map(|setpoint| setpoint.mode)
             .collect()
     }
 
@@ -1591,7 +1629,7 @@ mod robustness {
         // A fresh frame right after is answered (the counter stayed in step).
         let t = Duration::from_secs(1) + 2 * MS;
         let out = ecu.on_frame_received(t, t, lvdt.id, lvdt.encode(0.01, 0.1, 1).payload());
-        assert_eq!(modes(&s, &out), [Mode::SemiActive as u8]);
+        assert_eq!(modes(&s, &out), [Mode::SemiActive]);
         // As old as the timeout is stale (the timer would have timed the
         // corner out at that instant); just younger is fresh.
         let t2 = t + MS;
@@ -1617,7 +1655,8 @@ mod robustness {
         let s = settings();
         let mut ecu = Ecu::new(s.clone(), Duration::ZERO);
         for (k, c) in s.corners.iter().enumerate() {
-            ecu.on_frame(
+            // only the counters are checked.
+            let _ = ecu.on_frame(
                 MS * (k as u32 + 1),
                 c.lvdt.id,
                 c.lvdt.encode(0.0, 0.0, 0).payload(),
@@ -1633,14 +1672,14 @@ mod robustness {
             .corner_stats()
             .all(|(_, st, _)| st == CornerState::FailSafe));
         let out = ecu.on_timer(10 * MS);
-        assert_eq!(modes(&s, &out), vec![Mode::FailSafe as u8; s.corners.len()]);
-        assert_eq!(ecu.bus_errors.bus_off, 1);
+        assert_eq!(modes(&s, &out), vec![Mode::FailSafe; s.corners.len()]);
+        assert_eq!(ecu.stats().bus_errors.bus_off, 1);
         assert_eq!(
             ecu.on_error_frame(20 * MS, CAN_ERR_RESTARTED, &[0; 8]),
             BusAction::Reopen
         );
         assert_eq!(ecu.bus_state(), BusState::ErrorActive);
-        assert_eq!(ecu.bus_errors.restarted, 1);
+        assert_eq!(ecu.stats().bus_errors.restarted, 1);
         // Data must be trusted again the slow way: recovery_frames in a row.
         let c = s.corners[0];
         let out = ecu.on_frame(21 * MS, c.lvdt.id, c.lvdt.encode(0.0, 0.0, 1).payload());
@@ -1653,8 +1692,11 @@ mod robustness {
         let status = s.status.unwrap();
         let mut ecu = Ecu::new(s.clone(), Duration::ZERO);
         // CAN_ERR_CRTL with data[1] = CAN_ERR_CRTL_RX_PASSIVE (0x10).
-        ecu.on_error_frame(MS, CAN_ERR_CRTL, &[0, 0x10, 0, 0, 0, 0, 0, 0]);
-        assert_eq!(ecu.bus_errors.error_passive, 1);
+        assert_eq!(
+            ecu.on_error_frame(MS, CAN_ERR_CRTL, &[0, 0x10, 0, 0, 0, 0, 0, 0]),
+            BusAction::None
+        );
+        assert_eq!(ecu.stats().bus_errors.error_passive, 1);
         assert_eq!(ecu.bus_state(), BusState::ErrorPassive);
         let out = ecu.on_timer(s.status_period);
         let (_, data) = out.iter().find(|(id, _)| *id == status.id).unwrap();
@@ -1708,7 +1750,7 @@ mod shared_messages {
             .write_signals(deflection[1], -0.1, &mut data);
         let layout = s.corners[a].lvdt;
         layout.seal(counter, &mut data);
-        Frame::new(layout.id, &data[..layout.dlc as usize])
+        Frame::from_buffer(layout.id, data, layout.dlc)
     }
 
     /// `periods` periods of both axle frames (counters 0, 1, ...) at 1, 2, ...
@@ -1719,18 +1761,19 @@ mod shared_messages {
                 let t = MS * (k as u32 + 1);
                 let front = axle(s, 0, 1, [0.01, -0.01], k);
                 let rear = axle(s, 2, 3, [0.02, -0.02], k);
-                ecu.on_frame(t, front.id, front.payload());
-                ecu.on_frame(t, rear.id, rear.payload()).len()
+                // the front frame waits for the rear: the command goes on the rear's.
+                let _ = ecu.on_frame(t, front.id(), front.payload());
+                ecu.on_frame(t, rear.id(), rear.payload()).len()
             })
             .collect()
     }
 
-    fn decoded(s: &EcuSettings, frame: &Frame) -> Vec<(f64, u8)> {
+    fn decoded(s: &EcuSettings, frame: &Frame) -> Vec<(f64, Mode)> {
         s.corners
             .iter()
             .map(|c| {
-                let (i, mode, _) = c.command.decode(frame.payload()).expect("valid CRC");
-                (i, mode)
+                let setpoint = c.command.decode(frame.payload()).expect("valid CRC");
+                (setpoint.current_a, setpoint.mode)
             })
             .collect()
     }
@@ -1742,16 +1785,16 @@ mod shared_messages {
         let front = axle(&s, 0, 1, [0.01, -0.01], 0);
         let rear = axle(&s, 2, 3, [0.02, -0.02], 0);
         assert!(
-            ecu.on_frame(MS, front.id, front.payload()).is_empty(),
+            ecu.on_frame(MS, front.id(), front.payload()).is_empty(),
             "waits for the rear axle"
         );
-        let out = ecu.on_frame(MS, rear.id, rear.payload());
+        let out = ecu.on_frame(MS, rear.id(), rear.payload());
         assert_eq!(out.len(), 1);
         let cmd = out.frames()[0];
-        assert_eq!(cmd.id, s.corners[0].command.id);
+        assert_eq!(cmd.id(), s.corners[0].command.id);
         let setpoints = decoded(&s, &cmd);
         assert!(
-            setpoints.iter().all(|&(_, m)| m == Mode::SemiActive as u8),
+            setpoints.iter().all(|&(_, m)| m == Mode::SemiActive),
             "{setpoints:?}"
         );
         // Each corner's own setpoint: the same law on its own data.
@@ -1788,7 +1831,7 @@ mod shared_messages {
         let mut ecu = Ecu::new(s.clone(), Duration::ZERO);
         let mut front = axle(&s, 0, 1, [0.01, -0.01], 0);
         front[7] ^= 0x5A;
-        assert!(ecu.on_frame(MS, front.id, front.payload()).is_empty());
+        assert!(ecu.on_frame(MS, front.id(), front.payload()).is_empty());
         let stats: Vec<(&str, CornerStats)> =
             ecu.corner_stats().map(|(n, _, st)| (n, st)).collect();
         assert_eq!(stats[0].1.wrong_crc, 1);
@@ -1807,7 +1850,7 @@ mod shared_messages {
         let handled = received + Duration::from_micros(400);
         let front = axle(&s, 0, 1, [0.011, -0.011], 3);
         assert!(ecu
-            .on_frame_received(handled, received, front.id, front.payload())
+            .on_frame_received(handled, received, front.id(), front.payload())
             .is_empty());
         assert_eq!(ecu.next_deadline(), received + s.command_holdoff);
         // The rear frame that arrived inside the hold-off completes it.
@@ -1815,7 +1858,7 @@ mod shared_messages {
         let out = ecu.on_frame_received(
             handled + Duration::from_micros(10),
             received + Duration::from_micros(450),
-            rear.id,
+            rear.id(),
             rear.payload(),
         );
         assert_eq!(out.len(), 1);
@@ -1831,7 +1874,7 @@ mod shared_messages {
         // The rear frame of the fourth period is lost.
         let t = MS * 4;
         let front = axle(&s, 0, 1, [0.011, -0.011], 3);
-        assert!(ecu.on_frame(t, front.id, front.payload()).is_empty());
+        assert!(ecu.on_frame(t, front.id(), front.payload()).is_empty());
         let due = t + s.command_holdoff;
         assert_eq!(ecu.next_deadline(), due);
         assert!(ecu.on_timer(due - Duration::from_micros(1)).is_empty());
@@ -1839,7 +1882,7 @@ mod shared_messages {
         assert_eq!(out.len(), 1);
         let setpoints = decoded(&s, &out.frames()[0]);
         // Fresh front setpoints, the rear's held: all still semi-active.
-        assert!(setpoints.iter().all(|&(_, m)| m == Mode::SemiActive as u8));
+        assert!(setpoints.iter().all(|&(_, m)| m == Mode::SemiActive));
         let stats: Vec<CornerStats> = ecu.corner_stats().map(|(_, _, st)| st).collect();
         assert_eq!(stats[0].setpoints_sent, 4);
         assert_eq!(stats[2].setpoints_sent, 3);
@@ -1868,15 +1911,16 @@ mod shared_messages {
                 // The setpoints the rear corners were last sent.
                 let front = axle(&s, 0, 1, [0.01, -0.01], 3);
                 let rear = axle(&s, 2, 3, [0.02, -0.02], 3);
-                ecu.on_frame(MS * 4, front.id, front.payload());
-                ecu.on_frame(MS * 4, rear.id, rear.payload()).frames()[0]
+                // the front frame waits for the rear: the command goes on the rear's.
+                let _ = ecu.on_frame(MS * 4, front.id(), front.payload());
+                ecu.on_frame(MS * 4, rear.id(), rear.payload()).frames()[0]
             });
             assert!(ecu.reconfigure(new.clone(), MS * 4).is_empty());
             // Only the front axle's frame of the next period comes: the
             // hold-off sends the frame with the rear corners' held setpoint.
             let t = MS * 5;
             let front = axle(new, 0, 1, [0.011, -0.011], 4);
-            assert!(ecu.on_frame(t, front.id, front.payload()).is_empty());
+            assert!(ecu.on_frame(t, front.id(), front.payload()).is_empty());
             let out = ecu.on_timer(t + new.command_holdoff);
             assert_eq!(out.len(), 1);
             (held_rear, decoded(new, &out.frames()[0]))
@@ -1884,24 +1928,25 @@ mod shared_messages {
         // The same gains: the rear's last setpoints are repeated.
         let (held, same) = run(&s);
         assert_eq!(&same[2..], &held[2..]);
-        assert!(same.iter().all(|&(_, m)| m == Mode::SemiActive as u8));
+        assert!(same.iter().all(|&(_, m)| m == Mode::SemiActive));
         // The rear gain changed: the rear corners' setpoints of the old law
         // are not repeated as the new one's (fail-safe until fresh data);
         // the front corners, whose gain is the same, are not touched.
         let (_, changed) = run(&other);
         assert_eq!(&changed[..2], &same[..2]);
         for c in 2..4 {
-            assert_eq!(changed[c], (s.fail_safe_current_a, Mode::FailSafe as u8));
+            assert_eq!(changed[c], (s.fail_safe_current_a, Mode::FailSafe));
         }
         // And fresh rear data runs the rear's new K, the front's its own.
         let mut ecu = Ecu::new(other.clone(), Duration::ZERO);
         let front = axle(&other, 0, 1, [0.01, -0.01], 0);
         // (-0.01 m at 0.1 m/s: about 0.6 A with the paper's K, inside the limits.)
         let rear = axle(&other, 2, 3, [-0.01, -0.02], 0);
-        ecu.on_frame(MS, front.id, front.payload());
+        // the front frame waits for the rear: the command goes on the rear's.
+        let _ = ecu.on_frame(MS, front.id(), front.payload());
         let setpoints = decoded(
             &other,
-            &ecu.on_frame(MS, rear.id, rear.payload()).frames()[0],
+            &ecu.on_frame(MS, rear.id(), rear.payload()).frames()[0],
         );
         for (c, d, r) in [(0, 0.01, 0.1), (2, -0.01, 0.1)] {
             let want = |settings: &EcuSettings| {
@@ -1931,15 +1976,16 @@ mod shared_messages {
         // fail-safe, and the front's frames are answered at once again.
         for k in 3..12u8 {
             let t = MS * (k as u32 + 1);
-            ecu.on_timer(t);
+            // the timer moves the rear corners on; the front's answers are checked.
+            let _ = ecu.on_timer(t);
             let front = axle(&s, 0, 1, [0.01, -0.01], k);
-            let out = ecu.on_frame(t, front.id, front.payload());
+            let out = ecu.on_frame(t, front.id(), front.payload());
             if k >= 8 {
                 assert_eq!(out.len(), 1, "period {k}");
                 let setpoints = decoded(&s, &out.frames()[0]);
-                assert_eq!(setpoints[0].1, Mode::SemiActive as u8);
-                assert_eq!(setpoints[2], (s.fail_safe_current_a, Mode::FailSafe as u8));
-                assert_eq!(setpoints[3], (s.fail_safe_current_a, Mode::FailSafe as u8));
+                assert_eq!(setpoints[0].1, Mode::SemiActive);
+                assert_eq!(setpoints[2], (s.fail_safe_current_a, Mode::FailSafe));
+                assert_eq!(setpoints[3], (s.fail_safe_current_a, Mode::FailSafe));
             }
         }
         let states: Vec<CornerState> = ecu.corner_stats().map(|(_, st, _)| st).collect();
@@ -1965,8 +2011,9 @@ mod shared_messages {
         for k in 0..8u8 {
             let t = MS * (k as u32 + 1);
             let front = axle(&s, 0, 1, [0.01, -0.01], k);
-            answered_at_once.push(ecu.on_frame(t, front.id, front.payload()).len());
-            ecu.on_timer(t + s.command_holdoff);
+            answered_at_once.push(ecu.on_frame(t, front.id(), front.payload()).len());
+            // the hold-off's frame is not what is checked here.
+            let _ = ecu.on_timer(t + s.command_holdoff);
         }
         let timeout_periods = (s.lvdt_timeout.as_nanos() / s.period.as_nanos()) as usize;
         assert!(
@@ -1990,9 +2037,9 @@ mod shared_messages {
         // setpoints go out before the second's replace them.
         let t = MS * 3;
         let first = axle(&s, 0, 1, [0.01, -0.01], 2);
-        assert!(ecu.on_frame(t, first.id, first.payload()).is_empty());
+        assert!(ecu.on_frame(t, first.id(), first.payload()).is_empty());
         let second = axle(&s, 0, 1, [0.012, -0.012], 3);
-        let out = ecu.on_frame(t + Duration::from_micros(100), second.id, second.payload());
+        let out = ecu.on_frame(t + Duration::from_micros(100), second.id(), second.payload());
         assert_eq!(out.len(), 1, "the gathered frame is flushed");
         let stats: Vec<CornerStats> = ecu.corner_stats().map(|(_, _, st)| st).collect();
         assert_eq!(stats[0].setpoints_sent, 3);
@@ -2008,8 +2055,9 @@ mod shared_messages {
         for k in 0..3u8 {
             let t = MS * (k as u32 + 1) + offset;
             let front = axle(&s, 0, 1, [0.01, -0.01], k);
-            ecu.on_frame(t, front.id, front.payload());
-            ecu.on_timer(t + s.command_holdoff);
+            // the start-up frames are not what is checked here.
+            let _ = ecu.on_frame(t, front.id(), front.payload());
+            let _ = ecu.on_timer(t + s.command_holdoff);
         }
         let mut sends = Vec::new();
         let mut t = MS * 4;

@@ -731,7 +731,8 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
             .ecu
             .on_frame_received(now, received_at, frame.id(), frame.payload());
         if !out.is_empty() {
-            self.send(bus, &out).await;
+            let sent = send_frames(bus, out).await;
+            self.count_sent(sent);
             let latency = self.now().saturating_sub(received_at);
             self.ecu
                 .record_latency(latency.as_micros().min(u64::MAX as u128) as u64);
@@ -742,9 +743,9 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
     /// waiting to be handled after them), the watchdog, the stats line and
     /// a pending reload.
     async fn on_timer(&mut self, bus: &O::Bus, at: Duration) -> Option<Served<O::Bus>> {
-        let out = self.ecu.on_timer(at);
-        let failures = self.send(bus, &out).await;
-        if failures == 0 && !out.is_empty() {
+        let sent = send_frames(bus, self.ecu.on_timer(at)).await;
+        let (frames, failures) = (sent.frames, self.count_sent(sent));
+        if failures == 0 && frames > 0 {
             self.backoff = REOPEN_BACKOFF_MIN;
         }
         let now = self.now();
@@ -843,11 +844,12 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
                 // Another interface: every command message leaves this one,
                 // whatever its id; fail-safe on all of them, here, first.
                 if new.file.interface != self.config.file.interface {
-                    let out = self.ecu.clone().fail_safe_all();
-                    self.send(bus, &out).await;
+                    let mut copy = self.ecu.clone();
+                    let sent = send_frames(bus, copy.fail_safe_all()).await;
+                    self.count_sent(sent);
                 }
-                let leaving = self.ecu.reconfigure(new.settings.clone(), now);
-                self.send(bus, &leaving).await;
+                let sent = send_frames(bus, self.ecu.reconfigure(new.settings.clone(), now)).await;
+                self.count_sent(sent);
                 let new_socket = new_socket || self.ecu.rx_ids().ne(old_rx_ids);
                 if new.stats_log_period != self.config.stats_log_period {
                     self.next_stats_log = now + new.stats_log_period;
@@ -866,22 +868,19 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
         }
     }
 
-    /// Sends everything in `out`; failures are counted by the core.
-    async fn send(&mut self, bus: &O::Bus, out: &Outgoing) -> usize {
-        let mut failures = 0;
-        for (id, data) in out.iter() {
-            if let Err(e) = bus.send(id, data).await {
-                self.ecu.on_tx_error();
-                failures += 1;
-                debug!(error = %e, id, "send failed");
-                if e.raw_os_error() == Some(libc::ENODEV) {
-                    // The interface was deleted: this socket will never work
-                    // again, reopen now rather than after many failed sends.
-                    self.consecutive_tx_failures = MAX_CONSECUTIVE_TX_FAILURES + 1;
-                }
-            }
+    /// Counts what [`send_frames`] did: each failure in the core, and the
+    /// run of failing sends (reopen after too many). Returns the failures.
+    fn count_sent(&mut self, sent: Sent) -> usize {
+        let failures = sent.failures;
+        for _ in 0..failures {
+            self.ecu.on_tx_error();
         }
-        if !out.is_empty() {
+        if sent.no_device {
+            // The interface was deleted: this socket will never work
+            // again, reopen now rather than after many failed sends.
+            self.consecutive_tx_failures = MAX_CONSECUTIVE_TX_FAILURES + 1;
+        }
+        if sent.frames > 0 {
             if failures > 0 {
                 self.consecutive_tx_failures += 1;
                 let now = self.now();
@@ -896,8 +895,8 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
 
     async fn shutdown(&mut self, bus: &O::Bus) {
         systemd_notify(&[sd_notify::NotifyState::Stopping]);
-        let out = self.ecu.fail_safe_all();
-        self.send(bus, &out).await;
+        let sent = send_frames(bus, self.ecu.fail_safe_all()).await;
+        self.count_sent(sent);
         info!(
             reopened = self.summary.reopened,
             reloads = self.summary.reloads,
@@ -908,12 +907,13 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
 
     fn stopped(&self) -> RunSummary {
         systemd_notify(&[sd_notify::NotifyState::Stopping]);
+        let stats = self.ecu.stats();
         RunSummary {
-            missed_deadlines: self.ecu.missed_deadlines,
-            unknown_frames: self.ecu.unknown_frames,
-            tx_errors: self.ecu.tx_errors,
-            max_latency_us: self.ecu.latency.max_us,
-            bus_errors: self.ecu.bus_errors,
+            missed_deadlines: stats.missed_deadlines,
+            unknown_frames: stats.unknown_frames,
+            tx_errors: stats.tx_errors,
+            max_latency_us: stats.latency.max_us,
+            bus_errors: stats.bus_errors,
             corners: self
                 .ecu
                 .corner_stats()
@@ -926,6 +926,35 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
             ..self.summary.clone()
         }
     }
+}
+
+/// What sending one event's frames came to.
+struct Sent {
+    /// Frames there were to send.
+    frames: usize,
+    /// Sends that failed.
+    failures: usize,
+    /// A send failed because the interface is gone (`ENODEV`).
+    no_device: bool,
+}
+
+/// Sends everything in `out` on `bus`, in order, each failure logged; the
+/// caller counts them ([`Daemon::count_sent`]) once the core's frames are
+/// no longer borrowed.
+async fn send_frames(bus: &impl crate::shell::can::CanIo, out: Outgoing<'_>) -> Sent {
+    let mut sent = Sent {
+        frames: out.len(),
+        failures: 0,
+        no_device: false,
+    };
+    for (id, data) in out.iter() {
+        if let Err(e) = bus.send(id, data).await {
+            sent.failures += 1;
+            debug!(error = %e, id, "send failed");
+            sent.no_device |= e.raw_os_error() == Some(libc::ENODEV);
+        }
+    }
+    sent
 }
 
 /// The next frame if one is already waiting in the socket, without waiting.
@@ -989,25 +1018,26 @@ fn log_stats(ecu: &mut Ecu, summary: &RunSummary) {
     // The quantiles and maximum of this stats period, and the maximum since
     // start beside them: one outlier marks one period, not every line after.
     let window = ecu.take_latency_window();
+    let stats = ecu.stats();
     info!(
         frames = window.count,
         p50_us = window.quantile_us(0.5),
         p99_us = window.quantile_us(0.99),
         max_us = window.max_us,
-        max_since_start_us = ecu.latency.max_us,
-        missed_deadlines = ecu.missed_deadlines,
+        max_since_start_us = stats.latency.max_us,
+        missed_deadlines = stats.missed_deadlines,
         clock_steps = summary.clock_steps,
         reloads = summary.reloads,
         reload_requests_coalesced = summary.coalesced_reloads,
-        error_frames = ecu.bus_errors.error_frames,
-        bus_off = ecu.bus_errors.bus_off,
-        error_passive = ecu.bus_errors.error_passive,
-        error_warning = ecu.bus_errors.error_warning,
-        no_ack = ecu.bus_errors.no_ack,
-        restarted = ecu.bus_errors.restarted,
+        error_frames = stats.bus_errors.error_frames,
+        bus_off = stats.bus_errors.bus_off,
+        error_passive = stats.bus_errors.error_passive,
+        error_warning = stats.bus_errors.error_warning,
+        no_ack = stats.bus_errors.no_ack,
+        restarted = stats.bus_errors.restarted,
         bus_state = ?ecu.bus_state(),
-        tx_errors = ecu.tx_errors,
-        unknown_frames = ecu.unknown_frames,
+        tx_errors = stats.tx_errors,
+        unknown_frames = stats.unknown_frames,
         "latency (kernel rx to send)"
     );
 }

@@ -75,7 +75,7 @@ fn per_axle_gains_on_vcan_give_each_corner_eq13_of_its_own_axles_k() {
     for (corner, (deflection, rate)) in loaded.settings.corners.iter().zip(inputs) {
         let frame = corner.lvdt.encode(deflection, rate, 5);
         let hex: String = frame.payload().iter().map(|b| format!("{b:02X}")).collect();
-        cansend(&format!("{:03X}#{hex}", frame.id));
+        cansend(&format!("{:03X}#{hex}", frame.id()));
     }
     std::thread::sleep(Duration::from_millis(400));
     let stopped = daemon.stop();
@@ -103,9 +103,9 @@ fn per_axle_gains_on_vcan_give_each_corner_eq13_of_its_own_axles_k() {
         let semi: Vec<f64> = frames
             .iter()
             .filter(|f| f.id == corner.command.id)
-            .filter_map(|f| corner.command.decode(&f.data))
-            .filter(|(_, mode, _)| *mode == damper_ecu::core::contract::Mode::SemiActive as u8)
-            .map(|(current, _, _)| current)
+            .filter_map(|f| corner.command.decode(&f.data).ok())
+            .filter(|s| s.mode == damper_ecu::core::contract::Mode::SemiActive)
+            .map(|s| s.current_a)
             .collect();
         assert_eq!(
             semi.len(),
