@@ -119,10 +119,7 @@ async fn silence_gives_fail_safe_exactly_at_the_timeout_then_shutdown_is_fail_sa
     // Silence: the first fail-safe frame exactly one timeout after the last frame.
     let (at, _, data) = sent_rx.recv().await.unwrap();
     let setpoint = command.decode(&data).unwrap();
-    assert_eq!(
-        (setpoint.current_a, setpoint.mode),
-        (0.5, Mode::FailSafe)
-    );
+    assert_eq!((setpoint.current_a, setpoint.mode), (0.5, Mode::FailSafe));
     let timeout = config.settings.lvdt_timeout;
     let after = at.duration_since(last);
     assert!(

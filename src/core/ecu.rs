@@ -866,7 +866,8 @@ impl Ecu {
         layout.seal(message.tx_counter, &mut data);
         message.tx_counter = (message.tx_counter + 1) & 0xF;
         message.gathering_since = None;
-        self.out.push(Frame::from_buffer(layout.id, data, layout.dlc));
+        self.out
+            .push(Frame::from_buffer(layout.id, data, layout.dlc));
     }
 
     /// Whether every corner of command message `index` that is `Ok`, or
@@ -945,10 +946,7 @@ impl Ecu {
             }
         }
         for (index, _) in flush.iter().enumerate().filter(|(_, f)| **f) {
-            self.send_command(
-                index,
-                Some(now.saturating_add(self.settings.period)),
-            );
+            self.send_command(index, Some(now.saturating_add(self.settings.period)));
         }
         let mut touched = [false; MAX_CORNERS];
         for corner_index in carried.iter() {
@@ -958,10 +956,7 @@ impl Ecu {
         }
         for (index, _) in touched.iter().enumerate().filter(|(_, t)| **t) {
             if self.command_complete(index, now) {
-                self.send_command(
-                    index,
-                    Some(now.saturating_add(self.settings.period)),
-                );
+                self.send_command(index, Some(now.saturating_add(self.settings.period)));
             } else {
                 // The hold-off runs from when the first data arrived, not
                 // from when the loop got to it: a frame handled late does
@@ -2039,7 +2034,11 @@ mod shared_messages {
         let first = axle(&s, 0, 1, [0.01, -0.01], 2);
         assert!(ecu.on_frame(t, first.id(), first.payload()).is_empty());
         let second = axle(&s, 0, 1, [0.012, -0.012], 3);
-        let out = ecu.on_frame(t + Duration::from_micros(100), second.id(), second.payload());
+        let out = ecu.on_frame(
+            t + Duration::from_micros(100),
+            second.id(),
+            second.payload(),
+        );
         assert_eq!(out.len(), 1, "the gathered frame is flushed");
         let stats: Vec<CornerStats> = ecu.corner_stats().map(|(_, _, st)| st).collect();
         assert_eq!(stats[0].setpoints_sent, 3);

@@ -1674,7 +1674,10 @@ pub fn check_setpoint_signal(command: &CommandLayout, limits: &Limits) -> Result
     }
     let encoded = |current: f64| {
         let (data, fits) = command.encode(current, crate::core::contract::Mode::FailSafe, 0);
-        (fits, command.decode(data.payload()).ok().map(|s| s.current_a))
+        (
+            fits,
+            command.decode(data.payload()).ok().map(|s| s.current_a),
+        )
     };
     for (what, current) in [
         ("min_current_a", *limits.min_current_a.get_ref()),

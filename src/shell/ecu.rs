@@ -109,6 +109,10 @@ pub trait LoopClock: Copy {
     /// Whether `now` is the kernel's `CLOCK_MONOTONIC`, the clock the
     /// receive stamps are mapped onto.
     fn is_monotonic(&self) -> bool;
+    /// Where a reload reads the configuration: on a thread of its own for
+    /// the kernel's clock; on tokio's blocking pool for tokio's clock, whose
+    /// paused time waits for it there ([`ConfigLoader::on_tokio_blocking_pool`]).
+    fn config_loader(&self) -> io::Result<ConfigLoader>;
 }
 
 /// Sleeps until absolute deadlines of its [`LoopClock`].
@@ -131,6 +135,9 @@ impl LoopClock for KernelClock {
     }
     fn is_monotonic(&self) -> bool {
         true
+    }
+    fn config_loader(&self) -> io::Result<ConfigLoader> {
+        ConfigLoader::start()
     }
 }
 
@@ -172,6 +179,9 @@ impl LoopClock for TokioClock {
     }
     fn is_monotonic(&self) -> bool {
         false
+    }
+    fn config_loader(&self) -> io::Result<ConfigLoader> {
+        Ok(ConfigLoader::on_tokio_blocking_pool())
     }
 }
 
@@ -287,9 +297,11 @@ pub fn install_fail_safe_on_panic() {
     }));
 }
 
-/// The loader thread, or `None` (logged) if the system would not start one.
-fn start_loader() -> Option<ConfigLoader> {
-    ConfigLoader::start()
+/// The clock's loader, or `None` (logged) if the system would not start
+/// its thread.
+fn start_loader(clock: &impl LoopClock) -> Option<ConfigLoader> {
+    clock
+        .config_loader()
         .map_err(
             |e| warn!(error = %e, "cannot start the config loader thread; reloads wait for it"),
         )
@@ -356,7 +368,7 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
             .then(|| Duration::from_micros(watchdog_usec / 2))
             .filter(|p| !p.is_zero());
         arm_fail_safe(config.file.interface.get_ref(), &ecu);
-        let loader = start_loader();
+        let loader = start_loader(&clock);
         Daemon {
             next_stats_log: now + config.stats_log_period,
             config,
@@ -770,7 +782,7 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
         self.reload_pending = false;
         self.last_reload_at = Some(self.now());
         if self.loader.is_none() {
-            self.loader = start_loader();
+            self.loader = start_loader(&self.clock);
         }
         match self.loader.as_mut() {
             Some(loader) => loader.request(self.config.path.clone()),
@@ -785,7 +797,7 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
     /// complete; a new configuration that needs another socket gets it
     /// opened before the old one is left.
     async fn apply_loaded_if_done(&mut self, bus: &O::Bus) -> Option<Served<O::Bus>> {
-        let loaded = match self.loader.as_mut()?.try_take()? {
+        let loaded = match self.loader.as_mut()?.try_take().await? {
             Ok(result) => result,
             Err(e) => {
                 self.summary.refused_reloads += 1;

@@ -21,11 +21,27 @@ use std::sync::mpsc::{self, Receiver, Sender, TryRecvError};
 /// refused and the loader goes on).
 pub type Loaded = Result<Result<LoadedConfig, FileError>, String>;
 
-/// The loader thread's two ends. Dropping it ends the thread.
+/// Where the readings run. Dropping the loader ends its thread.
 pub struct ConfigLoader {
-    requests: Sender<PathBuf>,
-    results: Receiver<Loaded>,
+    reader: Reader,
     busy: bool,
+}
+
+enum Reader {
+    /// The loader thread's two ends.
+    Thread {
+        requests: Sender<PathBuf>,
+        results: Receiver<Loaded>,
+    },
+    /// One task on tokio's blocking pool per reading: for a loop on tokio's
+    /// clock, which the tests pause. A paused clock waits for a blocking
+    /// task (tokio holds its auto-advance while one runs), so a reading
+    /// takes no virtual time, as it takes almost none of a period on a real
+    /// machine; on an outside thread it would take an unknown span of
+    /// virtual time.
+    TokioBlocking {
+        running: Option<tokio::task::JoinHandle<Result<LoadedConfig, FileError>>>,
+    },
 }
 
 impl ConfigLoader {
@@ -47,10 +63,18 @@ impl ConfigLoader {
                 }
             })?;
         Ok(ConfigLoader {
-            requests,
-            results,
+            reader: Reader::Thread { requests, results },
             busy: false,
         })
+    }
+
+    /// A loader that reads on tokio's blocking pool, one task per reading
+    /// (see [`Reader::TokioBlocking`]): for loops on tokio's clock.
+    pub fn on_tokio_blocking_pool() -> Self {
+        ConfigLoader {
+            reader: Reader::TokioBlocking { running: None },
+            busy: false,
+        }
     }
 
     /// Whether a reading was asked for and its result not taken yet.
@@ -60,28 +84,45 @@ impl ConfigLoader {
 
     /// Asks for `path` to be read. Never blocks.
     pub fn request(&mut self, path: PathBuf) {
-        // A loader that has ended answers through `try_take` (disconnected).
-        let _ = self.requests.send(path);
+        match &mut self.reader {
+            // A loader that has ended answers through `try_take`
+            // (disconnected).
+            Reader::Thread { requests, .. } => {
+                let _ = requests.send(path);
+            }
+            Reader::TokioBlocking { running } => {
+                *running = Some(tokio::task::spawn_blocking(move || {
+                    LoadedConfig::load(&path)
+                }));
+            }
+        }
         self.busy = true;
     }
 
     /// The result of the reading asked for, once it is complete. Never
-    /// blocks.
-    pub fn try_take(&mut self) -> Option<Loaded> {
+    /// waits for a reading still running.
+    pub async fn try_take(&mut self) -> Option<Loaded> {
         if !self.busy {
             return None;
         }
-        match self.results.try_recv() {
-            Ok(loaded) => {
-                self.busy = false;
-                Some(loaded)
+        let loaded = match &mut self.reader {
+            Reader::Thread { results, .. } => match results.try_recv() {
+                Ok(loaded) => loaded,
+                Err(TryRecvError::Empty) => return None,
+                Err(TryRecvError::Disconnected) => Err("the config loader thread has ended".into()),
+            },
+            Reader::TokioBlocking { running } => {
+                if !running.as_ref().is_some_and(|h| h.is_finished()) {
+                    return None;
+                }
+                match running.take()?.await {
+                    Ok(loaded) => Ok(loaded),
+                    Err(e) => Err(e.to_string()),
+                }
             }
-            Err(TryRecvError::Empty) => None,
-            Err(TryRecvError::Disconnected) => {
-                self.busy = false;
-                Some(Err("the config loader thread has ended".into()))
-            }
-        }
+        };
+        self.busy = false;
+        Some(loaded)
     }
 }
 
@@ -97,19 +138,29 @@ fn panic_message(panic: &(dyn std::any::Any + Send)) -> String {
 mod tests {
     use super::*;
 
+    fn take_blocking(loader: &mut ConfigLoader) -> Loaded {
+        let runtime = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        runtime.block_on(async {
+            loop {
+                if let Some(loaded) = loader.try_take().await {
+                    break loaded;
+                }
+                tokio::time::sleep(std::time::Duration::from_millis(1)).await;
+            }
+        })
+    }
+
     #[test]
     fn a_reading_of_a_missing_file_comes_back_as_a_refusal_and_the_loader_goes_on() {
         let mut loader = ConfigLoader::start().unwrap();
-        assert!(loader.try_take().is_none(), "nothing was asked");
+        assert!(!loader.is_busy(), "nothing was asked");
         for _ in 0..2 {
             loader.request(PathBuf::from("/nonexistent/damper-ecu.toml"));
             assert!(loader.is_busy());
-            let loaded = loop {
-                if let Some(loaded) = loader.try_take() {
-                    break loaded;
-                }
-                std::thread::sleep(std::time::Duration::from_millis(1));
-            };
+            let loaded = take_blocking(&mut loader);
             assert!(
                 matches!(loaded, Ok(Err(_))),
                 "{:?}",
@@ -135,9 +186,7 @@ mod tests {
         .unwrap();
         // One reading: the thread has run its start by the time it answers.
         loader.request(PathBuf::from("/nonexistent"));
-        while loader.try_take().is_none() {
-            std::thread::sleep(std::time::Duration::from_millis(1));
-        }
+        let _refused = take_blocking(&mut loader);
         let policies: Vec<i32> = std::fs::read_dir("/proc/self/task")
             .unwrap()
             .map(|task| task.unwrap().path())

@@ -111,7 +111,9 @@ impl ModelledBus {
     pub fn tx_time_ns(&self, frame: &Frame) -> u64 {
         match self.rates {
             None => 0,
-            Some(rates) => FrameSpec::for_payload(frame.id(), frame.len() as u8).worst_case_tx_time_ns(rates),
+            Some(rates) => {
+                FrameSpec::for_payload(frame.id(), frame.len() as u8).worst_case_tx_time_ns(rates)
+            }
         }
     }
 
