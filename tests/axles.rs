@@ -23,7 +23,7 @@ use nalgebra::Complex;
 use std::path::Path;
 
 mod common;
-use common::ROOT;
+use common::{run_within, ROOT};
 
 fn weights(force: f64) -> Weights {
     Weights {
@@ -40,7 +40,7 @@ fn shipped_vehicle() -> Vehicle {
 
 fn shipped_gains() -> damper_ecu::files::gain::AxleGains {
     match GainSet::load(&Path::new(ROOT).join("config/gain-axles.toml")).unwrap() {
-        GainSet::PerAxle(g) => g,
+        GainSet::PerAxle(g) => *g,
         GainSet::Shared(_) => panic!("config/gain-axles.toml is not a per-axle file"),
     }
 }
@@ -248,7 +248,7 @@ fn the_shipped_per_axle_gain_rides_no_worse_than_the_soft_damper_on_the_quick_ro
     let vehicle = shipped_vehicle();
     let params = FullCarParams::from_vehicle(&vehicle);
     let roads = road_matrix(&params, Matrix::Quick, &DESIGN_SEEDS).unwrap();
-    let gains = GainSet::PerAxle(shipped_gains());
+    let gains = GainSet::PerAxle(Box::new(shipped_gains()));
     let card = evaluate(
         &params,
         &vehicle.damper,
@@ -263,4 +263,59 @@ fn the_shipped_per_axle_gain_rides_no_worse_than_the_soft_damper_on_the_quick_ro
     let c = card.candidate("axles").unwrap();
     assert!(c.never_worse.holds, "{:?}", c.never_worse);
     assert!(c.beyond_front.holds, "{:?}", c.beyond_front);
+}
+
+/// `synth --search-weights` chooses the weights itself, from its own grid:
+/// weights given beside it would be silently dropped, so the combination
+/// is refused before any work (exit 2, both flags named, nothing written),
+/// also with --json (the refusal as the one JSON document on stdout). A
+/// search that started would take minutes: `run_within` fails it at 10 s.
+#[test]
+fn synth_refuses_given_weights_beside_the_weight_search() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_file = dir.path().join("axles.toml");
+    let out_path = out_file.to_str().unwrap();
+    for (flag, json) in [
+        ("--weights", false),
+        ("--rear-weights", false),
+        ("--weights", true),
+    ] {
+        let mut args = vec![
+            "synth",
+            "--per-axle",
+            "--vehicle",
+            "config/vehicle.toml",
+            "--search-weights",
+            flag,
+            "1,0,0,56",
+            "--out",
+            out_path,
+        ];
+        if json {
+            args.push("--json");
+        }
+        let out = run_within(env!("CARGO_BIN_EXE_damper-lab"), &args);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{flag}: {stderr}");
+        assert!(
+            stderr.contains("--search-weights") && stderr.contains(flag),
+            "{flag}: the refusal names both flags: {stderr}"
+        );
+        if json {
+            let doc = common::json(&out);
+            assert_eq!(doc["exit"], 2, "{doc}");
+            let error = doc["error"].as_str().unwrap();
+            assert!(
+                error.contains("--search-weights") && error.contains(flag),
+                "{doc}"
+            );
+        } else {
+            assert!(
+                out.stdout.is_empty(),
+                "{}",
+                String::from_utf8_lossy(&out.stdout)
+            );
+        }
+        assert!(!out_file.exists(), "{flag}: nothing is written");
+    }
 }

@@ -297,3 +297,240 @@ fn plots_as_svg_are_written_with_their_text() {
         assert!(svg.contains("t [s]"), "{args:?}: no axis label");
     }
 }
+
+mod common;
+
+use damper_ecu::files::gain::{AxleGains, GainSet};
+use damper_ecu::model::full_car::Axle;
+use damper_ecu::offline::decoded::FrameStatus;
+
+/// The shipped per-axle gains (config/gain-axles.toml).
+fn shipped_axle_gains() -> AxleGains {
+    match GainSet::load(&Path::new(common::ROOT).join("config/gain-axles.toml")).unwrap() {
+        GainSet::PerAxle(g) => *g,
+        GainSet::Shared(_) => panic!("config/gain-axles.toml is not a per-axle file"),
+    }
+}
+
+/// The shipped (packed) config with its `gain` the per-axle file `gains`,
+/// written in `dir`.
+fn per_axle_config(dir: &Path, gains: &Path) -> std::path::PathBuf {
+    let text = common::shipped_config(
+        "damper-ecu.toml",
+        &[(
+            &format!("gain = \"{}/config/gain.toml\"", common::ROOT),
+            &format!("gain = \"{}\"", gains.display()),
+        )],
+    );
+    common::write_config(dir, "ecu.toml", &text)
+}
+
+fn axle_of(corner: &str) -> Axle {
+    if corner.starts_with('F') {
+        Axle::Front
+    } else {
+        Axle::Rear
+    }
+}
+
+/// `decode --config` with the shipped per-axle gains: the text listing
+/// starts with the config, its DBC (the config's, not the built-in one) and
+/// per corner the K it runs, the front gain at FL and FR and the rear one at
+/// RL and RR, each with its file and table; then the frames follow.
+#[test]
+fn decode_with_a_config_lists_the_gain_each_corner_runs() {
+    let dir = tempfile::tempdir().unwrap();
+    let gains_path = Path::new(common::ROOT).join("config/gain-axles.toml");
+    let config = per_axle_config(dir.path(), &gains_path);
+    let log = dir.path().join("log");
+    write_log(&log, 300, false);
+    let out = common::run_within(
+        LAB,
+        [
+            "decode",
+            "--config",
+            config.to_str().unwrap(),
+            log.to_str().unwrap(),
+        ],
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let text = String::from_utf8(out.stdout).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(
+        lines[0],
+        format!(
+            "config {}: controller semi_active, DBC {}/dbc/damper-packed.dbc",
+            config.display(),
+            common::ROOT
+        )
+    );
+    let gains = shipped_axle_gains();
+    assert_ne!(gains.front.k, gains.rear.k);
+    for (i, corner) in ["FL", "FR", "RL", "RR"].iter().enumerate() {
+        let axle = axle_of(corner);
+        let k = gains.for_axle(axle).k;
+        let line = lines[1 + i];
+        assert!(
+            line.starts_with(&format!(
+                "  {corner}: K = [{}, {}] (synth) from ",
+                k[0], k[1]
+            )),
+            "{corner}: {line}"
+        );
+        assert!(
+            line.contains(&format!("gain-axles.toml [{}]", axle.name())),
+            "{corner}: {line}"
+        );
+        assert!(
+            line.contains(&format!(
+                "the {} axle's corner of the full car",
+                axle.name()
+            )),
+            "{corner}: {line}"
+        );
+    }
+    // The frames follow the header, decoded through the config's DBC.
+    assert!(lines[5].contains("LVDT_FRONT("), "{}", lines[5]);
+    assert!(text.matches("DAMPER_CMD(").count() >= 90, "{text}");
+}
+
+/// `decode --config --json`: one JSON document on stdout, each corner's
+/// gain as `--check-config --json` reports it (corner, K, file, table) and
+/// the log's frames by verdict as the in-memory decoder counts them; the
+/// header goes to stderr.
+#[test]
+fn decode_json_with_a_config_reports_each_corners_gain_and_the_verdicts() {
+    let dir = tempfile::tempdir().unwrap();
+    let gains_path = Path::new(common::ROOT).join("config/gain-axles.toml");
+    let config = per_axle_config(dir.path(), &gains_path);
+    let log = dir.path().join("log");
+    write_log(&log, 20_000, true);
+    let out = common::run_within(
+        LAB,
+        [
+            "decode",
+            "--json",
+            "--config",
+            config.to_str().unwrap(),
+            log.to_str().unwrap(),
+        ],
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let doc = common::json(&out);
+    assert_eq!(doc["config"], config.to_str().unwrap(), "{doc}");
+    assert_eq!(
+        doc["dbc"],
+        format!("{}/dbc/damper-packed.dbc", common::ROOT),
+        "{doc}"
+    );
+    assert_eq!(doc["controller"], "semi_active");
+    let gains = shipped_axle_gains();
+    let reported = doc["gains"].as_array().unwrap();
+    assert_eq!(reported.len(), 4, "{doc}");
+    for (g, corner) in reported.iter().zip(["FL", "FR", "RL", "RR"]) {
+        let axle = axle_of(corner);
+        assert_eq!(g["corner"], corner, "{g}");
+        let k: Vec<f64> = g["k"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        assert_eq!(k, gains.for_axle(axle).k, "{corner}");
+        assert_eq!(g["file"], gains_path.to_str().unwrap(), "{g}");
+        assert_eq!(g["table"], axle.name(), "{g}");
+        assert_eq!(g["source"], "synth", "{g}");
+    }
+    // The verdicts are the in-memory decoder's.
+    let bytes = std::fs::read(&log).unwrap();
+    let (frames, errors) = damper_ecu::offline::candump::parse_log(&bytes);
+    let decoded = damper_ecu::offline::decoded::decode_log(&packed_dbc(), &frames);
+    assert_eq!(doc["frames"], frames.len(), "{doc}");
+    assert_eq!(doc["lines_not_frames"], errors.len(), "{doc}");
+    for status in [
+        FrameStatus::Ok,
+        FrameStatus::CrcError,
+        FrameStatus::BadLength,
+        FrameStatus::Unknown,
+    ] {
+        let n = decoded.rows.iter().filter(|r| r.status == status).count();
+        assert!(n > 0, "{status:?}: the log holds every verdict");
+        assert_eq!(doc["status"][status.name()], n, "{status:?}: {doc}");
+    }
+    assert_eq!(doc["missing_by_counters"], decoded.marked().1, "{doc}");
+    assert!(decoded.marked().1 > 0);
+    // The header, which the text listing starts with, is on stderr.
+    assert!(
+        stderr.contains(&format!(
+            "FL: K = [{}, {}]",
+            gains.front.k[0], gains.front.k[1]
+        )),
+        "{stderr}"
+    );
+}
+
+/// A config the daemon would refuse is refused by decode too, exit 2 with
+/// the loader's file, line and reason (here a per-axle file with its
+/// tables swapped, on the config's `gain` line), also as the one JSON
+/// document with --json; and --config with --dbc is refused.
+#[test]
+fn decode_refuses_a_bad_config_with_its_file_line_and_reason() {
+    let dir = tempfile::tempdir().unwrap();
+    let shipped = shipped_axle_gains();
+    let swapped = GainSet::PerAxle(Box::new(AxleGains {
+        front: shipped.rear.clone(),
+        rear: shipped.front.clone(),
+    }));
+    let gains_path = dir.path().join("swapped.toml");
+    std::fs::write(&gains_path, swapped.to_toml()).unwrap();
+    let config = per_axle_config(dir.path(), &gains_path);
+    let text = std::fs::read_to_string(&config).unwrap();
+    let line = 1 + text.lines().position(|l| l.starts_with("gain = ")).unwrap();
+    let log = dir.path().join("log");
+    write_log(&log, 300, false);
+    let (config_arg, log_arg) = (config.to_str().unwrap(), log.to_str().unwrap());
+    let out = common::run_within(LAB, ["decode", "--config", config_arg, log_arg]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains(&format!("{}:{line}: gain: ", config.display())),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("designed for the rear axle's corner"),
+        "{stderr}"
+    );
+    assert!(out.stdout.is_empty(), "no listing for a refused config");
+
+    let out = common::run_within(LAB, ["decode", "--json", "--config", config_arg, log_arg]);
+    assert_eq!(out.status.code(), Some(2));
+    let doc = common::json(&out);
+    assert_eq!(doc["exit"], 2, "{doc}");
+    assert!(
+        doc["error"]
+            .as_str()
+            .unwrap()
+            .contains(&format!("{}:{line}: gain: ", config.display())),
+        "{doc}"
+    );
+
+    let out = common::run_within(
+        LAB,
+        [
+            "decode",
+            "--config",
+            config_arg,
+            "--dbc",
+            "dbc/damper.dbc",
+            log_arg,
+        ],
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("--config") && stderr.contains("--dbc"),
+        "{stderr}"
+    );
+}

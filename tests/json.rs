@@ -218,6 +218,29 @@ fn lab_budget() {
     refusal("damper-lab", &["budget", "--json", "--periods-ms", "0"], 2);
 }
 
+#[test]
+fn lab_decode() {
+    // Standard input is empty: a log of no frames, through the config's DBC.
+    let doc = success(
+        "damper-lab",
+        &["decode", "--json", "--config", "config/damper-ecu.toml"],
+    );
+    assert_eq!(doc["frames"], 0, "{doc}");
+    assert_eq!(doc["gains"].as_array().map(Vec::len), Some(4), "{doc}");
+    let doc = success("damper-lab", &["decode", "--json"]);
+    assert!(doc["gains"].is_null(), "no config, no gains: {doc}");
+    refusal(
+        "damper-lab",
+        &["decode", "--json", "/nonexistent/bus.log"],
+        2,
+    );
+    refusal(
+        "damper-lab",
+        &["decode", "--json", "--config", "/nonexistent/ecu.toml"],
+        2,
+    );
+}
+
 /// The same documents through `python3 -m json.tool`, as a shell script
 /// would read them.
 #[test]

@@ -1034,13 +1034,13 @@ struct ResolvedGain {
 
 /// An inline gain `k` (two entries, checked) as made for `td_s`.
 fn inline_gain(k: &[f64], td_s: f64) -> GainSet {
-    GainSet::Shared(GainFile {
+    GainSet::Shared(Box::new(GainFile {
         k: [k[0], k[1]],
         td_s,
         source: "inline".into(),
         certificate: None,
         design: None,
-    })
+    }))
 }
 
 /// The top-level `gain` or `inline_gain`, checked against the plant it
@@ -1602,7 +1602,7 @@ fn check_gain_set(
             break;
         }
         let (gain, plant, label) = match set {
-            GainSet::Shared(gain) => (gain, *vehicle, whose(None)),
+            GainSet::Shared(gain) => (&**gain, *vehicle, whose(None)),
             GainSet::PerAxle(gains) => (
                 gains.for_axle(axle),
                 vehicle.axle_corner(axle),
@@ -2482,13 +2482,14 @@ pub(crate) mod bus_budget {
         )))
         .unwrap()
         {
-            crate::files::gain::GainSet::PerAxle(g) => g,
+            crate::files::gain::GainSet::PerAxle(g) => *g,
             other => panic!("{other:?}"),
         };
-        let swapped = crate::files::gain::GainSet::PerAxle(crate::files::gain::AxleGains {
-            front: shipped_gains.rear.clone(),
-            rear: shipped_gains.front.clone(),
-        });
+        let swapped =
+            crate::files::gain::GainSet::PerAxle(Box::new(crate::files::gain::AxleGains {
+                front: shipped_gains.rear.clone(),
+                rear: shipped_gains.front.clone(),
+            }));
         let dir = tempfile::tempdir().unwrap();
         let gains = dir.path().join("swapped.toml");
         std::fs::write(&gains, swapped.to_toml()).unwrap();

@@ -31,12 +31,17 @@ pub struct GainFile {
 /// (`[front]` and `[rear]` tables, each a whole gain with its own
 /// certificate and design, made for that axle's corner of the full car:
 /// [`crate::model::vehicle::Vehicle::axle_corner`]).
+///
+/// Both payloads are boxed: a gain file with its design record is over
+/// 500 bytes and a per-axle set twice that, so unboxed the shared case
+/// would carry the per-axle one's size; a set is read once at load and
+/// then moved, so the allocation costs nothing that matters.
 #[derive(Debug, Clone, PartialEq)]
 pub enum GainSet {
     /// `k = [...]` at the top level: every corner runs this gain.
-    Shared(GainFile),
+    Shared(Box<GainFile>),
     /// `[front]` and `[rear]`: each axle's corners run the axle's gain.
-    PerAxle(AxleGains),
+    PerAxle(Box<AxleGains>),
 }
 
 /// The `[front]` and `[rear]` gains of a per-axle gain file.
@@ -75,9 +80,9 @@ impl GainSet {
                 let table = raw.get(axle.name()).and_then(|v| v.as_table());
                 GainFile::check_values(gains.for_axle(axle), table, path, &text, axle.name())?;
             }
-            Ok(GainSet::PerAxle(gains))
+            Ok(GainSet::PerAxle(Box::new(gains)))
         } else {
-            GainFile::parse(path, &text).map(GainSet::Shared)
+            GainFile::parse(path, &text).map(|g| GainSet::Shared(Box::new(g)))
         }
     }
 
@@ -430,7 +435,7 @@ mod tests {
             "/config/gain.toml"
         )))
         .unwrap();
-        assert_eq!(shipped, GainSet::Shared(GainFile::paper()));
+        assert_eq!(shipped, GainSet::Shared(Box::new(GainFile::paper())));
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

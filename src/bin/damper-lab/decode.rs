@@ -1,9 +1,12 @@
 //! `damper-lab decode`: a candump log through the DBC, frame by frame, with
 //! the CRC judged; lines that are not frames are reported with their number.
 //! Any of the three shipped layouts (per corner, packed, CAN FD) decodes;
-//! without `--dbc` the shipped daemon's (packed) one.
+//! without `--dbc` the shipped daemon's (packed) one. With `--config` the
+//! log is read through that daemon config's DBC, and the gain each of its
+//! corners runs heads the output.
 
 use damper_ecu::core::codec::frame_crc;
+use damper_ecu::files::config::LoadedConfig;
 use damper_ecu::files::dbc::Database;
 use damper_ecu::offline::candump::{read_lines, CandumpError, LogLine};
 use damper_ecu::offline::decoded::{
@@ -36,8 +39,15 @@ pub(crate) struct DecodeArgs {
     /// DBC file (default: dbc/damper-packed.dbc, the shipped config's
     /// packed layout, built in). `--dbc dbc/damper.dbc` for the per-corner
     /// layout, `--dbc dbc/damper-fd.dbc` for CAN FD.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "config")]
     dbc: Option<PathBuf>,
+    /// The daemon's config that ran on the bus: the log is read through its
+    /// DBC, and each corner's gain (K, the file it comes from, the plant it
+    /// was checked on) is listed before the frames (with --json, in the
+    /// document's `gains`). A config the daemon would refuse is refused
+    /// (exit 2) with its file, line and reason.
+    #[arg(long, value_name = "CONFIG")]
+    config: Option<PathBuf>,
     /// Log file; standard input if absent.
     file: Option<PathBuf>,
     /// Write the decoded signals as CSV columns (one row per frame) here:
@@ -51,6 +61,13 @@ pub(crate) struct DecodeArgs {
     /// the counters (orange) marked (.png or .svg).
     #[arg(long)]
     plot: Option<PathBuf>,
+    /// One JSON document on stdout in place of the frame listing: the log,
+    /// the DBC, the config and its corners' `gains` (with --config), frames
+    /// by verdict (ok, crc_error, bad_length, unknown), frames missing by
+    /// the counters and lines that are not frames. --csv and --plot are
+    /// written as without it.
+    #[arg(long)]
+    json: bool,
 }
 
 /// The DBC at `path`, or the built-in `(name, text)`.
@@ -279,12 +296,31 @@ impl CornerSink for NoPlot {
 /// reduced to the figure's width): the log is read once to check it, find
 /// its messages and its time span, and once more to decode it.
 pub(crate) fn decode(args: DecodeArgs) -> anyhow::Result<()> {
-    let db = load_dbc(args.dbc.as_deref(), PACKED_DBC)?;
+    let config = match &args.config {
+        Some(path) => Some(LoadedConfig::load(path)?),
+        None => None,
+    };
+    for w in config.iter().flat_map(|c| &c.warnings) {
+        eprintln!("damper-lab: warning: {w}");
+    }
+    let own_db;
+    let db = match &config {
+        Some(c) => &c.database,
+        None => {
+            own_db = load_dbc(args.dbc.as_deref(), PACKED_DBC)?;
+            &own_db
+        }
+    };
+    let header = config.as_ref().map(config_header).unwrap_or_default();
     let source = LogSource::open(args.file.as_deref())?;
-    let mut decoder = LogDecoder::new(&db);
+    let mut decoder = LogDecoder::new(db);
     let scan = scan(&source, &decoder)?;
     let t0_s = scan.t0_s.unwrap_or(0.0);
-    if args.csv.is_some() || args.plot.is_some() {
+    if args.csv.is_some() || args.plot.is_some() || args.json {
+        // The listing is not printed: the header goes with the other notes.
+        for line in &header {
+            eprintln!("damper-lab: {line}");
+        }
         let mut csv = match &args.csv {
             Some(path) => {
                 let mut out = std::io::BufWriter::new(
@@ -301,6 +337,7 @@ pub(crate) fn decode(args: DecodeArgs) -> anyhow::Result<()> {
             .as_ref()
             .map(|_| PlotSeries::new(&decoder, PLOT_COLUMNS, scan.t_end_s));
         let (mut dropped, mut missing) = (0usize, 0u64);
+        let mut by_status = [0u64; 4];
         source.read(|_, line| {
             let Ok(Some(f)) = line else {
                 return Ok(());
@@ -309,6 +346,10 @@ pub(crate) fn decode(args: DecodeArgs) -> anyhow::Result<()> {
                 Some(plot) => decoder.decode(&f, t0_s, plot),
                 None => decoder.decode(&f, t0_s, &mut NoPlot),
             };
+            by_status[STATUSES
+                .iter()
+                .position(|s| *s == v.status)
+                .expect("every status")] += 1;
             if matches!(v.status, FrameStatus::CrcError | FrameStatus::BadLength) {
                 dropped += 1;
             }
@@ -345,11 +386,38 @@ pub(crate) fn decode(args: DecodeArgs) -> anyhow::Result<()> {
             eprintln!("damper-lab: {e}");
             Ok(())
         })?;
+        if args.json {
+            let doc = serde_json::json!({
+                "log": source.name(),
+                "dbc": db.path,
+                "config": config.as_ref().map(|c| &c.path),
+                "controller": config.as_ref().map(|c| c.file.controller.name()),
+                "gains": config.as_ref().map(|c| {
+                    c.corner_gains.iter().map(|g| g.report()).collect::<Vec<_>>()
+                }),
+                "frames": scan.frames,
+                "status": STATUSES
+                    .iter()
+                    .zip(by_status)
+                    .map(|(s, n)| (s.name().to_string(), serde_json::json!(n)))
+                    .collect::<serde_json::Map<_, _>>(),
+                "missing_by_counters": missing,
+                "lines_not_frames": scan.errors_total,
+                "csv": args.csv,
+                "plot": args.plot,
+            });
+            use std::io::Write;
+            let mut out = std::io::stdout().lock();
+            match writeln!(out, "{doc:#}").and_then(|()| out.flush()) {
+                Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => {}
+                other => other?,
+            }
+        }
         return Ok(());
     }
     // Text to stdout, which is often a pager or `head`: a reader that goes
     // away ends the listing quietly (exit 0), as it does for cat or grep.
-    match print_frames(&source, &scan, &db) {
+    match print_frames(&source, &scan, db, &header) {
         Err(e)
             if e.downcast_ref::<std::io::Error>()
                 .is_some_and(|e| e.kind() == std::io::ErrorKind::BrokenPipe) =>
@@ -367,10 +435,44 @@ pub(crate) fn decode(args: DecodeArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The lines that are not frames, then every frame, as text.
-fn print_frames(source: &LogSource, scan: &Scan, db: &Database) -> anyhow::Result<()> {
+/// The verdicts, in the order the JSON document counts them.
+const STATUSES: [FrameStatus; 4] = [
+    FrameStatus::Ok,
+    FrameStatus::CrcError,
+    FrameStatus::BadLength,
+    FrameStatus::Unknown,
+];
+
+/// What `--config` puts before the frames: the config, its controller and
+/// DBC, then each corner's gain as `--check-config` says it.
+fn config_header(config: &LoadedConfig) -> Vec<String> {
+    let mut lines = vec![format!(
+        "config {}: controller {}, DBC {}",
+        config.path.display(),
+        config.file.controller.name(),
+        config.database.path.display()
+    )];
+    lines.extend(
+        config
+            .corner_gains
+            .iter()
+            .map(|g| format!("  {}", g.describe())),
+    );
+    lines
+}
+
+/// The header, the lines that are not frames, then every frame, as text.
+fn print_frames(
+    source: &LogSource,
+    scan: &Scan,
+    db: &Database,
+    header: &[String],
+) -> anyhow::Result<()> {
     use std::io::Write;
     let mut out = std::io::BufWriter::new(std::io::stdout().lock());
+    for line in header {
+        writeln!(out, "{line}")?;
+    }
     each_error(source, scan, |e| writeln!(out, "({e})"))?;
     source.read(|_, line| match line {
         Ok(Some(f)) => print_frame(&mut out, db, &f),

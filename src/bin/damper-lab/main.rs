@@ -119,7 +119,8 @@ enum Command {
     /// Identify the damper: eq. (1), Bingham and bi-viscous fitted to rig data.
     Fit(fit::FitArgs),
     /// Decode a candump log (default or -L format) through the DBC (built-in
-    /// default: the shipped packed dbc/damper-packed.dbc; --dbc for another).
+    /// default: the shipped packed dbc/damper-packed.dbc; --dbc for another,
+    /// --config for a daemon config's, with the gain each corner runs).
     Decode(decode::DecodeArgs),
     /// Replay a recorded candump log's LVDT frames through the daemon's own
     /// core with the log's timestamps: the setpoints it would send per

@@ -39,8 +39,11 @@ pub(crate) struct SynthArgs {
           default_values_t = [1.0, 0.0, 0.0, 0.0], requires = "per_axle")]
     weights: Vec<f64>,
     /// Choose the weights by the full car's ride (the LMI still gives every
-    /// gain, with its certificate): --weights and --rear-weights are ignored.
-    #[arg(long, requires = "per_axle")]
+    /// gain, with its certificate). The search runs over its own grid of
+    /// weights (comfort 1, force 10…316, then stroke, tyre load and each
+    /// axle's force in turn), so --weights and --rear-weights are refused
+    /// beside it.
+    #[arg(long, requires = "per_axle", conflicts_with_all = ["weights", "rear_weights"])]
     search_weights: bool,
     /// Run the full car with the per-axle gains on the tuning and held-out
     /// roads and print the ratios to 0 A passive.
@@ -343,7 +346,10 @@ fn per_axle(args: &SynthArgs, vehicle: &damper_ecu::model::vehicle::Vehicle) -> 
              # Made by:\n#   damper-lab {}\n\n",
             command.join(" ")
         );
-        write_atomically(out, &(header + &GainSet::PerAxle(gains.clone()).to_toml()))?;
+        write_atomically(
+            out,
+            &(header + &GainSet::PerAxle(Box::new(gains.clone())).to_toml()),
+        )?;
     }
     let per = |axle: Axle| {
         let s = syntheses.for_axle(axle);
