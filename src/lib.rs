@@ -77,6 +77,7 @@
 // (shell::realtime).
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
+#![warn(unreachable_pub)]
 // `if !(x > 0.0)` is how this crate rejects NaN together with out-of-range
 // values (every comparison with NaN is false); `partial_cmp` would hide that.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]

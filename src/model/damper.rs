@@ -59,7 +59,7 @@ impl MrDamper {
 
     /// `v = żdef + (V0/X0)·zdef`, m/s.
     #[inline]
-    pub fn hysteretic_velocity(&self, deflection_m: f64, deflection_rate_mps: f64) -> f64 {
+    pub(crate) fn hysteretic_velocity(&self, deflection_m: f64, deflection_rate_mps: f64) -> f64 {
         deflection_rate_mps + self.params.v0_over_x0_per_s * deflection_m
     }
 
@@ -93,7 +93,7 @@ impl MrDamper {
     /// that force and the least-resisting bound (`min_current_a`) is returned.
     /// Never divides by zero and never returns NaN, whatever the inputs.
     #[inline]
-    pub fn current_for_force(
+    pub(crate) fn current_for_force(
         &self,
         desired_force_n: f64,
         deflection_m: f64,

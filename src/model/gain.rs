@@ -21,7 +21,7 @@ impl OutputFeedbackGain {
 
     /// The force the controller asks for, `u = K·y`, N.
     #[inline]
-    pub fn desired_force_n(&self, deflection_m: f64, deflection_rate_mps: f64) -> f64 {
+    pub(crate) fn desired_force_n(&self, deflection_m: f64, deflection_rate_mps: f64) -> f64 {
         self.deflection_n_per_m * deflection_m + self.deflection_rate_ns_per_m * deflection_rate_mps
     }
 

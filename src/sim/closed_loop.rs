@@ -98,7 +98,7 @@ pub struct Trace {
 
 impl Trace {
     /// An empty trace with room for `n` samples in every series.
-    pub fn with_capacity(n: usize) -> Self {
+    pub(crate) fn with_capacity(n: usize) -> Self {
         Trace {
             time_s: Vec::with_capacity(n),
             road_m: Vec::with_capacity(n),
@@ -113,7 +113,7 @@ impl Trace {
 
     /// Appends one sample: time (s), road elevation (m), the plant outputs and
     /// the damper input acting.
-    pub fn push(&mut self, t_s: f64, road_m: f64, out: &PlantOutputs, input: DamperInput) {
+    pub(crate) fn push(&mut self, t_s: f64, road_m: f64, out: &PlantOutputs, input: DamperInput) {
         self.time_s.push(t_s);
         self.road_m.push(road_m);
         self.body_accel_mps2.push(out.body_acceleration_mps2);
@@ -180,7 +180,7 @@ impl Corner {
     /// A corner at rest on `road` at t = 0, stepped every `td_s` (s) in
     /// `substeps` RK4 steps, with a first-order coil lag of
     /// `current_time_constant_s` (s) when given.
-    pub fn new(
+    pub(crate) fn new(
         vehicle: &Vehicle,
         road: &impl RoadProfile,
         td_s: f64,
@@ -198,7 +198,7 @@ impl Corner {
     }
 
     /// What an ideal LVDT reads now (plus the body velocity, for skyhook).
-    pub fn measure(&self) -> Measurement {
+    pub(crate) fn measure(&self) -> Measurement {
         Measurement {
             deflection_m: self.state.deflection_m(),
             deflection_rate_mps: self.state.deflection_rate_mps(),
@@ -208,7 +208,7 @@ impl Corner {
 
     /// The input that will actually act on the damper for a commanded one
     /// (after the coil lag, if any). Call once per period.
-    pub fn actuate(&mut self, commanded: DamperInput) -> DamperInput {
+    pub(crate) fn actuate(&mut self, commanded: DamperInput) -> DamperInput {
         match (commanded, self.lag.as_mut()) {
             (DamperInput::Current(i), Some(lag)) => DamperInput::Current(lag.follow(i, self.td_s)),
             (other, _) => other,
@@ -216,13 +216,13 @@ impl Corner {
     }
 
     /// Outputs now, with `applied` acting on the damper.
-    pub fn outputs(&self, road: &impl RoadProfile, applied: DamperInput) -> PlantOutputs {
+    pub(crate) fn outputs(&self, road: &impl RoadProfile, applied: DamperInput) -> PlantOutputs {
         self.car
             .outputs(&self.state, road.sample(self.time_s), applied)
     }
 
     /// Integrates one control period with `applied` held.
-    pub fn advance(&mut self, road: &impl RoadProfile, applied: DamperInput) {
+    pub(crate) fn advance(&mut self, road: &impl RoadProfile, applied: DamperInput) {
         self.state = self.car.advance(
             &self.state,
             self.time_s,

@@ -23,7 +23,7 @@ pub struct PlantState {
 
 impl PlantState {
     /// At rest on the road, springs at their static length.
-    pub fn at_rest_on(road: RoadSample) -> Self {
+    pub(crate) fn at_rest_on(road: RoadSample) -> Self {
         PlantState {
             sprung_position_m: road.elevation_m,
             unsprung_position_m: road.elevation_m,
@@ -33,12 +33,12 @@ impl PlantState {
     }
 
     /// Suspension deflection zdef = zs − zu, m (positive in extension).
-    pub fn deflection_m(&self) -> f64 {
+    pub(crate) fn deflection_m(&self) -> f64 {
         self.sprung_position_m - self.unsprung_position_m
     }
 
     /// Deflection rate żdef = żs − żu, m/s.
-    pub fn deflection_rate_mps(&self) -> f64 {
+    pub(crate) fn deflection_rate_mps(&self) -> f64 {
         self.sprung_velocity_mps - self.unsprung_velocity_mps
     }
 
@@ -54,7 +54,7 @@ impl PlantState {
 
 /// What the performance outputs of Section 2.2 read at one instant.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct PlantOutputs {
+pub(crate) struct PlantOutputs {
     /// z̈s = −(ks·zdef + Fmd)/ms, m/s².
     pub body_acceleration_mps2: f64,
     /// Suspension deflection zs − zu, m.
@@ -79,7 +79,7 @@ pub struct QuarterCar {
 
 impl QuarterCar {
     /// The quarter car of a vehicle (its Table 1 and Table 2 parameters).
-    pub fn new(vehicle: &Vehicle) -> Self {
+    pub(crate) fn new(vehicle: &Vehicle) -> Self {
         QuarterCar {
             params: vehicle.quarter_car,
             damper: MrDamper::new(vehicle.damper),
@@ -90,7 +90,7 @@ impl QuarterCar {
     /// Total damper force Fmd, N: eq. (1) at the given current, or, for an
     /// active force, that force plus the linear `a3·v` part.
     #[inline]
-    pub fn damper_force_n(&self, state: &PlantState, input: DamperInput) -> f64 {
+    pub(crate) fn damper_force_n(&self, state: &PlantState, input: DamperInput) -> f64 {
         self.damper
             .force_for(state.deflection_m(), state.deflection_rate_mps(), input)
     }
@@ -113,7 +113,7 @@ impl QuarterCar {
 
     /// One classical RK4 step of `dt_s` from `t_s`, with the damper input held.
     #[inline]
-    pub fn rk4_step(
+    pub(crate) fn rk4_step(
         &self,
         state: &PlantState,
         t_s: f64,
@@ -155,7 +155,7 @@ impl QuarterCar {
 
     /// Advances one control period `td_s` in `substeps` RK4 steps.
     #[inline]
-    pub fn advance(
+    pub(crate) fn advance(
         &self,
         state: &PlantState,
         t_s: f64,
@@ -174,7 +174,7 @@ impl QuarterCar {
     }
 
     /// The performance outputs at this state, road sample and damper input.
-    pub fn outputs(
+    pub(crate) fn outputs(
         &self,
         state: &PlantState,
         road: RoadSample,
@@ -197,7 +197,7 @@ impl QuarterCar {
 /// First-order response of the coil current to its setpoint (MR dampers take
 /// 10–20 ms). Exact discretisation of `τ·di/dt = i_cmd − i` over one period.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct CurrentLag {
+pub(crate) struct CurrentLag {
     /// τ, s; zero or negative: the current follows its setpoint at once.
     pub time_constant_s: f64,
     /// The coil current now, A.
@@ -206,7 +206,7 @@ pub struct CurrentLag {
 
 impl CurrentLag {
     /// A lag with time constant τ (s), starting at 0 A.
-    pub fn new(time_constant_s: f64) -> Self {
+    pub(crate) fn new(time_constant_s: f64) -> Self {
         CurrentLag {
             time_constant_s,
             current_a: 0.0,
@@ -214,7 +214,7 @@ impl CurrentLag {
     }
 
     /// The current effective during the next `dt_s`, given the setpoint now.
-    pub fn follow(&mut self, setpoint_a: f64, dt_s: f64) -> f64 {
+    pub(crate) fn follow(&mut self, setpoint_a: f64, dt_s: f64) -> f64 {
         if self.time_constant_s <= 0.0 {
             self.current_a = setpoint_a;
         } else {
