@@ -214,6 +214,14 @@ pub struct RunSummary {
     pub coalesced_reloads: u64,
     /// Steps of the wall clock seen.
     pub clock_steps: u64,
+    /// Deadlines whose timers ran at the loop's handling time rather than
+    /// at the receive stamps of the frames waiting: the loop was more than
+    /// [`MAX_CATCH_UP_PERIODS`] behind a waiting frame, or had taken
+    /// [`MAX_FRAMES_AHEAD_OF_A_DEADLINE`] frames ahead of the deadline. Only
+    /// these decisions follow from times a candump log does not hold: with
+    /// none, `damper-lab replay` of the drive's log reproduces every live
+    /// frame.
+    pub timers_off_the_stamps: u64,
     /// Deadlines handled a period or more late (their cadence restarted).
     pub missed_deadlines: u64,
     /// Frames on ids no corner listens to (the kernel filter keeps this 0).
@@ -615,6 +623,12 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
                                 now
                             }
                         });
+                        let behind_a_frame = later.as_ref().is_some_and(|(_, (_, received_at))| {
+                            now.saturating_sub(*received_at) >= catch_up
+                        });
+                        if behind_a_frame || taken_ahead >= MAX_FRAMES_AHEAD_OF_A_DEADLINE {
+                            self.summary.timers_off_the_stamps += 1;
+                        }
                         ahead = later;
                         taken_ahead = 0;
                         if let Some(served) = self.on_timer(bus, at).await {
@@ -1039,6 +1053,7 @@ fn log_stats(ecu: &mut Ecu, summary: &RunSummary) {
         max_since_start_us = stats.latency.max_us,
         missed_deadlines = stats.missed_deadlines,
         clock_steps = summary.clock_steps,
+        timers_off_the_stamps = summary.timers_off_the_stamps,
         reloads = summary.reloads,
         reload_requests_coalesced = summary.coalesced_reloads,
         error_frames = stats.bus_errors.error_frames,

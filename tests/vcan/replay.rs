@@ -2,6 +2,7 @@
 //! log of the daemon's own bus, compared with what the daemon sent and
 //! counted.
 
+use crate::common::Counters;
 use crate::support::*;
 use damper_ecu::offline::candump::parse_log;
 use std::path::{Path, PathBuf};
@@ -103,12 +104,24 @@ fn replay_figures(what: &str, r: &serde_json::Value) {
 /// What replay promises on a recorded drive (docs/operations.md): every
 /// live command frame found one for one, but for the few whose hold-off
 /// split only the daemon's handling times decide (at most 1 % of them in
-/// the emulated guest, none where the daemon keeps up).
-fn replay_assert_agrees(what: &str, r: &serde_json::Value) {
+/// the emulated guest; none in every run on a quiet host). The daemon's
+/// `timers_off_the_stamps` and `stale` are printed beside the figures: the
+/// decisions the log cannot hold.
+fn replay_assert_agrees(what: &str, r: &serde_json::Value, daemon: &Counters) {
     let c = &r["comparison"];
     let compared = c["frames_compared"].as_u64().unwrap();
     let unmatched =
         c["unmatched_recorded"].as_u64().unwrap() + c["unmatched_replayed"].as_u64().unwrap();
+    let stale: u64 = daemon
+        .corners()
+        .iter()
+        .map(|corner| daemon.corner(corner, "stale"))
+        .sum();
+    eprintln!(
+        "{what}: the daemon ran {} deadline(s) off the stamps, missed {}, {stale} frame(s) stale",
+        daemon.get("timers_off_the_stamps"),
+        daemon.get("missed_deadlines")
+    );
     assert!(compared > 100, "{what}: {c}");
     assert!(
         unmatched * 100 <= compared.max(100),
@@ -150,7 +163,7 @@ fn a_lockstep_recording_of_the_packed_layout_replays_its_live_frames_and_another
         "daemon held={held}, replay {}",
         same["corner_stats"]["RR"]["held_sent"]
     );
-    replay_assert_agrees("same config", &same);
+    replay_assert_agrees("same config", &same, daemon.counters());
     assert!(code <= 1, "{same}");
     let replay_held = same["corner_stats"]["RR"]["held_sent"].as_u64().unwrap();
     // As many hold-off splits on both sides, to the frames whose split
@@ -230,7 +243,7 @@ fn a_recording_with_crc_errors_a_silence_and_a_cut_last_line_replays_as_the_daem
     );
     let (full, _) = replay_json(&log, &cfg, &[]);
     replay_figures("CRC errors and a silence", &full);
-    replay_assert_agrees("CRC errors and a silence", &full);
+    replay_assert_agrees("CRC errors and a silence", &full, daemon.counters());
     // The core dropped and timed out what the daemon did.
     for (i, corner) in ["FL", "FR", "RL", "RR"].iter().enumerate() {
         let stats = &full["corner_stats"][*corner];
@@ -283,6 +296,6 @@ fn a_recording_with_crc_errors_a_silence_and_a_cut_last_line_replays_as_the_daem
     let (part, _) = replay_json(&cut, &cfg, &[]);
     replay_figures("cut mid-line", &part);
     assert_eq!(part["lines_not_frames"], 1, "{part}");
-    replay_assert_agrees("cut mid-line", &part);
+    replay_assert_agrees("cut mid-line", &part, daemon.counters());
     assert!(part["lvdt_frames"].as_u64().unwrap() < full["lvdt_frames"].as_u64().unwrap());
 }
