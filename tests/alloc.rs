@@ -8,36 +8,14 @@
 use damper_ecu::core::contract::{Frame, MAX_PAYLOAD};
 use damper_ecu::core::ecu::Ecu;
 use damper_ecu::files::config::LoadedConfig;
-use std::alloc::{GlobalAlloc, Layout, System};
 use std::path::Path;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 
-struct Counting;
-
-static COUNTING: AtomicBool = AtomicBool::new(false);
-static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        System.alloc(layout)
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        System.dealloc(ptr, layout)
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        System.realloc(ptr, layout, new_size)
-    }
-}
+#[path = "common/counting_alloc.rs"]
+mod counting_alloc;
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: counting_alloc::Counting = counting_alloc::Counting;
 
 /// One LVDT frame per message of the layout and counter value 0..15, every
 /// corner of a shared message written into it (made before counting).
@@ -97,48 +75,34 @@ fn per_frame_and_timer_paths_do_not_allocate_with(name: &str, config: &LoadedCon
     let crc_byte = settings.corners[0].lvdt.crc.first_byte();
     bad_crc[crc_byte] ^= 0xFF;
     let mut ecu = Ecu::new(settings, Duration::ZERO);
-    let mut sent = 0usize;
-    ALLOCATIONS.store(0, Ordering::SeqCst);
-
-    // The counter itself works: one deliberate allocation is seen.
-    COUNTING.store(true, Ordering::SeqCst);
-    let probe = std::hint::black_box(Box::new(7u64));
-    COUNTING.store(false, Ordering::SeqCst);
-    drop(probe);
-    assert_eq!(
-        ALLOCATIONS.swap(0, Ordering::SeqCst),
-        1,
-        "the counting allocator counts"
-    );
-
-    COUNTING.store(true, Ordering::SeqCst);
-    let mut t = Duration::ZERO;
-    for round in 0..20_000u32 {
-        t += Duration::from_millis(1);
-        // The first message (and so corner FL) goes silent for 50 ms every
-        // 5 s: timeout, fail-safe, recovery.
-        let silent = round % 5000 > 4950;
-        for (m, (id, frames)) in messages.iter().enumerate() {
-            if m == 0 && silent {
-                continue;
+    let (sent, allocations) = counting_alloc::allocations_in(|| {
+        let mut sent = 0usize;
+        let mut t = Duration::ZERO;
+        for round in 0..20_000u32 {
+            t += Duration::from_millis(1);
+            // The first message (and so corner FL) goes silent for 50 ms every
+            // 5 s: timeout, fail-safe, recovery.
+            let silent = round % 5000 > 4950;
+            for (m, (id, frames)) in messages.iter().enumerate() {
+                if m == 0 && silent {
+                    continue;
+                }
+                let k = (round as usize + if round % 997 == 0 { 5 } else { 0 }) & 15;
+                let data = if m == 0 && round % 1013 == 0 {
+                    &bad_crc
+                } else {
+                    &frames[k]
+                };
+                sent += ecu.on_frame(t, *id, data).len();
             }
-            let k = (round as usize + if round % 997 == 0 { 5 } else { 0 }) & 15;
-            let data = if m == 0 && round % 1013 == 0 {
-                &bad_crc
-            } else {
-                &frames[k]
-            };
-            sent += ecu.on_frame(t, *id, data).len();
+            if ecu.next_deadline() <= t {
+                sent += ecu.on_timer(t).len();
+            }
+            ecu.record_latency(40 + (round % 300) as u64);
         }
-        if ecu.next_deadline() <= t {
-            sent += ecu.on_timer(t).len();
-        }
-        ecu.record_latency(40 + (round % 300) as u64);
-    }
-    sent += ecu.fail_safe_all().len();
-    COUNTING.store(false, Ordering::SeqCst);
-
-    let allocations = ALLOCATIONS.load(Ordering::SeqCst);
+        sent += ecu.fail_safe_all().len();
+        sent
+    });
     let stats: Vec<_> = ecu.corner_stats().collect();
     let command_messages = {
         let mut ids: Vec<u32> = config

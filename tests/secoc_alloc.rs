@@ -7,34 +7,12 @@
 use damper_ecu::core::secoc::{
     freshness, Acceptance, Authenticator, Rejection, SecuredMessage, Verifier,
 };
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
-struct Counting;
-
-static COUNTING: AtomicBool = AtomicBool::new(false);
-static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        System.alloc(layout)
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        System.dealloc(ptr, layout)
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        System.realloc(ptr, layout, new_size)
-    }
-}
+#[path = "common/counting_alloc.rs"]
+mod counting_alloc;
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: counting_alloc::Counting = counting_alloc::Counting;
 
 const KEY: [u8; 16] = *b"alloc test key!!";
 
@@ -64,42 +42,29 @@ fn authenticate_and_verify_do_not_allocate() {
         let mut frame = [0u8; 64];
         let mut replay = [0u8; 64];
         let n = profile.secured_bytes();
-        ALLOCATIONS.store(0, Ordering::SeqCst);
-
-        COUNTING.store(true, Ordering::SeqCst);
-        let probe = std::hint::black_box(Box::new(7u64));
-        COUNTING.store(false, Ordering::SeqCst);
-        drop(probe);
-        assert_eq!(
-            ALLOCATIONS.swap(0, Ordering::SeqCst),
-            1,
-            "the counter counts"
-        );
-
         let mut outcomes = [0u32; 5];
-        COUNTING.store(true, Ordering::SeqCst);
-        for round in 0..3000u32 {
-            sender.authenticate(data, &mut frame).unwrap();
-            let slot = if round % 100 == 7 {
-                classify(receiver.verify(&replay[..n]))
-            } else if round % 100 == 13 {
-                let mut forged = frame;
-                forged[0] ^= 0x01;
-                classify(receiver.verify(&forged[..n]))
-            } else if round % 100 == 17 {
-                classify(receiver.verify(&frame[..n - 1]))
-            } else if round >= 2000 {
-                // The sender restarted: the new trip is found and followed.
-                restarted.authenticate(data, &mut frame).unwrap();
-                classify(receiver.verify(&frame[..n]))
-            } else {
-                replay = frame;
-                classify(receiver.verify(&frame[..n]))
-            };
-            outcomes[slot] += 1;
-        }
-        COUNTING.store(false, Ordering::SeqCst);
-        let allocations = ALLOCATIONS.load(Ordering::SeqCst);
+        let ((), allocations) = counting_alloc::allocations_in(|| {
+            for round in 0..3000u32 {
+                sender.authenticate(data, &mut frame).unwrap();
+                let slot = if round % 100 == 7 {
+                    classify(receiver.verify(&replay[..n]))
+                } else if round % 100 == 13 {
+                    let mut forged = frame;
+                    forged[0] ^= 0x01;
+                    classify(receiver.verify(&forged[..n]))
+                } else if round % 100 == 17 {
+                    classify(receiver.verify(&frame[..n - 1]))
+                } else if round >= 2000 {
+                    // The sender restarted: the new trip is found and followed.
+                    restarted.authenticate(data, &mut frame).unwrap();
+                    classify(receiver.verify(&frame[..n]))
+                } else {
+                    replay = frame;
+                    classify(receiver.verify(&frame[..n]))
+                };
+                outcomes[slot] += 1;
+            }
+        });
         assert_eq!(allocations, 0, "{profile:?}: {allocations} allocations");
         assert!(outcomes.iter().all(|&n| n > 0), "{profile:?}: {outcomes:?}");
         assert_eq!(receiver.latest() >> 40, 2, "{profile:?}");
