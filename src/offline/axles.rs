@@ -5,15 +5,15 @@
 //! ([`AxleGains`]). Each axle's gain carries its own certificate, checked on
 //! its own corner model, and the weights it was made with.
 
-use crate::files::gain::{utc_text, AxleGains, Certificate, Design, GainFile};
+use crate::files::gain::{utc_text, AxleGains, Design, GainFile};
 use crate::model::analysis::{hinf_norm_dyn, spectral_radius_dyn};
 use crate::model::full_car::Axle;
 use crate::model::gain::OutputFeedbackGain;
 use crate::model::vehicle::Vehicle;
 use crate::offline::lmi::{Multipliers, Plant, HINF_TOLERANCE};
 use crate::offline::synth::{
-    synthesize_plants_from, GainStructure, PlantSynthesis, SynthError, SynthOptions,
-    WEIGHTED_FIRST_PASS_UNIT_EXPONENTS,
+    certificate, synthesize_plants_from, unix_now_s, GainStructure, PlantSynthesis, SynthError,
+    SynthOptions, WEIGHTED_FIRST_PASS_UNIT_EXPONENTS,
 };
 use crate::offline::weighting::{weighted_plant, ValidWeights, Weights};
 use nalgebra::DMatrix;
@@ -114,10 +114,7 @@ pub fn synthesize_axles(
 /// The per-axle gain file: each axle's K with its certificate and a design
 /// naming the axle, its corner model (and fingerprint) and its weights.
 pub fn axle_gain_file(vehicle: &Vehicle, design: &AxleDesign, s: &AxleSyntheses) -> AxleGains {
-    let created = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_secs())
-        .unwrap_or(0);
+    let created = unix_now_s();
     let file = |axle: Axle| {
         let syn = s.for_axle(axle);
         let v = &syn.verification;
@@ -126,15 +123,7 @@ pub fn axle_gain_file(vehicle: &Vehicle, design: &AxleDesign, s: &AxleSyntheses)
             k: s.gain(axle).as_array(),
             td_s: design.options.td_s,
             source: "synth".into(),
-            certificate: Some(Certificate {
-                gamma: v.gamma,
-                spectral_radius: v.spectral_radius,
-                hinf_norm: v.hinf_norm,
-                hinf_frequency_hz: v.hinf_frequency_hz,
-                lmi_max_eig: v.lmi_max_eig,
-                q_min_eig: v.q_min_eig,
-                solver_status: syn.solver_status.clone(),
-            }),
+            certificate: Some(certificate(v, &syn.solver_status)),
             design: Some(Design {
                 eps1: design.options.eps.eps1,
                 eps2: design.options.eps.eps2,

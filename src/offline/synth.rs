@@ -371,16 +371,13 @@ impl Synthesis {
         vertices: &[crate::model::vehicle::Vertex],
         models: &[StateSpace],
     ) -> crate::files::gain::GainFile {
-        use crate::files::gain::{utc_text, Certificate, Design, GainFile, VertexRecord};
+        use crate::files::gain::{utc_text, Design, GainFile, VertexRecord};
         use crate::model::analysis::{hinf_norm, spectral_radius, Output};
         let k = self
             .verification
             .gain
             .expect("a verified synthesis has a gain");
-        let created = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_secs())
-            .unwrap_or(0);
+        let created = unix_now_s();
         let records = vertices
             .iter()
             .zip(models.iter().skip(1))
@@ -400,15 +397,7 @@ impl Synthesis {
             k: k.as_array(),
             td_s,
             source: "synth".into(),
-            certificate: Some(Certificate {
-                gamma: v.gamma,
-                spectral_radius: v.spectral_radius,
-                hinf_norm: v.hinf_norm,
-                hinf_frequency_hz: v.hinf_frequency_hz,
-                lmi_max_eig: v.lmi_max_eig,
-                q_min_eig: v.q_min_eig,
-                solver_status: self.solver_status.clone(),
-            }),
+            certificate: Some(certificate(v, &self.solver_status)),
             design: Some(Design {
                 eps1: eps.eps1,
                 eps2: eps.eps2,
@@ -838,6 +827,32 @@ pub fn search_multipliers(vehicles: &[Vehicle], td_s: f64) -> Result<EpsSearch, 
             eps2: f64::NAN,
         }),
     }
+}
+
+/// The certificate a gain file carries: the independent check's figures
+/// and the status of the solver pass that gave the answer.
+pub(crate) fn certificate(
+    v: &Verification,
+    solver_status: &str,
+) -> crate::files::gain::Certificate {
+    crate::files::gain::Certificate {
+        gamma: v.gamma,
+        spectral_radius: v.spectral_radius,
+        hinf_norm: v.hinf_norm,
+        hinf_frequency_hz: v.hinf_frequency_hz,
+        lmi_max_eig: v.lmi_max_eig,
+        q_min_eig: v.q_min_eig,
+        solver_status: solver_status.to_string(),
+    }
+}
+
+/// Seconds since the Unix epoch, a gain file's `created_unix_s` (0 on a
+/// clock before 1970).
+pub(crate) fn unix_now_s() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0)
 }
 
 #[cfg(test)]
