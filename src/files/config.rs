@@ -1969,6 +1969,16 @@ pub(crate) mod bus_budget {
         test_support::write_shipped(name, edit)
     }
 
+    /// The shipped config `name` with its top-level `gain` set to `gain`.
+    fn shipped_with_gain(name: &str, gain: &Path) -> (tempfile::TempDir, PathBuf) {
+        shipped(name, |t| {
+            t.replace(
+                "gain = \"gain.toml\"",
+                &format!("gain = \"{}\"", gain.display()),
+            )
+        })
+    }
+
     #[test]
     fn the_packed_layout_fits_1_mbit_at_1_ms_and_not_500_kbit() {
         // Three classic 8-byte frames of 135 bits (kernel length.h) per ms,
@@ -2306,12 +2316,7 @@ pub(crate) mod bus_budget {
         let dir = tempfile::tempdir().unwrap();
         let gains = per_axle_gain(dir.path(), FRONT_K, REAR_K);
         for name in ["damper-ecu.toml", "damper-ecu-per-corner.toml"] {
-            let (_d, path) = shipped(name, |t| {
-                t.replace(
-                    "gain = \"gain.toml\"",
-                    &format!("gain = \"{}\"", gains.display()),
-                )
-            });
+            let (_d, path) = shipped_with_gain(name, &gains);
             let config = LoadedConfig::load(&path).unwrap();
             assert!(matches!(config.gain, Some(GainSet::PerAxle(_))));
             for (g, c) in config.corner_gains.iter().zip(&config.settings.corners) {
@@ -2461,12 +2466,7 @@ pub(crate) mod bus_budget {
     fn a_per_axle_gain_unstable_on_its_axle_is_refused_naming_the_axle() {
         let dir = tempfile::tempdir().unwrap();
         let gains = per_axle_gain(dir.path(), FRONT_K, [-2303.97, -1911.4]);
-        let (_d, path) = shipped("damper-ecu.toml", |t| {
-            t.replace(
-                "gain = \"gain.toml\"",
-                &format!("gain = \"{}\"", gains.display()),
-            )
-        });
+        let (_d, path) = shipped_with_gain("damper-ecu.toml", &gains);
         let err = LoadedConfig::load(&path).unwrap_err();
         assert_eq!(err.key.as_deref(), Some("gain"), "{err}");
         assert!(err.line.is_some(), "{err}");
@@ -2496,27 +2496,17 @@ pub(crate) mod bus_budget {
         let dir = tempfile::tempdir().unwrap();
         let gains = dir.path().join("swapped.toml");
         std::fs::write(&gains, swapped.to_toml()).unwrap();
-        let (_d, path) = shipped("damper-ecu.toml", |t| {
-            t.replace(
-                "gain = \"gain.toml\"",
-                &format!("gain = \"{}\"", gains.display()),
-            )
-        });
+        let (_d, path) = shipped_with_gain("damper-ecu.toml", &gains);
         let err = LoadedConfig::load(&path).unwrap_err();
         assert_eq!(err.key.as_deref(), Some("gain"), "{err}");
         for word in ["[front]", "designed for the rear axle's corner"] {
             assert!(err.reason.contains(word), "{word}: {err}");
         }
         // The shipped file as it is loads, each table on its own axle.
-        let (_d, path) = shipped("damper-ecu.toml", |t| {
-            t.replace(
-                "gain = \"gain.toml\"",
-                &format!(
-                    "gain = \"{}/config/gain-axles.toml\"",
-                    env!("CARGO_MANIFEST_DIR")
-                ),
-            )
-        });
+        let (_d, path) = shipped_with_gain(
+            "damper-ecu.toml",
+            &test_support::shipped_path("gain-axles.toml"),
+        );
         LoadedConfig::load(&path).unwrap();
     }
 
@@ -2526,12 +2516,7 @@ pub(crate) mod bus_budget {
         let gains = per_axle_gain(dir.path(), FRONT_K, REAR_K);
         let text = std::fs::read_to_string(&gains).unwrap();
         std::fs::write(&gains, text.replace("td_s = 0.001", "td_s = 0.002")).unwrap();
-        let (_d, path) = shipped("damper-ecu.toml", |t| {
-            t.replace(
-                "gain = \"gain.toml\"",
-                &format!("gain = \"{}\"", gains.display()),
-            )
-        });
+        let (_d, path) = shipped_with_gain("damper-ecu.toml", &gains);
         let config = LoadedConfig::load(&path).unwrap();
         let td: Vec<&String> = config
             .warnings
