@@ -253,15 +253,6 @@ fn read_private(path: &Path) -> Result<Zeroizing<Vec<u8>>, FileError> {
         )
         .with_kind(FileErrorKind::Io));
     }
-    if meta.len() > MAX_KEY_FILE_BYTES {
-        return Err(FileError::new(
-            path,
-            None,
-            None,
-            format!("larger than {MAX_KEY_FILE_BYTES} bytes: not a key file"),
-        )
-        .with_kind(FileErrorKind::Io));
-    }
     // Sized up front so that reading does not reallocate and leave copies of
     // the text behind.
     let mut bytes = Zeroizing::new(Vec::with_capacity(MAX_KEY_FILE_BYTES as usize + 1));
@@ -269,6 +260,8 @@ fn read_private(path: &Path) -> Result<Zeroizing<Vec<u8>>, FileError> {
         .take(MAX_KEY_FILE_BYTES + 1)
         .read_to_end(&mut bytes)
         .map_err(|e| FileError::io(path, &e))?;
+    // One byte past the bound read tells a file too large (also one that
+    // grew since it was opened).
     if bytes.len() as u64 > MAX_KEY_FILE_BYTES {
         return Err(FileError::new(
             path,
