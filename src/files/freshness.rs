@@ -29,8 +29,6 @@ use crate::core::secoc::{next_trip, resume_floor};
 use crate::files::error::{FileError, FileErrorKind};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
-use std::io::Write;
-use std::os::unix::fs::OpenOptionsExt;
 use std::path::Path;
 
 /// The freshness state of one process.
@@ -131,7 +129,7 @@ impl FreshnessState {
                 e.to_string()
             ))?
         );
-        write_atomically(path, text.as_bytes()).map_err(|e| {
+        crate::files::write_atomically(path, text.as_bytes(), 0o600).map_err(|e| {
             FileError::new(path, None, None, format!("cannot write: {e}"))
                 .with_kind(FileErrorKind::Io)
         })
@@ -146,39 +144,6 @@ fn parse_hex(text: &str) -> Option<u64> {
         return None;
     }
     u64::from_str_radix(digits, 16).ok()
-}
-
-/// Writes `bytes` to `path` through a temporary file beside it: written,
-/// flushed to disk, renamed into place, and the directory flushed.
-pub fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    let name = path
-        .file_name()
-        .ok_or_else(|| std::io::Error::new(std::io::ErrorKind::InvalidInput, "no file name"))?;
-    let mut tmp_name = std::ffi::OsString::from(".");
-    tmp_name.push(name);
-    tmp_name.push(format!(".tmp.{}", std::process::id()));
-    let tmp = dir.join(tmp_name);
-    let result = (|| {
-        let mut file = std::fs::OpenOptions::new()
-            .write(true)
-            .create(true)
-            .truncate(true)
-            .mode(0o600)
-            .open(&tmp)?;
-        file.write_all(bytes)?;
-        file.sync_all()?;
-        drop(file);
-        std::fs::rename(&tmp, path)?;
-        std::fs::File::open(dir)?.sync_all()
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result
 }
 
 #[cfg(test)]

@@ -11,7 +11,8 @@ pub mod gain;
 pub mod key;
 pub mod vehicle;
 
-use std::io::Read;
+use std::io::{Read, Write};
+use std::os::unix::fs::OpenOptionsExt;
 use std::path::Path;
 
 /// Largest configuration, vehicle, gain or vertices file read (1 MiB): far
@@ -125,6 +126,42 @@ pub fn read_bounded_lines_from(
         }
     }
     Ok(bytes)
+}
+
+/// Writes `bytes` to `path` through a temporary file beside it, created
+/// with `mode`: written, flushed to disk, renamed into place, and the
+/// directory flushed. A reader (the daemon on a reload, a tool) sees the old
+/// file or the new one, never a half-written one, and a crash leaves one of
+/// them on disk. The one way the project writes a file something else reads.
+pub fn write_atomically(path: &Path, bytes: &[u8], mode: u32) -> std::io::Result<()> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    let name = path
+        .file_name()
+        .ok_or_else(|| std::io::Error::new(std::io::ErrorKind::InvalidInput, "no file name"))?;
+    let mut tmp_name = std::ffi::OsString::from(".");
+    tmp_name.push(name);
+    tmp_name.push(format!(".tmp.{}", std::process::id()));
+    let tmp = dir.join(tmp_name);
+    let result = (|| {
+        let mut file = std::fs::OpenOptions::new()
+            .write(true)
+            .create(true)
+            .truncate(true)
+            .mode(mode)
+            .open(&tmp)?;
+        file.write_all(bytes)?;
+        file.sync_all()?;
+        drop(file);
+        std::fs::rename(&tmp, path)?;
+        std::fs::File::open(dir)?.sync_all()
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result
 }
 
 #[cfg(test)]

@@ -269,19 +269,10 @@ pub(crate) static JSON_PRINTED: std::sync::atomic::AtomicBool =
 #[error("{0}")]
 pub(crate) struct InvalidInput(String);
 
-/// Writes `text` to `path` through a temporary file and a rename, so a gain
-/// file is never seen half written.
+/// Writes `text` to `path` with [`damper_ecu::files::write_atomically`], so
+/// a gain file is never seen half written (mode 0666 less the umask, as any
+/// file the tool writes: a gain, a vehicle or a fit is read by others).
 pub(crate) fn write_atomically(path: &Path, text: &str) -> anyhow::Result<()> {
-    let dir = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    let tmp = dir.join(format!(
-        ".{}.tmp{}",
-        path.file_name().unwrap_or_default().to_string_lossy(),
-        std::process::id()
-    ));
-    std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
-    Ok(())
+    damper_ecu::files::write_atomically(path, text.as_bytes(), 0o666)
+        .with_context(|| format!("writing {}", path.display()))
 }
