@@ -186,18 +186,12 @@ fn check_config(args: &Args) -> ExitCode {
 /// written there as they come.
 fn check_config_report(args: &Args) -> (u8, String) {
     let check = ConfigCheck::of(&args.config);
-    if check.loaded.is_none() {
-        if let Some(e) = &check.error {
-            say(format_args!("damper-ecu: invalid configuration: {e}"));
-        }
-    }
+    // A file that did not load has no warnings: warnings, then the refusal.
     for w in &check.warnings {
         say(format_args!("damper-ecu: warning: {w}"));
     }
-    if check.loaded.is_some() {
-        if let Some(r) = &check.error {
-            say(format_args!("damper-ecu: invalid configuration: {r}"));
-        }
+    if let Some(e) = &check.error {
+        say(format_args!("damper-ecu: invalid configuration: {e}"));
     }
     if args.json {
         if let Some(summary) = check.summary() {
