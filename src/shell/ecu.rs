@@ -616,16 +616,15 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
                         // deadline.
                         let now = self.now();
                         let catch_up = self.config.settings.period * MAX_CATCH_UP_PERIODS;
-                        let at = later.as_ref().map_or(now, |(_, (_, received_at))| {
-                            if now.saturating_sub(*received_at) < catch_up {
-                                (*received_at).min(now)
-                            } else {
-                                now
-                            }
-                        });
                         let behind_a_frame = later.as_ref().is_some_and(|(_, (_, received_at))| {
                             now.saturating_sub(*received_at) >= catch_up
                         });
+                        let at = match &later {
+                            Some((_, (_, received_at))) if !behind_a_frame => {
+                                (*received_at).min(now)
+                            }
+                            _ => now,
+                        };
                         if behind_a_frame || taken_ahead >= MAX_FRAMES_AHEAD_OF_A_DEADLINE {
                             self.summary.timers_off_the_stamps += 1;
                         }
