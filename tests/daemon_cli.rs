@@ -135,3 +135,88 @@ fn signals_during_start_up_are_handled_not_fatal() {
     // The kept reload waited for a socket that never came.
     assert_eq!(stopped.counters().get("reloads"), 0, "{}", stopped.log);
 }
+
+/// The authenticated config with the key file `keys` (mode `mode`) and a
+/// key check value for the LVDT key, written to `dir`.
+fn secured(dir: &std::path::Path, keys: &str, mode: u32, lvdt_check: &str) -> String {
+    use std::os::unix::fs::PermissionsExt;
+    let key_file = dir.join("keys");
+    std::fs::write(&key_file, keys).unwrap();
+    std::fs::set_permissions(&key_file, std::fs::Permissions::from_mode(mode)).unwrap();
+    let text = common::shipped_config(
+        "damper-ecu-fd-secoc.toml",
+        &[
+            (
+                "key_credential = \"damper-ecu.key\"",
+                &format!(
+                    "key_file = \"{}\"\nstate_file = \"{}\"",
+                    key_file.display(),
+                    dir.join("state").display()
+                ),
+            ),
+            (
+                "key = \"lvdt\"",
+                &format!("key = \"lvdt\"\nkey_check = \"{lvdt_check}\""),
+            ),
+        ],
+    );
+    common::write_config(dir, "ecu.toml", &text)
+        .display()
+        .to_string()
+}
+
+/// A key file that does not hold the provisioned key, a key missing from
+/// it, or one others can read: the daemon refuses to start (exit 2, before
+/// it opens the bus) with the file and the reason, and never prints a key.
+#[test]
+fn a_wrong_missing_or_open_key_is_a_clear_refusal_at_start() {
+    // c6a13b: the check value of 000102..0f (openssl, see src/core/secoc.rs).
+    let right = "lvdt 000102030405060708090a0b0c0d0e0f\necu 101112131415161718191a1b1c1d1e1f\n";
+    let wrong = "lvdt 0f0e0d0c0b0a09080706050403020100\necu 101112131415161718191a1b1c1d1e1f\n";
+    let missing = "lvdt 000102030405060708090a0b0c0d0e0f\n";
+    for (keys, mode, expect) in [
+        (wrong, 0o600, "has check value"),
+        (missing, 0o600, "no key of this name"),
+        (right, 0o644, "too open"),
+    ] {
+        let dir = tempfile::tempdir().unwrap();
+        let config = secured(dir.path(), keys, mode, "c6a13b");
+        let mut command = Command::new(ECU);
+        command.args(["--config", &config]);
+        let out = common::output_within(command, Duration::from_secs(20));
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{expect}: {stderr}");
+        assert!(stderr.contains(expect), "{expect}: {stderr}");
+        assert!(stderr.contains("keys"), "names the file: {stderr}");
+        for secret in ["000102030405", "0f0e0d0c0b0a", "101112131415"] {
+            assert!(!stderr.contains(secret), "a key in the refusal: {stderr}");
+        }
+        // Nothing started: no freshness state was written.
+        assert!(!dir.path().join("state").exists());
+        // --check-config says the same, as JSON too.
+        let out = check_config(&config, true);
+        assert_eq!(out.status.code(), Some(2));
+        let doc: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert!(doc["error"].as_str().unwrap().contains(expect), "{doc}");
+    }
+    // The right key passes both, and --check-config lists what is secured.
+    let dir = tempfile::tempdir().unwrap();
+    let config = secured(dir.path(), right, 0o600, "c6a13b");
+    let out = check_config(&config, true);
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let doc: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(doc["secoc"]["keys_checked"], true);
+    let names: Vec<&str> = doc["secoc"]["messages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|m| m["message"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["LVDT_ALL", "DAMPER_CMD", "ECU_STATUS"]);
+    assert!(!String::from_utf8_lossy(&out.stdout).contains("000102030405"));
+}

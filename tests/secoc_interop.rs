@@ -16,38 +16,9 @@ const KEY: [u8; 16] = [
     0x2b, 0x7e, 0x15, 0x16, 0x28, 0xae, 0xd2, 0xa6, 0xab, 0xf7, 0x15, 0x88, 0x09, 0xcf, 0x4f, 0x3c,
 ];
 
-/// The wire format written once more, from the documentation, in Python:
-/// secured = data || FV' (fv_bits) || MAC' (mac_bits) || zero padding, MAC
-/// over data id (BE16) || data || FV (BE64).
-const PEER: &str = r#"
-import sys
-from cryptography.hazmat.primitives import cmac
-from cryptography.hazmat.primitives.ciphers import algorithms
-
-def mac(key, data_id, data, fv):
-    c = cmac.CMAC(algorithms.AES(key))
-    c.update(data_id.to_bytes(2, "big") + data + fv.to_bytes(8, "big"))
-    return c.finalize()
-
-def secure(key, data_id, fv_bits, mac_bits, data, fv):
-    tag = int.from_bytes(mac(key, data_id, data, fv)[: mac_bits // 8], "big")
-    bits = fv_bits + mac_bits
-    pad = (-bits) % 8
-    value = (((fv & ((1 << fv_bits) - 1)) << mac_bits) | tag) << pad
-    return data + value.to_bytes((bits + pad) // 8, "big")
-
-key = bytes.fromhex(sys.argv[1])
-data_id, fv_bits, mac_bits, n = (int(a) for a in sys.argv[2:6])
-for line in sys.stdin:
-    cmd, fv, hexdata = line.split()
-    fv, data = int(fv, 16), bytes.fromhex(hexdata)
-    if cmd == "check":
-        # data is a whole secured payload made by the Rust side.
-        ours = secure(key, data_id, fv_bits, mac_bits, data[:n], fv)
-        print("ok" if ours == data else "MISMATCH " + ours.hex())
-    else:
-        print(secure(key, data_id, fv_bits, mac_bits, data, fv).hex())
-"#;
+/// The wire format written once more, from the documentation, in Python
+/// (`scripts/secoc-peer.py`, which the vcan tests use too).
+const PEER: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/secoc-peer.py");
 
 fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
@@ -77,7 +48,7 @@ fn peer(profile: &SecuredMessage, input: &str) -> Option<Vec<String>> {
         }
     }
     let mut child = Command::new("python3")
-        .args(["-c", PEER, &hex(&KEY)])
+        .args([PEER, &hex(&KEY)])
         .args([
             profile.data_id().to_string(),
             profile.freshness_bits().to_string(),

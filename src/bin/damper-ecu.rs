@@ -98,7 +98,7 @@ fn main() -> ExitCode {
             return ExitCode::from(1);
         }
     };
-    let config = match LoadedConfig::load(&args.config) {
+    let config = match LoadedConfig::load_for_service(&args.config) {
         Ok(c) => c,
         Err(e) => {
             say(format_args!("damper-ecu: invalid configuration: {e}"));

@@ -9,9 +9,14 @@
 
 use anyhow::Context;
 use clap::Parser;
+use damper_ecu::core::secured_bus::SecuredBus;
 use damper_ecu::files::config::LoadedConfig;
+use damper_ecu::files::secoc::End;
+use damper_ecu::shell::freshness::FreshnessKeeper;
 use damper_ecu::sim::emulator::FaultPlan;
-use damper_ecu::sim::plant_run::{build_plant, PlantOptions, PlantRoad, PlantRunReport, RunTiming};
+use damper_ecu::sim::plant_run::{
+    build_plant, AuthenticatedMessage, PlantOptions, PlantRoad, PlantRunReport, RunTiming,
+};
 #[path = "common/bounds.rs"]
 mod bounds;
 #[path = "common/bus.rs"]
@@ -108,6 +113,12 @@ struct Args {
     /// data_bitrate`, if any.
     #[arg(long, requires = "bitrate")]
     data_bitrate: Option<f64>,
+    /// With a config that authenticates messages ([secoc]): the emulated
+    /// vehicle's own freshness state (its trip counter, raised at every
+    /// start, and the latest command accepted), created if missing. The
+    /// keys are the config's key file.
+    #[arg(long)]
+    freshness_state: Option<PathBuf>,
     /// Print the summary as JSON.
     #[arg(long)]
     json: bool,
@@ -152,7 +163,7 @@ fn main() -> ExitCode {
         };
     }
     let args: Args = refusal::parse(json!({}));
-    let config = match LoadedConfig::load(&args.config) {
+    let config = match LoadedConfig::load_for_service(&args.config) {
         Ok(c) => c,
         Err(e) => {
             return refuse(2, format!("invalid configuration: {e}"));
@@ -208,7 +219,11 @@ fn main() -> ExitCode {
             ),
         );
     }
-    match run(&args, &config, road, duration, corners) {
+    let security = match start_security(&args, &config) {
+        Ok(security) => security,
+        Err(e) => return refuse(2, e),
+    };
+    match run(&args, &config, road, duration, corners, security) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => refuse(1, format!("{e:#}")),
     }
@@ -256,12 +271,31 @@ fn refuse(code: u8, message: String) -> ExitCode {
     ExitCode::from(code)
 }
 
+/// The vehicle's end of the authentication, with `[secoc]`: its trip raised
+/// and stored before its first LVDT frame (the keys were read with the
+/// config).
+fn start_security(
+    args: &Args,
+    config: &LoadedConfig,
+) -> Result<Option<(FreshnessKeeper, SecuredBus)>, String> {
+    let (Some(secoc), Some(keys)) = (&config.secoc, &config.keys) else {
+        return Ok(None);
+    };
+    let path = args.freshness_state.as_ref().ok_or(
+        "the config authenticates messages ([secoc]): give --freshness-state FILE, the emulated vehicle's own freshness state",
+    )?;
+    let (keeper, state) = FreshnessKeeper::start(path, secoc.store_interval, Duration::ZERO)
+        .map_err(|e| e.to_string())?;
+    Ok(Some((keeper, secoc.build(End::Vehicle, keys, &state))))
+}
+
 fn run(
     args: &Args,
     config: &LoadedConfig,
     road: PlantRoad,
     duration: f64,
     corners: usize,
+    security: Option<(FreshnessKeeper, SecuredBus)>,
 ) -> anyhow::Result<()> {
     let td = config.settings.period;
     let full_car_road = match &road {
@@ -289,6 +323,13 @@ fn run(
     // Frames over 8 bytes exist only with the config's data_bitrate.
     let fd = config.uses_fd();
     let mut link = PlantOnBus::new(plant, ModelledBus::new(rates), td.as_nanos() as u64);
+    let keeper = match security {
+        Some((keeper, secured)) => {
+            link = link.with_security(secured);
+            Some(keeper)
+        }
+        None => None,
+    };
     let pacing = if args.realtime {
         Pacing::Realtime
     } else {
@@ -325,8 +366,14 @@ fn run(
     let bus_load = link
         .bus
         .figures(link.step_start_ns(), |id| config.message_name(id));
+    if let Some(keeper) = keeper {
+        keeper
+            .stop(link.secured())
+            .context("storing the freshness state")?;
+    }
+    let secoc = AuthenticatedMessage::all(link.secured(), config);
     let plant = link.plant;
-    let report = PlantRunReport::new(
+    let mut report = PlantRunReport::new(
         &plant,
         &chosen,
         &args.scenario.scenario(),
@@ -335,6 +382,7 @@ fn run(
         bus_load,
         td.as_secs_f64(),
     );
+    report.secoc = secoc;
     if let Some(path) = &args.csv {
         let file =
             std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;

@@ -11,3 +11,4 @@ pub mod control;
 pub mod ecu;
 pub mod rx_clock;
 pub mod secoc;
+pub mod secured_bus;

@@ -75,6 +75,21 @@ pub const MAX_SECURED_BYTES: usize = 64;
 /// Bits of an untruncated AES-CMAC.
 pub const FULL_MAC_BITS: u32 = 128;
 
+/// Bytes of a key check value ([`key_check_value`]).
+pub const KEY_CHECK_BYTES: usize = 3;
+
+/// The key check value of `key`: the first three bytes of AES-128 of a
+/// zero block, the check value key ceremonies and HSMs print. It tells
+/// whether a key file holds the key both ends were given, without saying
+/// anything useful about the key (24 bits of one block's cipher text).
+pub fn key_check_value(key: &[u8; KEY_BYTES]) -> [u8; KEY_CHECK_BYTES] {
+    use aes::cipher::{BlockEncrypt, KeyInit};
+    let cipher = Aes128::new(GenericArray::from_slice(key));
+    let mut block = GenericArray::from([0u8; 16]);
+    cipher.encrypt_block(&mut block);
+    [block[0], block[1], block[2]]
+}
+
 /// The full freshness value of a trip and message counter.
 pub fn freshness(trip: u32, counter: u64) -> u64 {
     (u64::from(trip & MAX_TRIP) << COUNTER_BITS) | (counter & MAX_COUNTER)
@@ -205,6 +220,14 @@ impl SecuredMessage {
     /// Bytes of the secured payload.
     pub fn secured_bytes(&self) -> usize {
         self.authentic_bytes() + self.authenticator_bytes()
+    }
+
+    /// The truncated freshness value a secured payload carries (`None` for
+    /// a payload not of the secured length): what a tool without the key
+    /// can read of a frame's freshness.
+    pub fn truncated_freshness(&self, secured: &[u8]) -> Option<u64> {
+        (secured.len() == self.secured_bytes())
+            .then(|| get_bits(secured, self.fv_bit(), self.freshness_bits()))
     }
 
     fn mac_bytes(&self) -> usize {
@@ -344,6 +367,15 @@ impl Authenticator {
         self.freshness
     }
 
+    /// Goes on from `old`'s freshness value when it sends the same data id
+    /// further on (a reload rebuilds the senders, a key rotation among
+    /// them): a freshness value is never used twice, whatever the key.
+    pub fn continue_from(&mut self, old: &Authenticator) {
+        if old.profile.data_id == self.profile.data_id {
+            self.freshness = self.freshness.max(old.freshness);
+        }
+    }
+
     /// Increments the freshness value and writes the secured payload of
     /// `authentic` to the start of `out`; returns its length.
     pub fn authenticate(
@@ -469,7 +501,7 @@ pub enum Rejection {
 }
 
 /// Frames verified, by outcome.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
 pub struct VerifyCounters {
     /// Accepted.
     pub accepted: u64,
@@ -531,6 +563,16 @@ impl Verifier {
     /// Frames verified so far, by outcome.
     pub fn counters(&self) -> VerifyCounters {
         self.counters
+    }
+
+    /// Goes on from `old` when it receives the same data id (a reload
+    /// rebuilds the receivers, a key rotation among them): the latest
+    /// accepted value never goes back, and the counters carry on.
+    pub fn continue_from(&mut self, old: &Verifier) {
+        if old.profile.data_id == self.profile.data_id {
+            self.latest = self.latest.max(old.latest);
+            self.counters = old.counters;
+        }
     }
 
     /// Verifies one secured payload; on success returns its authentic part
@@ -719,6 +761,14 @@ mod tests {
 
     /// RFC 4493 section 4: AES-CMAC of the empty message and of 16, 40 and
     /// 64 bytes.
+    #[test]
+    fn the_key_check_value_is_openssls_aes_of_a_zero_block() {
+        // `head -c16 /dev/zero | openssl enc -aes-128-ecb -nopad -K
+        // 000102030405060708090a0b0c0d0e0f | xxd -p -l3` prints c6a13b.
+        let key: [u8; KEY_BYTES] = core::array::from_fn(|i| i as u8);
+        assert_eq!(key_check_value(&key), [0xc6, 0xa1, 0x3b]);
+    }
+
     #[test]
     fn rfc_4493_test_vectors() {
         let key: [u8; 16] = hex(RFC_KEY).try_into().unwrap();

@@ -41,9 +41,82 @@ pub struct LoadedSummary {
     pub controller: ControllerKind,
     /// Each corner's gain, in the config's corner order.
     pub gains: Vec<CornerGainReport>,
+    /// The authenticated messages and the key file's check, with `[secoc]`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub secoc: Option<SecocReport>,
     /// The summary line and one line per corner's gain.
     #[serde(skip)]
     pub text: String,
+}
+
+/// What `[secoc]` sets up: never a key, only names and check results.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SecocReport {
+    /// Where the keys are read from (a path, or `credential NAME`).
+    pub keys: String,
+    /// Whether the key file was read and holds every named key (each
+    /// matching its `key_check`); `false` when it could not be read here (a
+    /// credential outside its service).
+    pub keys_checked: bool,
+    /// The secured messages.
+    pub messages: Vec<SecuredMessageReport>,
+}
+
+/// One secured message.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SecuredMessageReport {
+    /// The DBC message.
+    pub message: String,
+    /// Who sends it.
+    pub sent_by: crate::files::secoc::SentBy,
+    /// Its data id.
+    pub data_id: u16,
+    /// Bytes of signals (authentic payload) and of the whole frame.
+    pub authentic_bytes: usize,
+    /// Bytes on the wire.
+    pub secured_bytes: usize,
+    /// Bits of truncated freshness value.
+    pub freshness_bits: u32,
+    /// Bits of truncated MAC.
+    pub mac_bits: u32,
+    /// The key's name.
+    pub key: String,
+}
+
+/// `[secoc]` checked as start-up checks it: the key file read, unless it is
+/// a systemd credential and this process is not the service.
+fn check_secoc(config: &LoadedConfig) -> Result<Option<SecocReport>, String> {
+    use crate::files::secoc::KeySource;
+    let Some(secoc) = &config.secoc else {
+        return Ok(None);
+    };
+    let outside_service = matches!(secoc.keys, KeySource::Credential(_))
+        && std::env::var_os(crate::files::key::CREDENTIALS_DIRECTORY).is_none();
+    let keys = match &secoc.keys {
+        KeySource::File(path) => path.display().to_string(),
+        KeySource::Credential(name) => format!("credential {name}"),
+    };
+    if !outside_service {
+        secoc.load_keys().map_err(|e| e.to_string())?;
+    }
+    Ok(Some(SecocReport {
+        keys,
+        keys_checked: !outside_service,
+        messages: secoc
+            .messages
+            .iter()
+            .map(|m| SecuredMessageReport {
+                message: m.name.clone(),
+                sent_by: m.sent_by,
+                data_id: m.profile.data_id(),
+                authentic_bytes: m.profile.authentic_bytes(),
+                secured_bytes: m.profile.secured_bytes(),
+                freshness_bits: m.profile.freshness_bits(),
+                mac_bits: m.profile.mac_bits(),
+                key: m.key.clone(),
+            })
+            .collect(),
+    }))
 }
 
 impl ConfigCheck {
@@ -68,13 +141,43 @@ impl ConfigCheck {
             warnings.push("no [bus] table: the schedule's bus load is not checked".to_string());
         }
         let fits = config.bus.as_ref().is_none_or(|b| b.fits());
-        let error = (!fits).then(|| {
+        let mut error = (!fits).then(|| {
             let reason = config.bus.as_ref().map(|b| b.refusal()).unwrap_or_default();
             format!("{shown}: bus.max_load: {reason}")
         });
-        let text = summary_text(&shown, &config);
+        let secoc = match check_secoc(&config) {
+            Ok(report) => report,
+            Err(e) => {
+                error.get_or_insert(e);
+                None
+            }
+        };
+        if secoc.as_ref().is_some_and(|s| !s.keys_checked) {
+            warnings.push(
+                "[secoc] keys are a systemd credential: not read here, the service reads them at start (run under the service, or with $CREDENTIALS_DIRECTORY set, to check them)".to_string(),
+            );
+        }
+        let mut text = summary_text(&shown, &config);
+        if let Some(s) = &secoc {
+            for m in &s.messages {
+                text.push_str(&format!(
+                    "\n  {}: authenticated ({} bytes of signals + {}-bit freshness value + {}-bit MAC = {} bytes), data id {:#06x}, key `{}`",
+                    m.message, m.authentic_bytes, m.freshness_bits, m.mac_bits, m.secured_bytes, m.data_id, m.key
+                ));
+            }
+            text.push_str(&format!(
+                "\n  keys: {} ({})",
+                s.keys,
+                if s.keys_checked {
+                    "read: every named key present and matching its check value"
+                } else {
+                    "not read here"
+                }
+            ));
+        }
+        let valid = error.is_none();
         ConfigCheck {
-            valid: fits,
+            valid,
             error,
             warnings,
             bus: config.bus.clone(),
@@ -83,6 +186,7 @@ impl ConfigCheck {
                 interface: config.file.interface.get_ref().clone(),
                 controller: config.file.controller,
                 gains: config.corner_gains.iter().map(|g| g.report()).collect(),
+                secoc,
                 text,
             }),
             path: shown,

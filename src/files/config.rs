@@ -65,6 +65,9 @@ pub struct EcuFile {
     pub plausibility: Plausibility,
     /// `[[corner]]`: one to four entries.
     pub corner: Vec<CornerEntry>,
+    /// `[secoc]`: authenticated messages; absent: none.
+    #[serde(default)]
+    pub secoc: Option<crate::files::secoc::SecocTable>,
 }
 
 impl EcuFile {
@@ -494,6 +497,13 @@ pub struct LoadedConfig {
     pub bus: Option<BusReport>,
     /// The DBC the layouts were resolved from (for names in reports).
     pub database: Database,
+    /// `[secoc]`, resolved: the authenticated messages (their layouts in
+    /// `settings` are cut to the authentic payload).
+    pub secoc: Option<crate::files::secoc::SecocSettings>,
+    /// The keys `[secoc]` names, read by [`LoadedConfig::load_for_service`]
+    /// (the daemon and the emulator); `None` for the tools that read the
+    /// configuration without keys.
+    pub keys: Option<std::sync::Arc<crate::files::key::KeyRing>>,
     /// Things the user should know that do not stop start-up (a gain made
     /// for another vehicle or period); logged at start and by --check-config.
     pub warnings: Vec<String>,
@@ -630,8 +640,40 @@ impl LoadedConfig {
             &at,
         )?;
         warnings.extend(corners.warnings);
-        let status = check_status_message(&file, &db, &corners.corners, &at)?;
+        let mut status = check_status_message(&file, &db, &corners.corners, &at)?;
         let durations = check_durations(&file.timing, &at)?;
+        let mut corner_configs = corners.corners;
+        let secoc = match &file.secoc {
+            None => None,
+            Some(table) => {
+                let contract = crate::files::secoc::Contract {
+                    db: &db,
+                    lvdt_ids: corner_configs.iter().map(|c| c.lvdt.id).collect(),
+                    ecu_ids: corner_configs
+                        .iter()
+                        .map(|c| c.command.id)
+                        .chain(status.map(|s| s.id))
+                        .collect(),
+                    period: durations.period,
+                };
+                let secoc = crate::files::secoc::check_secoc(table, path, base, &contract, &at)?;
+                // The core's layouts describe the authentic payload.
+                for c in corner_configs.iter_mut() {
+                    if let Some(n) = secoc.authentic_bytes(c.lvdt.id) {
+                        c.lvdt.dlc = n as u8;
+                    }
+                    if let Some(n) = secoc.authentic_bytes(c.command.id) {
+                        c.command.dlc = n as u8;
+                    }
+                }
+                if let Some(s) = status.as_mut() {
+                    if let Some(n) = secoc.authentic_bytes(s.id) {
+                        s.dlc = n as u8;
+                    }
+                }
+                Some(secoc)
+            }
+        };
         // The same warning (a shared gain made for another Td, say) once.
         let mut seen = Vec::new();
         warnings.retain(|w: &String| {
@@ -639,7 +681,7 @@ impl LoadedConfig {
             seen.push(w.clone());
             first
         });
-        let settings = settings(&file, corners.corners, status, &durations);
+        let settings = settings(&file, corner_configs, status, &durations);
         let bus = match &file.bus {
             None => None,
             Some(table) => {
@@ -659,7 +701,27 @@ impl LoadedConfig {
             gain: top_gain.map(|g| g.set),
             corner_gains: corners.gains,
             warnings,
+            secoc,
+            keys: None,
         })
+    }
+
+    /// As [`LoadedConfig::load`], and the keys `[secoc]` names read and
+    /// checked: what the daemon (at start-up and on SIGHUP) and the
+    /// emulator use. A missing or malformed key file, a missing key or a
+    /// key that fails its `key_check` is a refusal like any other.
+    pub fn load_for_service(path: &Path) -> Result<Self, FileError> {
+        let mut config = Self::load(path)?;
+        config.read_keys()?;
+        Ok(config)
+    }
+
+    /// Reads the keys `[secoc]` names (nothing without `[secoc]`).
+    pub fn read_keys(&mut self) -> Result<(), FileError> {
+        if let Some(secoc) = &self.secoc {
+            self.keys = Some(std::sync::Arc::new(secoc.load_keys()?));
+        }
+        Ok(())
     }
 }
 
@@ -699,7 +761,7 @@ enum BusBudget {
 /// Where a config's keys are written, for its errors: the line of a key's
 /// value from the span the parser gave it, or, for a key left to its
 /// default, the line of its table's header.
-struct Locator<'a> {
+pub(crate) struct Locator<'a> {
     path: &'a Path,
     text: &'a str,
     tables: TableSpans,
@@ -716,6 +778,8 @@ struct TableSpans {
     plausibility: Option<std::ops::Range<usize>>,
     #[serde(default, deserialize_with = "span_if_any")]
     bus: Option<std::ops::Range<usize>>,
+    #[serde(default, deserialize_with = "span_if_any")]
+    secoc: Option<std::ops::Range<usize>>,
 }
 
 /// The span of a table, if it has one: a `[table]` or an inline table does,
@@ -731,7 +795,7 @@ fn span_if_any<'de, D: serde::Deserializer<'de>>(
 impl Locator<'_> {
     /// An error about `key` (`table.key`, or a top-level key) at `span`
     /// (none: no line); an empty span is a key not written.
-    fn error(
+    pub(crate) fn error(
         &self,
         key: &str,
         span: Option<std::ops::Range<usize>>,
@@ -750,8 +814,18 @@ impl Locator<'_> {
     }
 
     /// An error about `key`, whose value is `value`.
-    fn at<T>(&self, key: &str, value: &Spanned<T>, reason: impl Into<String>) -> FileError {
+    pub(crate) fn at<T>(
+        &self,
+        key: &str,
+        value: &Spanned<T>,
+        reason: impl Into<String>,
+    ) -> FileError {
         self.error(key, Some(value.span()), reason)
+    }
+
+    /// The config's text.
+    pub(crate) fn text(&self) -> &str {
+        self.text
     }
 
     fn table_span(&self, table: &str) -> Option<std::ops::Range<usize>> {
@@ -760,12 +834,13 @@ impl Locator<'_> {
             "timing" => self.tables.timing.clone(),
             "plausibility" => self.tables.plausibility.clone(),
             "bus" => self.tables.bus.clone(),
+            "secoc" => self.tables.secoc.clone(),
             _ => None,
         }
     }
 
     /// `key`'s value within `[lo, hi]` and finite, or the error that says so.
-    fn in_range(
+    pub(crate) fn in_range(
         &self,
         key: &str,
         value: &Spanned<f64>,
@@ -803,7 +878,7 @@ fn parse<'a>(path: &'a Path, text: &'a str) -> Result<(EcuFile, Locator<'a>), Fi
 }
 
 /// `p` as given, or relative to the config's directory `base`.
-fn resolve(base: &Path, p: &Path) -> PathBuf {
+pub(crate) fn resolve(base: &Path, p: &Path) -> PathBuf {
     if p.is_absolute() {
         p.to_path_buf()
     } else {

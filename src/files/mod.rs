@@ -9,6 +9,7 @@ pub mod error;
 pub mod freshness;
 pub mod gain;
 pub mod key;
+pub mod secoc;
 pub mod vehicle;
 
 use std::io::{Read, Write};

@@ -182,6 +182,8 @@ pub struct Replay {
     report: ReplayReport,
     comparison: Comparison,
     saw_recorded: bool,
+    /// Authenticated LVDT messages, by id.
+    authenticated: Vec<(u32, crate::core::secoc::SecuredMessage)>,
 }
 
 impl Replay {
@@ -230,7 +232,26 @@ impl Replay {
                 ..Comparison::default()
             },
             saw_recorded: false,
+            authenticated: Vec::new(),
         }
+    }
+
+    /// The LVDT messages of `secoc` are authenticated on the recorded bus:
+    /// a frame of a message's secured length reaches the core as its
+    /// authentic payload, one of any other length never does (the daemon's
+    /// verifier drops it). Without the keys the MAC is not checked: the
+    /// replay takes the recording as authentic, but for the first frame of
+    /// each sender's run (truncated freshness value 1, its message counter's
+    /// first value), which the daemon holds as the start of a new trip and
+    /// answers from the second frame on.
+    pub fn authenticated(mut self, secoc: &crate::files::secoc::SecocSettings) -> Self {
+        self.authenticated = secoc
+            .messages
+            .iter()
+            .filter(|m| self.rx_ids.contains(&m.id))
+            .map(|m| (m.id, m.profile))
+            .collect();
+        self
     }
 
     /// The log's next frame, at `timestamp_s` (seconds, any epoch), with
@@ -273,6 +294,14 @@ impl Replay {
         }
         if self.rx_ids.contains(&id) {
             self.report.lvdt_frames += 1;
+            let data = match self.authenticated.iter().find(|a| a.0 == id) {
+                None => data,
+                Some((_, profile)) => match profile.truncated_freshness(data) {
+                    Some(1) if profile.freshness_bits() > 0 => return,
+                    Some(_) => &data[..profile.authentic_bytes()],
+                    None => return,
+                },
+            };
             // The core is set aside while its frames are compared (they
             // borrow it).
             let mut ecu = self.ecu.take().expect("started");

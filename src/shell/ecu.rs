@@ -10,9 +10,12 @@
 use crate::core::contract::Frame;
 use crate::core::ecu::{BusAction, Ecu, Outgoing};
 use crate::core::rx_clock::ReceiveClock;
+use crate::core::secured_bus::{MessageCounters, SecuredBus};
 use crate::files::config::LoadedConfig;
+use crate::files::secoc::End;
 use crate::shell::can::{BusOpener, CanIo, RxFrame};
 use crate::shell::deadline::{DeadlineTimer, Monotonic};
+use crate::shell::freshness::FreshnessKeeper;
 use crate::shell::loader::ConfigLoader;
 use std::future::Future;
 use std::io::{self, Write};
@@ -81,12 +84,20 @@ pub enum ShellError {
     /// The loop's timer could not be created.
     #[error("cannot create the loop's timer: {0}")]
     Timer(io::Error),
+    /// Authentication is configured but cannot start: the keys were not
+    /// read, or the freshness state cannot be read or written (nothing is
+    /// sent unauthenticated instead).
+    #[error("authenticated messages: {0}")]
+    Security(crate::files::error::FileError),
 }
 
 impl ShellError {
     /// Whether the configuration is at fault (the binary exits 2).
     pub fn is_configuration(&self) -> bool {
-        matches!(self, ShellError::InterfaceUnusable { .. })
+        matches!(
+            self,
+            ShellError::InterfaceUnusable { .. } | ShellError::Security(_)
+        )
     }
 }
 
@@ -234,6 +245,19 @@ pub struct RunSummary {
     pub bus_errors: crate::core::ecu::BusErrorCounts,
     /// Each corner's state and counters when the loop stopped.
     pub corners: Vec<CornerCounters>,
+    /// Each authenticated message's counters (empty without `[secoc]`):
+    /// frames verified per outcome, or frames authenticated.
+    pub secoc: Vec<SecocCounters>,
+}
+
+/// One authenticated message's counters, as [`RunSummary`] carries them.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct SecocCounters {
+    /// The DBC message.
+    pub message: String,
+    /// Its counters.
+    #[serde(flatten)]
+    pub counters: MessageCounters,
 }
 
 /// One corner's state and counters since start, as [`RunSummary`] carries them.
@@ -261,13 +285,17 @@ static FAIL_SAFE_LAST: Mutex<Option<FailSafeLast>> = Mutex::new(None);
 /// Rounds of fail-safe frames the panic hook sends.
 const PANIC_FAIL_SAFE_ROUNDS: usize = 3;
 
-fn arm_fail_safe(interface: &str, ecu: &Ecu) {
+fn arm_fail_safe(interface: &str, ecu: &Ecu, secured: &SecuredBus) {
     // Successive rounds from one copy of the core carry successive rolling
     // counters, so a driver that drops a frame repeating the last counter
-    // it saw still takes at least two of the three.
+    // it saw still takes at least two of the three. An authenticated
+    // message is left out: a frame authenticated now would be a replay by
+    // the time of a panic, and one left plain is refused by its driver;
+    // its driver's own command timeout takes the damper to its safe current.
     let mut copy = ecu.clone();
     let frames = (0..PANIC_FAIL_SAFE_ROUNDS)
         .flat_map(|_| copy.fail_safe_all().frames().to_vec())
+        .filter(|f| !secured.authenticates(f.id()))
         .collect();
     let mut slot = FAIL_SAFE_LAST.lock().unwrap_or_else(|p| p.into_inner());
     *slot = Some(FailSafeLast {
@@ -345,6 +373,12 @@ pub struct Daemon<O: BusOpener, C: LoopClock = KernelClock> {
     /// applies it, in one step, once it is complete. `None` only if the
     /// thread could not be started (tried again at the next reload).
     loader: Option<ConfigLoader>,
+    /// The SecOC layer: LVDT frames verified before the core sees them,
+    /// commands and status authenticated on their way out; plain without
+    /// `[secoc]`.
+    secured: SecuredBus,
+    /// The freshness state on disk (with `[secoc]`).
+    freshness: Option<FreshnessKeeper>,
     #[cfg(feature = "fault-injection")]
     panic_after_frames: Option<u64>,
 }
@@ -375,7 +409,7 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
         let watchdog_period = sd_notify::watchdog_enabled(false, &mut watchdog_usec)
             .then(|| Duration::from_micros(watchdog_usec / 2))
             .filter(|p| !p.is_zero());
-        arm_fail_safe(config.file.interface.get_ref(), &ecu);
+        arm_fail_safe(config.file.interface.get_ref(), &ecu, &SecuredBus::plain());
         let loader = start_loader(&clock);
         Daemon {
             next_stats_log: now + config.stats_log_period,
@@ -394,6 +428,8 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
             last_reload_at: None,
             reload_pending: false,
             loader,
+            secured: SecuredBus::plain(),
+            freshness: None,
             #[cfg(feature = "fault-injection")]
             panic_after_frames: std::env::var("DAMPER_ECU_PANIC_AFTER_FRAMES")
                 .ok()
@@ -428,7 +464,43 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
             // Look for the loaded configuration at least once a period.
             at = at.min(self.now() + self.config.settings.period);
         }
+        if let Some(freshness) = &self.freshness {
+            at = at.min(freshness.next_store_at());
+        }
         at.min(self.next_stats_log)
+    }
+
+    /// With `[secoc]`: the freshness state started (the trip raised and
+    /// stored before anything is sent) and the layer built from the keys.
+    fn start_security(&mut self) -> Result<(), ShellError> {
+        let Some(secoc) = &self.config.secoc else {
+            return Ok(());
+        };
+        let keys = self.config.keys.clone().ok_or_else(|| {
+            ShellError::Security(crate::files::error::FileError::new(
+                &self.config.path,
+                None,
+                Some("secoc"),
+                "the keys were not read (load the configuration with LoadedConfig::load_for_service)",
+            ))
+        })?;
+        let path = secoc.state_path().map_err(ShellError::Security)?;
+        let (keeper, state) = FreshnessKeeper::start(&path, secoc.store_interval, self.now())
+            .map_err(ShellError::Security)?;
+        self.secured = secoc.build(End::Ecu, &keys, &state);
+        info!(
+            messages = secoc.messages.len(),
+            trip = keeper.trip(),
+            state = %path.display(),
+            "authenticated messages: freshness state started"
+        );
+        self.freshness = Some(keeper);
+        arm_fail_safe(
+            self.config.file.interface.get_ref(),
+            &self.ecu,
+            &self.secured,
+        );
+        Ok(())
     }
 
     fn open_bus(&self) -> io::Result<O::Bus> {
@@ -447,6 +519,7 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
         mut requests: mpsc::Receiver<ControlRequest>,
     ) -> Result<RunSummary, ShellError> {
         let mut timer = self.clock.timer().map_err(ShellError::Timer)?;
+        self.start_security()?;
         let mut next_bus: Option<O::Bus> = None;
         loop {
             let switched = next_bus.is_some();
@@ -752,11 +825,20 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
         }
         self.backoff = REOPEN_BACKOFF_MIN;
         let (now, received_at) = times;
+        // A frame that does not verify never reaches the core: for the
+        // corner it is a frame that did not come (counted by reason).
+        let payload = match self.secured.open(frame.id(), frame.payload()) {
+            Ok(payload) => payload,
+            Err(rejection) => {
+                debug!(id = frame.id(), %rejection, "authenticated frame rejected");
+                return;
+            }
+        };
         let out = self
             .ecu
-            .on_frame_received(now, received_at, frame.id(), frame.payload());
+            .on_frame_received(now, received_at, frame.id(), payload);
         if !out.is_empty() {
-            let sent = send_frames(bus, out).await;
+            let sent = send_frames(bus, &mut self.secured, out).await;
             self.count_sent(sent);
             let latency = self.now().saturating_sub(received_at);
             self.ecu
@@ -768,15 +850,18 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
     /// waiting to be handled after them), the watchdog, the stats line and
     /// a pending reload.
     async fn on_timer(&mut self, bus: &O::Bus, at: Duration) -> Option<Served<O::Bus>> {
-        let sent = send_frames(bus, self.ecu.on_timer(at)).await;
+        let sent = send_frames(bus, &mut self.secured, self.ecu.on_timer(at)).await;
         let (frames, failures) = (sent.frames, self.count_sent(sent));
         if failures == 0 && frames > 0 {
             self.backoff = REOPEN_BACKOFF_MIN;
         }
         let now = self.now();
         self.ping_watchdog_if_due(now);
+        if let Some(freshness) = self.freshness.as_mut() {
+            freshness.store_if_due(&self.secured, now);
+        }
         if now >= self.next_stats_log {
-            log_stats(&mut self.ecu, &self.summary);
+            log_stats(&mut self.ecu, &self.summary, &self.secured, &self.config);
             self.next_stats_log = now + self.config.stats_log_period;
         }
         if self.reload_due_at().is_some_and(|at| now >= at) && !self.is_loading() {
@@ -868,19 +953,41 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
                     || new.uses_fd() != self.config.uses_fd();
                 // Another interface: every command message leaves this one,
                 // whatever its id; fail-safe on all of them, here, first.
+                let secured = match self.secured_for(&new) {
+                    Ok(secured) => secured,
+                    Err(reason) => {
+                        self.summary.refused_reloads += 1;
+                        warn!(%reason, "reload refused; the running configuration stays");
+                        return false;
+                    }
+                };
                 if new.file.interface != self.config.file.interface {
                     let mut copy = self.ecu.clone();
-                    let sent = send_frames(bus, copy.fail_safe_all()).await;
+                    let sent = send_frames(bus, &mut self.secured, copy.fail_safe_all()).await;
                     self.count_sent(sent);
                 }
-                let sent = send_frames(bus, self.ecu.reconfigure(new.settings.clone(), now)).await;
+                // Fail-safe on the command messages left goes out under the
+                // running keys; the new configuration's under its own.
+                let sent = send_frames(
+                    bus,
+                    &mut self.secured,
+                    self.ecu.reconfigure(new.settings.clone(), now),
+                )
+                .await;
                 self.count_sent(sent);
+                let mut secured = secured;
+                secured.continue_from(&self.secured);
+                self.secured = secured;
                 let new_socket = new_socket || self.ecu.rx_ids().ne(old_rx_ids);
                 if new.stats_log_period != self.config.stats_log_period {
                     self.next_stats_log = now + new.stats_log_period;
                 }
                 self.config = new;
-                arm_fail_safe(self.config.file.interface.get_ref(), &self.ecu);
+                arm_fail_safe(
+                    self.config.file.interface.get_ref(),
+                    &self.ecu,
+                    &self.secured,
+                );
                 self.summary.reloads += 1;
                 info!(gains = %self.config.gains_summary(), "configuration reloaded");
                 new_socket
@@ -890,6 +997,34 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
                 warn!(error = %e, "reload refused; the running configuration stays");
                 false
             }
+        }
+    }
+
+    /// The SecOC layer of a reloaded configuration, built from its keys (a
+    /// rotation among them); the caller makes it go on from the running
+    /// layer's freshness values once the last frames under the running
+    /// keys are sent. Turning authentication on or off, or moving its state file,
+    /// takes a restart (the trip counter is started once per run): such a
+    /// reload is refused.
+    fn secured_for(&self, new: &LoadedConfig) -> Result<SecuredBus, String> {
+        match (&self.config.secoc, &new.secoc) {
+            (None, None) => Ok(SecuredBus::plain()),
+            (Some(old), Some(secoc)) => {
+                if old.state_file != secoc.state_file {
+                    return Err("[secoc] state_file changed: restart the service to move the freshness state".into());
+                }
+                let (Some(keys), Some(keeper)) = (&new.keys, &self.freshness) else {
+                    return Err("the keys of the new configuration were not read".into());
+                };
+                let state = crate::files::freshness::FreshnessState {
+                    trip: keeper.trip(),
+                    clean: true,
+                    latest: Default::default(),
+                };
+                Ok(secoc.build(End::Ecu, keys, &state))
+            }
+            (None, Some(_)) => Err("the new configuration authenticates messages and the running one does not: restart the service to turn [secoc] on".into()),
+            (Some(_), None) => Err("the new configuration authenticates no message and the running one does: restart the service to turn [secoc] off".into()),
         }
     }
 
@@ -920,14 +1055,19 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
 
     async fn shutdown(&mut self, bus: &O::Bus) {
         systemd_notify(&[sd_notify::NotifyState::Stopping]);
-        let sent = send_frames(bus, self.ecu.fail_safe_all()).await;
+        let sent = send_frames(bus, &mut self.secured, self.ecu.fail_safe_all()).await;
         self.count_sent(sent);
         info!(
             reopened = self.summary.reopened,
             reloads = self.summary.reloads,
             "fail-safe sent on every corner; stopping"
         );
-        log_stats(&mut self.ecu, &self.summary);
+        log_stats(&mut self.ecu, &self.summary, &self.secured, &self.config);
+        if let Some(keeper) = self.freshness.take() {
+            if let Err(e) = keeper.stop(&self.secured) {
+                warn!(error = %e, "cannot store the freshness state at stop; the next start resumes a margin further on");
+            }
+        }
     }
 
     fn stopped(&self) -> RunSummary {
@@ -948,9 +1088,22 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
                     stats,
                 })
                 .collect(),
+            secoc: secoc_counters(&self.secured, &self.config),
             ..self.summary.clone()
         }
     }
+}
+
+/// Each authenticated message's counters, with its DBC name.
+fn secoc_counters(secured: &SecuredBus, config: &LoadedConfig) -> Vec<SecocCounters> {
+    secured
+        .counters()
+        .into_iter()
+        .map(|counters| SecocCounters {
+            message: config.message_name(counters.id),
+            counters,
+        })
+        .collect()
 }
 
 /// What sending one event's frames came to.
@@ -966,13 +1119,25 @@ struct Sent {
 /// Sends everything in `out` on `bus`, in order, each failure logged; the
 /// caller counts them ([`Daemon::count_sent`]) once the core's frames are
 /// no longer borrowed.
-async fn send_frames(bus: &impl crate::shell::can::CanIo, out: Outgoing<'_>) -> Sent {
+///
+/// Each frame goes through `secured` first: authenticated if its message
+/// is, and not sent at all if it cannot be (counted in `secured`).
+async fn send_frames(
+    bus: &impl crate::shell::can::CanIo,
+    secured: &mut SecuredBus,
+    out: Outgoing<'_>,
+) -> Sent {
     let mut sent = Sent {
         frames: out.len(),
         failures: 0,
         no_device: false,
     };
-    for (id, data) in out.iter() {
+    for frame in out.frames() {
+        let Ok(frame) = secured.seal(frame) else {
+            debug!(id = frame.id(), "frame not authenticated; not sent");
+            continue;
+        };
+        let (id, data) = (frame.id(), frame.payload());
         if let Err(e) = bus.send(id, data).await {
             sent.failures += 1;
             debug!(error = %e, id, "send failed");
@@ -1021,7 +1186,26 @@ pub async fn run_ecu_with_clock<O: BusOpener, C: LoopClock>(
         .await
 }
 
-fn log_stats(ecu: &mut Ecu, summary: &RunSummary) {
+fn log_stats(ecu: &mut Ecu, summary: &RunSummary, secured: &SecuredBus, config: &LoadedConfig) {
+    for c in secoc_counters(secured, config) {
+        let (r, s) = (
+            c.counters.received.unwrap_or_default(),
+            c.counters.sent.unwrap_or_default(),
+        );
+        info!(
+            message = %c.message,
+            data_id = c.counters.data_id,
+            accepted = r.accepted,
+            rejected_mac = r.mac,
+            rejected_freshness = r.freshness,
+            rejected_window = r.window,
+            rejected_length = r.length,
+            resynchronised = r.resynchronised,
+            authenticated = s.authenticated,
+            refused = s.refused,
+            "authentication counters"
+        );
+    }
     for (name, state, s) in ecu.corner_stats() {
         info!(
             corner = name,

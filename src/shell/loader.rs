@@ -55,7 +55,7 @@ impl ConfigLoader {
             .spawn(move || {
                 crate::shell::realtime::leave_real_time_on_this_thread();
                 for path in inbox {
-                    let loaded = std::panic::catch_unwind(|| LoadedConfig::load(&path))
+                    let loaded = std::panic::catch_unwind(|| LoadedConfig::load_for_service(&path))
                         .map_err(|panic| panic_message(panic.as_ref()));
                     if outbox.send(loaded).is_err() {
                         break;
@@ -92,7 +92,7 @@ impl ConfigLoader {
             }
             Reader::TokioBlocking { running } => {
                 *running = Some(tokio::task::spawn_blocking(move || {
-                    LoadedConfig::load(&path)
+                    LoadedConfig::load_for_service(&path)
                 }));
             }
         }

@@ -6,11 +6,13 @@ pub mod can;
 pub mod deadline;
 #[cfg(feature = "daemon")]
 pub mod ecu;
+#[cfg(feature = "can")]
+pub mod freshness;
 #[cfg(feature = "daemon")]
 pub mod loader;
 #[cfg(feature = "plant")]
 pub mod plant;
 #[cfg(feature = "plant")]
 pub mod probe;
-#[cfg(feature = "daemon")]
+#[cfg(feature = "can")]
 pub mod realtime;

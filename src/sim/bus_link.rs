@@ -210,6 +210,10 @@ pub struct PlantOnBus {
     /// On the ideal bus: this step's plant frames not yet handed out, in
     /// order (no arbitration to model, so no arbiter on the way).
     ideal_pending: std::collections::VecDeque<(Frame, u64)>,
+    /// The vehicle's end of the SecOC layer: LVDT frames authenticated as
+    /// they are published, the daemon's commands (and status) verified
+    /// before the drivers take them. Plain unless [`Self::with_security`].
+    secured: crate::core::secured_bus::SecuredBus,
 }
 
 impl PlantOnBus {
@@ -223,6 +227,29 @@ impl PlantOnBus {
             ideal_pending: std::collections::VecDeque::with_capacity(
                 crate::core::contract::MAX_CORNERS,
             ),
+            secured: crate::core::secured_bus::SecuredBus::plain(),
+        }
+    }
+
+    /// The vehicle authenticates and verifies through `secured`
+    /// ([`crate::files::secoc::End::Vehicle`]): a command that does not
+    /// verify never reaches a driver, which falls back to its own safe
+    /// current once the authenticated commands stop.
+    pub fn with_security(mut self, secured: crate::core::secured_bus::SecuredBus) -> Self {
+        self.secured = secured;
+        self
+    }
+
+    /// The SecOC layer (its counters, its latest accepted values).
+    pub fn secured(&self) -> &crate::core::secured_bus::SecuredBus {
+        &self.secured
+    }
+
+    /// A frame from the daemon reaches the drivers: verified first if its
+    /// message is authenticated (a rejected one is counted and dropped).
+    fn deliver_to_drivers(&mut self, frame: &Frame) {
+        if let Ok(payload) = self.secured.open(frame.id(), frame.payload()) {
+            self.plant.on_frame(frame.id(), payload);
         }
     }
 
@@ -240,6 +267,10 @@ impl PlantOnBus {
     /// (the step start in lockstep, the wall clock in real time).
     pub fn begin_step(&mut self, now_ns: u64) {
         for frame in self.plant.publish() {
+            // A frame that cannot be authenticated is not sent (counted).
+            let Ok(frame) = self.secured.seal(&frame) else {
+                continue;
+            };
             if self.bus.is_ideal() {
                 self.ideal_pending.push_back((frame, now_ns));
             } else {
@@ -251,16 +282,24 @@ impl PlantOnBus {
     /// The ECU sent `frame` at `now_ns`: it waits for the bus from then (on
     /// the ideal bus it is delivered at once).
     pub fn from_ecu(&mut self, frame: Frame, now_ns: u64) {
-        if self.plant.is_command_id(frame.id()) {
-            self.plant.on_sent_by_ecu(frame.id(), frame.payload());
-            if self.bus.is_ideal() {
-                self.plant.on_frame(frame.id(), frame.payload());
-                return;
+        if self.bus.is_ideal() {
+            // Delivered at once: verified once, here.
+            match self.secured.open(frame.id(), frame.payload()) {
+                Ok(payload) if self.plant.is_command_id(frame.id()) => {
+                    self.plant.on_sent_by_ecu(frame.id(), payload);
+                    self.plant.on_frame(frame.id(), payload);
+                }
+                _ => {}
             }
+            return;
         }
-        if !self.bus.is_ideal() {
-            self.bus.offer(Sender::Ecu, frame, now_ns);
+        if self.plant.is_command_id(frame.id()) {
+            // Lockstep's bookkeeping only (which corners were answered);
+            // the drivers take the frame when the bus delivers it, verified
+            // then. The authentic payload leads the secured one.
+            self.plant.on_sent_by_ecu(frame.id(), frame.payload());
         }
+        self.bus.offer(Sender::Ecu, frame, now_ns);
     }
 
     /// Delivers what the bus has finished by `until_ns`: setpoints go to the
@@ -274,9 +313,7 @@ impl PlantOnBus {
         }
         while let Some((sender, frame, at_ns)) = self.bus.next_delivery(until_ns) {
             match sender {
-                Sender::Ecu => {
-                    self.plant.on_frame(frame.id(), frame.payload());
-                }
+                Sender::Ecu => self.deliver_to_drivers(&frame),
                 Sender::Plant => {
                     self.plant.on_delivered_to_ecu(frame.id());
                     return Some((frame, at_ns));
@@ -398,6 +435,20 @@ pub fn run_with_ecu_core(
     settings: crate::core::ecu::EcuSettings,
     steps: u64,
 ) {
+    let mut plain = crate::core::secured_bus::SecuredBus::plain();
+    run_with_secured_ecu_core(link, settings, &mut plain, steps);
+}
+
+/// [`run_with_ecu_core`] with the daemon's end of the SecOC layer between
+/// the bus and the core, as the daemon's shell puts it: a frame that does
+/// not verify never reaches the core, and each frame the core sends is
+/// authenticated (or not sent) on its way out.
+pub fn run_with_secured_ecu_core(
+    link: &mut PlantOnBus,
+    settings: crate::core::ecu::EcuSettings,
+    secured: &mut crate::core::secured_bus::SecuredBus,
+    steps: u64,
+) {
     use crate::core::ecu::Ecu;
     use std::time::Duration;
     let mut ecu = Ecu::new(settings, Duration::ZERO);
@@ -413,9 +464,14 @@ pub fn run_with_ecu_core(
             let deadline = ns(ecu.next_deadline()).max(now);
             let until = deadline.min(t1);
             while let Some((frame, at_ns)) = link.poll(until) {
-                let out = ecu.on_frame(Duration::from_nanos(at_ns), frame.id(), frame.payload());
+                let Ok(payload) = secured.open(frame.id(), frame.payload()) else {
+                    continue;
+                };
+                let out = ecu.on_frame(Duration::from_nanos(at_ns), frame.id(), payload);
                 for answer in out.frames() {
-                    link.from_ecu(*answer, at_ns);
+                    if let Ok(sealed) = secured.seal(answer) {
+                        link.from_ecu(sealed, at_ns);
+                    }
                 }
             }
             now = until;
@@ -423,7 +479,9 @@ pub fn run_with_ecu_core(
                 break;
             }
             for frame in ecu.on_timer(Duration::from_nanos(deadline)).frames() {
-                link.from_ecu(*frame, deadline);
+                if let Ok(sealed) = secured.seal(frame) {
+                    link.from_ecu(sealed, deadline);
+                }
             }
             // The timer always moves every deadline it served past `now`;
             // should one not move, the rest of the step is left to the next.
@@ -472,6 +530,114 @@ mod tests {
         let steps = (duration_s / td.as_secs_f64()).round() as u64;
         run_with_ecu_core(&mut link, config.settings.clone(), steps);
         link
+    }
+
+    /// [`run`] with both ends authenticating through `config`'s `[secoc]`,
+    /// the vehicle's keys `vehicle_keys` and the daemon's `ecu_keys`, both
+    /// ends in trip 1 and each receiver where the other's sender starts.
+    fn run_secured(
+        config: &LoadedConfig,
+        ecu_keys: &str,
+        vehicle_keys: &str,
+        duration_s: f64,
+    ) -> (PlantOnBus, crate::core::secured_bus::SecuredBus) {
+        use crate::files::freshness::FreshnessState;
+        use crate::files::key::KeyRing;
+        use crate::files::secoc::End;
+        let secoc = config.secoc.as_ref().expect("[secoc]");
+        let state = FreshnessState {
+            trip: 1,
+            clean: true,
+            latest: secoc
+                .messages
+                .iter()
+                .map(|m| (m.profile.data_id(), crate::core::secoc::freshness(1, 0)))
+                .collect(),
+        };
+        let ring = |text: &str| KeyRing::parse(std::path::Path::new("keys"), text).unwrap();
+        let mut ecu_end = secoc.build(End::Ecu, &ring(ecu_keys), &state);
+        let road = Road::Bump(Bump {
+            height_m: 0.06,
+            length_m: 5.0,
+            speed_mps: 30.0 / 3.6,
+            start_time_s: 0.0,
+        });
+        let mut link = quarter_cars_on_bus(
+            &config.vehicle,
+            &config.settings,
+            road,
+            config.settings.corners.len(),
+            4,
+            None,
+            ModelledBus::new(None),
+        )
+        .with_security(secoc.build(End::Vehicle, &ring(vehicle_keys), &state));
+        let steps = (duration_s / config.settings.period.as_secs_f64()).round() as u64;
+        run_with_secured_ecu_core(&mut link, config.settings.clone(), &mut ecu_end, steps);
+        (link, ecu_end)
+    }
+
+    const KEYS: &str =
+        "lvdt 000102030405060708090a0b0c0d0e0f\necu 101112131415161718191a1b1c1d1e1f\n";
+
+    #[test]
+    fn authenticated_fd_frames_drive_the_cars_as_the_plain_fd_layout_does() {
+        // The secured DBC is the plain one with a trailer: the same signals,
+        // the same controller, so the same cars to the bit.
+        let plain = run(&config("damper-ecu-fd.toml"), None, 1.0);
+        let (secured, ecu_end) = run_secured(&config("damper-ecu-fd-secoc.toml"), KEYS, KEYS, 1.0);
+        let (a, b) = (
+            plain.plant.quarter_car_traces().unwrap(),
+            secured.plant.quarter_car_traces().unwrap(),
+        );
+        for (a, b) in a.iter().zip(b) {
+            assert_eq!(a.metrics(1000.0), b.metrics(1000.0));
+        }
+        assert_eq!(plain.plant.figures, secured.plant.figures);
+        // Every LVDT frame verified at the daemon, every command at the
+        // drivers; nothing rejected either way.
+        let lvdt = &ecu_end.counters()[0];
+        assert_eq!(lvdt.received.unwrap().accepted, 1000);
+        assert_eq!(ecu_end.rejected(), 0);
+        assert_eq!(secured.secured().rejected(), 0);
+        let commands = secured.secured().counters();
+        let cmd = commands.iter().find(|m| m.id == 0x108).unwrap();
+        assert_eq!(
+            cmd.received.unwrap().accepted,
+            plain.plant.figures.setpoints_received / 4
+        );
+    }
+
+    #[test]
+    fn lvdt_frames_under_another_key_never_reach_the_controller() {
+        // The vehicle's LVDT key is not the daemon's: every LVDT frame is
+        // rejected, the core sees silence and commands fail-safe only.
+        let wrong = "lvdt ffffffffffffffffffffffffffffffff\necu 101112131415161718191a1b1c1d1e1f\n";
+        let (link, ecu_end) = run_secured(&config("damper-ecu-fd-secoc.toml"), KEYS, wrong, 0.5);
+        let lvdt = ecu_end.counters()[0].received.unwrap();
+        assert_eq!((lvdt.accepted, lvdt.mac), (0, 500));
+        let f = link.plant.figures;
+        assert!(f.setpoints_received > 0);
+        assert_eq!(f.setpoints_received, f.fail_safe_setpoints, "{f:?}");
+    }
+
+    #[test]
+    fn commands_under_another_key_are_ignored_and_the_drivers_fall_back() {
+        let wrong = "lvdt 000102030405060708090a0b0c0d0e0f\necu eeeeeeeeeeeeeeeeeeeeeeeeeeeeeeee\n";
+        let (link, ecu_end) = run_secured(&config("damper-ecu-fd-secoc.toml"), KEYS, wrong, 0.5);
+        assert_eq!(ecu_end.rejected(), 0);
+        let f = link.plant.figures;
+        assert_eq!(f.setpoints_received, 0, "{f:?}");
+        assert_eq!(f.driver_fallback_events, 4, "{f:?}");
+        let cmd = link.secured().counters();
+        let cmd = cmd
+            .iter()
+            .find(|m| m.id == 0x108)
+            .unwrap()
+            .received
+            .unwrap();
+        assert_eq!(cmd.accepted, 0);
+        assert!(cmd.mac >= 500, "{cmd:?}");
     }
 
     fn message(load: &BusLoad, id: u32) -> &MessageFigures {

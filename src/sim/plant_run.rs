@@ -166,6 +166,38 @@ pub struct PlantRunReport {
     /// The side of the full car's obstacle (`left`, `right`, `both`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub side: Option<&'static str>,
+    /// With `[secoc]`: each authenticated message's counters at the
+    /// vehicle's end (LVDT frames authenticated; commands and status
+    /// verified, by outcome).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub secoc: Vec<AuthenticatedMessage>,
+}
+
+/// One authenticated message's counters, by its DBC name.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct AuthenticatedMessage {
+    /// The DBC message.
+    pub message: String,
+    /// Its counters.
+    #[serde(flatten)]
+    pub counters: crate::core::secured_bus::MessageCounters,
+}
+
+impl AuthenticatedMessage {
+    /// Every message `secured` authenticates or verifies, named from `config`.
+    pub fn all(
+        secured: &crate::core::secured_bus::SecuredBus,
+        config: &LoadedConfig,
+    ) -> Vec<AuthenticatedMessage> {
+        secured
+            .counters()
+            .into_iter()
+            .map(|counters| AuthenticatedMessage {
+                message: config.message_name(counters.id),
+                counters,
+            })
+            .collect()
+    }
 }
 
 /// How the run was paced and what it took, for the report.
@@ -236,6 +268,7 @@ impl PlantRunReport {
             full_car: road.map(|_| true),
             road: road.map(|(name, _)| name),
             side: road.map(|(_, side)| side.name()),
+            secoc: Vec::new(),
         }
     }
 }
@@ -280,6 +313,21 @@ impl fmt::Display for PlantRunReport {
         )?;
         if let Some(load) = &self.bus.load {
             write!(f, "\n  {}", load.to_string().replace('\n', "\n  "))?;
+        }
+        for m in &self.secoc {
+            match (m.counters.received, m.counters.sent) {
+                (Some(r), _) => write!(
+                    f,
+                    "\n  {}: {} verified, rejected {} MAC, {} freshness, {} window, {} length; {} resynchronised",
+                    m.message, r.accepted, r.mac, r.freshness, r.window, r.length, r.resynchronised
+                )?,
+                (None, Some(s)) => write!(
+                    f,
+                    "\n  {}: {} authenticated, {} refused",
+                    m.message, s.authenticated, s.refused
+                )?,
+                (None, None) => {}
+            }
         }
         if b.driver_fallback_events > 0 {
             write!(

@@ -13,7 +13,9 @@
 //! - `robustness`: signals, stalls, crashes, floods, reloads, a lost
 //!   interface and steps of the wall clock;
 //! - `notify`: the systemd notify protocol and its watchdog;
-//! - `replay`: `damper-lab replay` of the daemon's own bus, recorded with candump.
+//! - `replay`: `damper-lab replay` of the daemon's own bus, recorded with candump;
+//! - `secoc`: authenticated frames, checked by another implementation, and
+//!   an attacker on the bus without the key.
 //!
 //! Every daemon runs in `common::DaemonUnderTest`; helpers of several
 //! modules are in `support`.
@@ -28,4 +30,5 @@ mod notify;
 mod protocol;
 mod replay;
 mod robustness;
+mod secoc;
 mod support;

@@ -172,6 +172,15 @@ pub struct Listener {
 }
 
 pub fn listen(ids: &[u32]) -> Listener {
+    listen_on(ids, false)
+}
+
+/// [`listen`] on a CAN FD socket (classic and FD frames).
+pub fn listen_fd(ids: &[u32]) -> Listener {
+    listen_on(ids, true)
+}
+
+fn listen_on(ids: &[u32], fd: bool) -> Listener {
     use damper_ecu::shell::can::{CanIo, SocketCanBus};
     use std::os::fd::AsRawFd;
     use std::sync::atomic::Ordering;
@@ -185,7 +194,7 @@ pub fn listen(ids: &[u32]) -> Listener {
             .build()
             .unwrap();
         runtime.block_on(async move {
-            let bus = SocketCanBus::open("vcan0", Some(&ids)).unwrap();
+            let bus = SocketCanBus::open_kind("vcan0", Some(&ids), fd).unwrap();
             let fd = match &bus {
                 SocketCanBus::Classic(s) => s.as_raw_fd(),
                 SocketCanBus::Fd(s) => s.as_raw_fd(),

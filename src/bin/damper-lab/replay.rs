@@ -91,6 +91,12 @@ pub(crate) fn replay(args: ReplayArgs) -> anyhow::Result<bool> {
         None => None,
     };
     let mut replay = Replay::new(settings, args.tolerance_ma / 1000.0);
+    if let Some(secoc) = &config.secoc {
+        // The recording's LVDT frames carry a freshness value and a MAC:
+        // the core takes their authentic payload (not verified: no keys).
+        eprintln!("damper-lab: replay: the configuration authenticates messages; frames are replayed as authentic, their MACs are not checked");
+        replay = replay.authenticated(secoc);
+    }
     let (mut bad_lines, mut untimed, mut first_bad) = (0u64, 0u64, None);
     let mut write_error: Option<std::io::Error> = None;
     {

@@ -1,0 +1,166 @@
+//! Keeps the freshness state of authenticated frames on disk while a
+//! process runs ([`crate::files::freshness`]): the trip counter raised and
+//! stored before the first frame, the latest accepted values stored every
+//! `store_interval` while running (not clean) and once at a clean stop.
+//!
+//! A store is a write, an `fsync`, a rename and a directory `fsync`:
+//! milliseconds on a gateway's flash, more on a loaded one. The running
+//! stores go to a writer thread of their own (below real-time priority), so
+//! the control loop hands over a snapshot and goes on; the last store, at a
+//! clean stop, is made on the caller's thread once the writer is done.
+
+use crate::core::secured_bus::SecuredBus;
+use crate::files::error::FileError;
+use crate::files::freshness::FreshnessState;
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{sync_channel, SyncSender, TrySendError};
+use std::thread::JoinHandle;
+use std::time::Duration;
+use tracing::warn;
+
+/// The freshness state of one process and its writer thread.
+pub struct FreshnessKeeper {
+    path: PathBuf,
+    trip: u32,
+    interval: Duration,
+    next_store_at: Duration,
+    writer: Option<(SyncSender<FreshnessState>, JoinHandle<()>)>,
+    /// Snapshots not handed over because the writer was still storing the
+    /// previous one (the next one carries newer values anyway).
+    pub skipped: u64,
+}
+
+impl FreshnessKeeper {
+    /// Starts a run at `now`: the stored state read, the trip counter
+    /// raised and stored (flushed) before anything is sent. Returns the
+    /// keeper and the state read (what the receivers resume from).
+    pub fn start(
+        path: &Path,
+        interval: Duration,
+        now: Duration,
+    ) -> Result<(Self, FreshnessState), FileError> {
+        let state = FreshnessState::start(path)?;
+        let (tx, rx) = sync_channel::<FreshnessState>(1);
+        let target = path.to_path_buf();
+        let writer = std::thread::Builder::new()
+            .name("freshness-store".into())
+            .spawn(move || {
+                crate::shell::realtime::leave_real_time_on_this_thread();
+                while let Ok(snapshot) = rx.recv() {
+                    if let Err(e) = snapshot.store(&target) {
+                        warn!(error = %e, "cannot store the freshness state");
+                    }
+                }
+            })
+            .ok()
+            .map(|handle| (tx, handle));
+        if writer.is_none() {
+            warn!("cannot start the freshness store thread; the state is stored at stop only");
+        }
+        Ok((
+            FreshnessKeeper {
+                path: path.to_path_buf(),
+                trip: state.trip,
+                interval,
+                next_store_at: now + interval,
+                writer,
+                skipped: 0,
+            },
+            state,
+        ))
+    }
+
+    /// The trip counter of this run.
+    pub fn trip(&self) -> u32 {
+        self.trip
+    }
+
+    /// When the next running store is due.
+    pub fn next_store_at(&self) -> Duration {
+        self.next_store_at
+    }
+
+    fn snapshot(&self, secured: &SecuredBus, clean: bool) -> FreshnessState {
+        FreshnessState {
+            trip: self.trip,
+            clean,
+            latest: secured.latest_accepted().collect(),
+        }
+    }
+
+    /// Hands the writer a snapshot if a store is due at `now`.
+    pub fn store_if_due(&mut self, secured: &SecuredBus, now: Duration) {
+        if now < self.next_store_at {
+            return;
+        }
+        self.next_store_at = now + self.interval;
+        let snapshot = self.snapshot(secured, false);
+        if let Some((tx, _)) = &self.writer {
+            match tx.try_send(snapshot) {
+                Ok(()) => {}
+                Err(TrySendError::Full(_)) => self.skipped += 1,
+                Err(TrySendError::Disconnected(_)) => {
+                    warn!("the freshness store thread ended; the state is stored at stop only");
+                    self.writer = None;
+                }
+            }
+        }
+    }
+
+    /// A clean stop: waits for the writer, then stores the latest values
+    /// as clean on this thread.
+    pub fn stop(mut self, secured: &SecuredBus) -> Result<(), FileError> {
+        if let Some((tx, handle)) = self.writer.take() {
+            drop(tx);
+            let _ = handle.join();
+        }
+        self.snapshot(secured, true).store(&self.path)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::core::contract::Frame;
+    use crate::core::secoc::{freshness, Acceptance, Authenticator, SecuredMessage, Verifier};
+
+    #[test]
+    fn a_run_raises_the_trip_stores_while_running_and_cleanly_at_stop() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("freshness");
+        let (keeper, state) =
+            FreshnessKeeper::start(&path, Duration::from_millis(10), Duration::ZERO).unwrap();
+        assert_eq!(keeper.trip(), 1);
+        assert!(state.latest.is_empty());
+        let profile = SecuredMessage::new(0x21, 4, 8, 24).unwrap();
+        let key = [3u8; 16];
+        let mut sender = SecuredBus::plain().send(0x110, Authenticator::new(profile, &key, 5));
+        let mut receiver = SecuredBus::plain().receive(
+            0x110,
+            Verifier::new(
+                profile,
+                &key,
+                Acceptance::for_profile(&profile),
+                freshness(5, 0),
+            ),
+        );
+        let frame = Frame::new(0x110, &[1, 2, 3, 4]).unwrap();
+        for _ in 0..3 {
+            let sealed = sender.seal(&frame).unwrap();
+            receiver.open(0x110, &sealed).unwrap();
+        }
+        let mut keeper = keeper;
+        keeper.store_if_due(&receiver, Duration::from_millis(5));
+        keeper.store_if_due(&receiver, Duration::from_millis(10));
+        keeper.stop(&receiver).unwrap();
+        let stored = FreshnessState::load(&path).unwrap();
+        assert_eq!(stored.trip, 1);
+        assert!(stored.clean);
+        assert_eq!(stored.latest.get(&0x21), Some(&freshness(5, 3)));
+        // The next run is trip 2 and resumes from the stored value.
+        let (next, state) =
+            FreshnessKeeper::start(&path, Duration::from_secs(1), Duration::ZERO).unwrap();
+        assert_eq!(next.trip(), 2);
+        assert_eq!(state.resume(0x21, 100), freshness(5, 3));
+    }
+}
