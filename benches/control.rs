@@ -49,6 +49,62 @@ fn benches(c: &mut Criterion) {
         })
     });
 
+    // The same with authentication, on the shipped authenticated CAN FD
+    // layout: the daemon's end opens (verifies) the LVDT frame, the core
+    // handles it, its command is authenticated. The sensor's sealing of the
+    // next frame is the batch set-up, outside the measured time.
+    {
+        use criterion::BatchSize;
+        use damper_ecu::files::freshness::FreshnessState;
+        use damper_ecu::files::key::KeyRing;
+        use damper_ecu::files::secoc::End;
+        let config = LoadedConfig::load(Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/config/damper-ecu-fd-secoc.toml"
+        )))
+        .unwrap();
+        let secoc = config.secoc.as_ref().unwrap();
+        let keys = KeyRing::parse(
+            Path::new("keys"),
+            "lvdt 000102030405060708090a0b0c0d0e0f\necu 101112131415161718191a1b1c1d1e1f\n",
+        )
+        .unwrap();
+        let state = FreshnessState {
+            trip: 1,
+            clean: true,
+            latest: [(0x0100, damper_ecu::core::secoc::freshness(1, 0))]
+                .into_iter()
+                .collect(),
+        };
+        let mut daemon_end = secoc.build(End::Ecu, &keys, &state);
+        let mut sensors = secoc.build(End::Vehicle, &keys, &state);
+        let mut settings = config.settings.clone();
+        settings.lvdt_timeout = Duration::from_secs(3600);
+        let layout = settings.corners[0].lvdt;
+        let plain: Vec<_> = (0..16u8)
+            .map(|k| layout.encode(-0.0123 + k as f64 * 1e-4, 0.31, k))
+            .collect();
+        let mut ecu = Ecu::new(settings, Duration::ZERO);
+        let (mut k, mut t) = (0usize, 0u64);
+        c.bench_function("frame_path_authenticated_fd", |b| {
+            b.iter_batched(
+                || {
+                    k += 1;
+                    sensors.seal(&plain[k & 15]).unwrap()
+                },
+                |frame| {
+                    t += 1;
+                    let payload = daemon_end.open(frame.id(), frame.payload()).unwrap();
+                    let out = ecu.on_frame(Duration::from_micros(t), frame.id(), payload);
+                    for command in out.frames() {
+                        black_box(daemon_end.seal(command).unwrap());
+                    }
+                },
+                BatchSize::SmallInput,
+            )
+        });
+    }
+
     let road = paper_bump(30.0);
     let cfg = SimConfig {
         duration_s: 5.0,
