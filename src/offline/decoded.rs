@@ -280,9 +280,24 @@ pub struct LogDecoder<'a> {
     sources: Vec<CornerSignals>,
     views: HashMap<u32, Vec<CornerView<'a>>>,
     gaps: CounterGaps,
+    /// Authenticated messages: id, bytes of the authentic payload (the CRC
+    /// covers those; a freshness value and a MAC follow).
+    authentic: Vec<(u32, usize)>,
 }
 
 impl<'a> LogDecoder<'a> {
+    /// The messages `secoc` authenticates carry a freshness value and a MAC
+    /// after their signals: the CRC is judged over the authentic payload
+    /// alone (the MAC is not checked: no keys).
+    pub fn authenticated(mut self, secoc: &crate::files::secoc::SecocSettings) -> Self {
+        self.authentic = secoc
+            .messages
+            .iter()
+            .map(|m| (m.id, m.profile.authentic_bytes()))
+            .collect();
+        self
+    }
+
     /// A decoder of frames through `db`, its corners found by [`corner_signals`].
     pub fn new(db: &'a Database) -> Self {
         let sources = corner_signals(db);
@@ -292,6 +307,7 @@ impl<'a> LogDecoder<'a> {
             sources,
             views,
             gaps: CounterGaps::default(),
+            authentic: Vec::new(),
         }
     }
 
@@ -336,10 +352,14 @@ impl<'a> LogDecoder<'a> {
                 counter_gap: None,
             };
         };
+        let covered = match self.authentic.iter().find(|a| a.0 == f.id) {
+            Some(&(_, n)) => &f.data[..n.min(f.data.len())],
+            None => &f.data[..],
+        };
         let status = if f.data.len() != m.dlc as usize {
             FrameStatus::BadLength
         } else if m.signal("CRC").is_some_and(|s| {
-            frame_crc(f.id, &f.data, s.codec.first_byte()) as u64 != s.codec.raw(&f.data)
+            frame_crc(f.id, covered, s.codec.first_byte()) as u64 != s.codec.raw(&f.data)
         }) {
             FrameStatus::CrcError
         } else {

@@ -249,6 +249,26 @@ fn the_authenticated_loop_runs_and_every_frame_verifies_with_another_implementat
     assert!(compared > 900, "{c}");
     assert_eq!(c["mode_differences"], 0, "{c}");
     assert_eq!(c["setpoints_diverged"], 0, "{c}");
+    // decode through the config judges each CRC over the authentic payload.
+    let out = Command::new(LAB)
+        .args([
+            "decode",
+            log.to_str().unwrap(),
+            "--config",
+            cfg.to_str().unwrap(),
+            "--json",
+        ])
+        .output()
+        .unwrap();
+    let decoded: serde_json::Value = serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("decode: {e}: {}", String::from_utf8_lossy(&out.stderr)));
+    let status = &decoded["status"];
+    assert_eq!(
+        (status["crc_error"].as_u64(), status["bad_length"].as_u64()),
+        (Some(0), Some(0)),
+        "{status}"
+    );
+    assert!(status["ok"].as_u64().unwrap() >= 2000, "{status}");
     // The first frame of the plant's run, which the daemon held as the
     // start of a new trip, the replay holds too: every frame matches.
     assert!(unmatched * 100 <= compared, "{c}");

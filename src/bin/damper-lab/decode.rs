@@ -314,6 +314,12 @@ pub(crate) fn decode(args: DecodeArgs) -> anyhow::Result<()> {
     let header = config.as_ref().map(config_header).unwrap_or_default();
     let source = LogSource::open(args.file.as_deref())?;
     let mut decoder = LogDecoder::new(db);
+    if let Some(secoc) = config.as_ref().and_then(|c| c.secoc.as_ref()) {
+        // Freshness values and MACs after the signals: the CRCs cover the
+        // authentic payloads; the MACs are not checked (no keys).
+        eprintln!("damper-lab: decode: the configuration authenticates messages; their MACs are not checked");
+        decoder = decoder.authenticated(secoc);
+    }
     let scan = scan(&source, &decoder)?;
     let t0_s = scan.t0_s.unwrap_or(0.0);
     if args.csv.is_some() || args.plot.is_some() || args.json {
