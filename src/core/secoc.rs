@@ -427,6 +427,88 @@ impl fmt::Debug for Authenticator {
     }
 }
 
+/// One message's MAC under its key, checked at a freshness value the caller
+/// names: for the tools that read a recording offline, which start with no
+/// receiver state and must first find where the sender stood.
+pub struct MacKey {
+    profile: SecuredMessage,
+    keyed: Keyed,
+}
+
+impl MacKey {
+    /// `profile`'s MAC under `key`.
+    pub fn new(profile: SecuredMessage, key: &[u8; KEY_BYTES]) -> Self {
+        MacKey {
+            profile,
+            keyed: Keyed::new(key),
+        }
+    }
+
+    /// Whether `secured` (a whole secured payload) is authentic under the
+    /// full freshness value `fv`, whose low bits its truncated value must be.
+    pub fn verifies_at(&self, secured: &[u8], fv: u64) -> bool {
+        let p = self.profile;
+        let Some(received) = p.truncated_freshness(secured) else {
+            return false;
+        };
+        if p.truncate(fv) != received {
+            return false;
+        }
+        let used = p.mac_bit() + p.mac_bits() as usize;
+        let padding = (secured.len() * 8 - used) as u32;
+        if padding > 0 && get_bits(secured, used, padding) != 0 {
+            return false;
+        }
+        let mut tag = [0u8; 16];
+        for (i, byte) in tag[..p.mac_bytes()].iter_mut().enumerate() {
+            *byte = get_bits(secured, p.mac_bit() + 8 * i, 8) as u8;
+        }
+        self.keyed.verifies(
+            p.data_id,
+            &secured[..p.authentic_bytes()],
+            fv,
+            &tag[..p.mac_bytes()],
+        )
+    }
+
+    /// The full freshness value of `secured` if it is authentic, searched
+    /// with at most `max_checks` MAC checks: every trip from 0 up, each for
+    /// the first four truncated-counter periods of the trip (with a 24-bit
+    /// truncated value: the first 18 h of a sender's run at 1 ms; with 40 or
+    /// more bits the whole trip, with 64 the value itself). `None` for a
+    /// frame that is not authentic under any value tried.
+    pub fn locate(&self, secured: &[u8], max_checks: u64) -> Option<u64> {
+        let bits = self.profile.freshness_bits();
+        let received = self.profile.truncated_freshness(secured)?;
+        if bits == 64 {
+            return self.verifies_at(secured, received).then_some(received);
+        }
+        let periods: u64 = if bits >= COUNTER_BITS { 1 } else { 4 };
+        let mut checks = 0u64;
+        for trip in 0..=MAX_TRIP {
+            for j in 0..periods {
+                let counter = if bits >= COUNTER_BITS {
+                    received & MAX_COUNTER
+                } else {
+                    received + (j << bits)
+                };
+                if counter > MAX_COUNTER {
+                    break;
+                }
+                if checks >= max_checks {
+                    return None;
+                }
+                checks += 1;
+                let fv = freshness(trip, counter);
+                if self.verifies_at(secured, fv) {
+                    return Some(fv);
+                }
+            }
+        }
+        None
+    }
+}
+
 /// What a receiver accepts (see the module documentation).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Acceptance {
@@ -761,6 +843,32 @@ mod tests {
 
     /// RFC 4493 section 4: AES-CMAC of the empty message and of 16, 40 and
     /// 64 bytes.
+    #[test]
+    fn an_offline_reader_finds_where_the_sender_stood_and_nothing_for_a_forgery() {
+        let profile = SecuredMessage::new(0x0100, 21, 24, 64).unwrap();
+        let key = [9u8; KEY_BYTES];
+        let mut sender = Authenticator::new(profile, &key, 37);
+        let mut out = [0u8; MAX_SECURED_BYTES];
+        let data = [0x11u8; 21];
+        for _ in 0..1000 {
+            sender.authenticate(&data, &mut out).unwrap();
+        }
+        let n = sender.authenticate(&data, &mut out).unwrap();
+        let mac = MacKey::new(profile, &key);
+        assert_eq!(mac.locate(&out[..n], 1 << 20), Some(freshness(37, 1001)));
+        assert!(mac.verifies_at(&out[..n], freshness(37, 1001)));
+        assert!(!mac.verifies_at(&out[..n], freshness(36, 1001)));
+        // A bound below the sender's trip finds nothing; so does a forgery.
+        assert_eq!(mac.locate(&out[..n], 100), None);
+        let mut forged = out;
+        forged[25] ^= 1;
+        assert_eq!(mac.locate(&forged[..n], 1 << 12), None);
+        assert_eq!(
+            MacKey::new(profile, &[8; KEY_BYTES]).locate(&out[..n], 1 << 12),
+            None
+        );
+    }
+
     #[test]
     fn the_key_check_value_is_openssls_aes_of_a_zero_block() {
         // `head -c16 /dev/zero | openssl enc -aes-128-ecb -nopad -K

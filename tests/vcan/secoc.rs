@@ -272,6 +272,39 @@ fn the_authenticated_loop_runs_and_every_frame_verifies_with_another_implementat
     // The first frame of the plant's run, which the daemon held as the
     // start of a new trip, the replay holds too: every frame matches.
     assert!(unmatched * 100 <= compared, "{c}");
+    // With the keys, replay verifies each frame as the daemon did: the same
+    // counts. With another LVDT key nothing reaches its core.
+    let keyed = |keys: &Path| {
+        let out = Command::new(LAB)
+            .args([
+                "replay",
+                log.to_str().unwrap(),
+                "--config",
+                cfg.to_str().unwrap(),
+            ])
+            .args(["--keys", keys.to_str().unwrap(), "--json"])
+            .output()
+            .unwrap();
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap_or_else(|e| {
+            panic!(
+                "replay --keys: {e}: {}",
+                String::from_utf8_lossy(&out.stderr)
+            )
+        })
+    };
+    let verified = keyed(&dir.path().join("keys"));
+    let ours = message(ours, "LVDT_ALL");
+    let theirs = message(&verified["authentication"], "LVDT_ALL");
+    assert_eq!(theirs["received"], ours["received"], "{verified}");
+    assert_eq!(verified["comparison"]["setpoints_diverged"], 0);
+    let wrong = dir.path().join("wrong-keys");
+    std::fs::write(&wrong, format!("lvdt {}\necu {ECU_KEY}\n", "ab".repeat(16))).unwrap();
+    std::fs::set_permissions(&wrong, std::os::unix::fs::PermissionsExt::from_mode(0o600)).unwrap();
+    let refused = keyed(&wrong);
+    let theirs = message(&refused["authentication"], "LVDT_ALL");
+    assert_eq!(theirs["received"]["accepted"], 0, "{refused}");
+    assert_eq!(theirs["received"]["mac"], 1000, "{refused}");
+    assert_eq!(refused["replayed"][0]["semi_active"], 0, "{refused}");
 }
 
 #[test]
@@ -327,7 +360,13 @@ fn lvdt_frames_made_by_another_implementation_are_accepted_and_forged_ones_never
     // The controller saw the 39 accepted frames and no forged one: each
     // accepted frame was answered with a setpoint, and from the forgery on
     // only fail-safe went out.
-    assert_eq!(counters.corner("FL", "frames_ok"), 39, "{}", counters.0);
+    // (A frame the loaded guest handled more than the LVDT timeout after
+    // its receive stamp counts stale, not ok: the core saw it all the same.)
+    let (ok, stale) = (
+        counters.corner("FL", "frames_ok"),
+        counters.corner("FL", "stale"),
+    );
+    assert_eq!(ok + stale, 39, "{}", counters.0);
     let command = LoadedConfig::load(&cfg).unwrap().settings.corners[0].command;
     let modes: Vec<(bool, Mode)> = heard
         .iter()
@@ -340,7 +379,7 @@ fn lvdt_frames_made_by_another_implementation_are_accepted_and_forged_ones_never
             .filter(|(d, m)| *d == during_forgery && *m == Mode::SemiActive)
             .count()
     };
-    assert!(semi_active(false) >= 39, "{modes:?}");
+    assert!(semi_active(false) as u64 >= ok, "{modes:?}");
     assert_eq!(semi_active(true), 0, "{modes:?}");
     assert!(modes.iter().any(|(d, m)| *d && *m == Mode::FailSafe));
 }

@@ -28,6 +28,11 @@ pub(crate) struct ReplayArgs {
     /// current_a, mode (t_s from the log's first frame).
     #[arg(long)]
     csv: Option<PathBuf>,
+    /// With a config that authenticates messages: the key file (as the
+    /// daemon's), so that each LVDT frame is verified as the daemon verifies
+    /// it; without it the frames are taken as authentic.
+    #[arg(long)]
+    keys: Option<PathBuf>,
     /// Largest |recorded − replayed| current of a compared setpoint, mA.
     #[arg(long, default_value_t = 1.0)]
     tolerance_ma: f64,
@@ -91,11 +96,30 @@ pub(crate) fn replay(args: ReplayArgs) -> anyhow::Result<bool> {
         None => None,
     };
     let mut replay = Replay::new(settings, args.tolerance_ma / 1000.0);
-    if let Some(secoc) = &config.secoc {
-        // The recording's LVDT frames carry a freshness value and a MAC:
-        // the core takes their authentic payload (not verified: no keys).
-        eprintln!("damper-lab: replay: the configuration authenticates messages; frames are replayed as authentic, their MACs are not checked");
-        replay = replay.authenticated(secoc);
+    match (&config.secoc, &args.keys) {
+        (Some(secoc), Some(path)) => {
+            let keys = damper_ecu::files::key::KeyRing::load(path)
+                .map_err(|e| crate::InvalidInput(e.to_string()))?;
+            for m in &secoc.messages {
+                keys.require(path, &m.key)
+                    .map_err(|e| crate::InvalidInput(e.to_string()))?;
+            }
+            replay = replay.verified(secoc, &keys);
+        }
+        (Some(secoc), None) => {
+            // The recording's LVDT frames carry a freshness value and a
+            // MAC: the core takes their authentic payload, not verified.
+            eprintln!("damper-lab: replay: the configuration authenticates messages; without --keys their MACs are not checked");
+            replay = replay.authenticated(secoc);
+        }
+        (None, Some(_)) => {
+            return Err(crate::InvalidInput(format!(
+                "--keys: {} authenticates no message (no [secoc])",
+                config.path.display()
+            ))
+            .into())
+        }
+        (None, None) => {}
     }
     let (mut bad_lines, mut untimed, mut first_bad) = (0u64, 0u64, None);
     let mut write_error: Option<std::io::Error> = None;
@@ -130,6 +154,24 @@ pub(crate) fn replay(args: ReplayArgs) -> anyhow::Result<bool> {
             }
             Ok(())
         })?;
+        let verification: Vec<serde_json::Value> = replay
+            .verification()
+            .iter()
+            .map(|v| {
+                serde_json::json!({
+                    "message": config.message_name(v.id),
+                    "received": v.counters,
+                })
+            })
+            .collect();
+        for v in &verification {
+            let r = &v["received"];
+            eprintln!(
+                "damper-lab: replay: {}: {} accepted, rejected {} MAC, {} freshness, {} window, {} length",
+                v["message"].as_str().unwrap_or("?"),
+                r["accepted"], r["mac"], r["freshness"], r["window"], r["length"]
+            );
+        }
         let report = replay.finish(&mut row);
         if let Some(e) = write_error {
             anyhow::bail!("writing {}: {e}", args.csv.as_ref().unwrap().display());
@@ -161,8 +203,8 @@ pub(crate) fn replay(args: ReplayArgs) -> anyhow::Result<bool> {
                 &names,
                 bad_lines,
                 args.tolerance_ma,
-                enforce,
-                fails,
+                (enforce, fails),
+                &verification,
             ))?;
         } else {
             quiet_pipe(print_text(&report, &names, args.tolerance_ma))?;
@@ -287,8 +329,8 @@ fn print_json(
     names: &[&str],
     bad_lines: u64,
     tolerance_ma: f64,
-    enforced: bool,
-    fails: bool,
+    (enforced, fails): (bool, bool),
+    verification: &[serde_json::Value],
 ) -> std::io::Result<()> {
     use serde_json::json;
     let summary = |v: &[damper_ecu::offline::replay::CornerSummary]| -> Vec<serde_json::Value> {
@@ -337,7 +379,7 @@ fn print_json(
             "agrees": c.agrees(),
         })
     });
-    let doc = json!({
+    let mut doc = json!({
         "frames": report.frames,
         "lines_not_frames": bad_lines,
         "lvdt_frames": report.lvdt_frames,
@@ -354,6 +396,10 @@ fn print_json(
         "comparison": comparison,
         "diverges": fails,
     });
+    // With --keys: each authenticated LVDT message's frames by outcome.
+    if !verification.is_empty() {
+        doc["authentication"] = json!(verification);
+    }
     let mut out = std::io::stdout().lock();
     serde_json::to_writer_pretty(&mut out, &doc)?;
     writeln!(out)
