@@ -30,6 +30,16 @@ pub enum FrameStatus {
     BadLength,
     /// An id the DBC does not know, or an error/remote/extended frame.
     Unknown,
+    /// Authenticated message, checked with its key: the MAC does not
+    /// verify (a forgery, a corrupted frame, another key).
+    NotAuthentic,
+    /// Authenticated message, checked with its key: authentic but not
+    /// fresh (a replay of an earlier frame).
+    NotFresh,
+    /// Authenticated message, checked with its key: authentic, ahead of
+    /// the receiver's window, held until the next frame confirms it (the
+    /// first frame of a sender's run).
+    Held,
 }
 
 impl FrameStatus {
@@ -40,6 +50,9 @@ impl FrameStatus {
             FrameStatus::CrcError => "crc_error",
             FrameStatus::BadLength => "bad_length",
             FrameStatus::Unknown => "unknown",
+            FrameStatus::NotAuthentic => "not_authentic",
+            FrameStatus::NotFresh => "not_fresh",
+            FrameStatus::Held => "held",
         }
     }
 }
@@ -283,9 +296,37 @@ pub struct LogDecoder<'a> {
     /// Authenticated messages: id, bytes of the authentic payload (the CRC
     /// covers those; a freshness value and a MAC follow).
     authentic: Vec<(u32, usize)>,
+    /// With the keys: every authenticated message verified.
+    verifier: Option<crate::offline::authenticity::RecordingVerifier>,
 }
 
 impl<'a> LogDecoder<'a> {
+    /// As [`LogDecoder::authenticated`], and with the keys every frame of
+    /// an authenticated message verified as its receiver verifies it
+    /// ([`crate::offline::authenticity`]): `not_authentic`, `not_fresh` or
+    /// `held` when it does not pass.
+    pub fn verified(
+        self,
+        secoc: &crate::files::secoc::SecocSettings,
+        keys: &crate::files::key::KeyRing,
+    ) -> Self {
+        let mut decoder = self.authenticated(secoc);
+        decoder.verifier = Some(crate::offline::authenticity::RecordingVerifier::new(
+            secoc,
+            keys,
+            |_| true,
+        ));
+        decoder
+    }
+
+    /// Each verified message's counters (empty without keys).
+    pub fn verification(&self) -> Vec<crate::offline::authenticity::VerifiedMessage> {
+        self.verifier
+            .as_ref()
+            .map(|v| v.counters())
+            .unwrap_or_default()
+    }
+
     /// The messages `secoc` authenticates carry a freshness value and a MAC
     /// after their signals: the CRC is judged over the authentic payload
     /// alone (the MAC is not checked: no keys).
@@ -308,6 +349,7 @@ impl<'a> LogDecoder<'a> {
             views,
             gaps: CounterGaps::default(),
             authentic: Vec::new(),
+            verifier: None,
         }
     }
 
@@ -356,8 +398,19 @@ impl<'a> LogDecoder<'a> {
             Some(&(_, n)) => &f.data[..n.min(f.data.len())],
             None => &f.data[..],
         };
+        let authenticity = match self.verifier.as_mut() {
+            Some(v) if v.verifies(f.id) => Some(v.open(f.id, &f.data).map(|_| ())),
+            _ => None,
+        };
         let status = if f.data.len() != m.dlc as usize {
             FrameStatus::BadLength
+        } else if let Some(Err(rejection)) = authenticity {
+            match rejection {
+                crate::core::secoc::Rejection::Freshness => FrameStatus::NotFresh,
+                crate::core::secoc::Rejection::Window => FrameStatus::Held,
+                crate::core::secoc::Rejection::Length { .. } => FrameStatus::BadLength,
+                crate::core::secoc::Rejection::Mac => FrameStatus::NotAuthentic,
+            }
         } else if m.signal("CRC").is_some_and(|s| {
             frame_crc(f.id, covered, s.codec.first_byte()) as u64 != s.codec.raw(&f.data)
         }) {

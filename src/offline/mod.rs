@@ -2,6 +2,7 @@
 //! damper identification, the paper's reproduction tables, the full-car
 //! scorecard, plots and candump decoding. Never linked into the daemon.
 
+pub mod authenticity;
 #[cfg(feature = "synth")]
 pub mod axles;
 #[cfg(feature = "synth")]

@@ -186,37 +186,7 @@ pub struct Replay {
     authenticated: Vec<(u32, crate::core::secoc::SecuredMessage)>,
     /// With the keys: each authenticated LVDT message verified as the
     /// daemon verifies it.
-    verified: Vec<VerifiedLvdt>,
-}
-
-/// An authenticated LVDT message replayed with its key.
-struct VerifiedLvdt {
-    id: u32,
-    profile: crate::core::secoc::SecuredMessage,
-    key: crate::files::key::Key128,
-    mac: crate::core::secoc::MacKey,
-    /// Set up from the first authentic frame (where its sender stood).
-    verifier: Option<crate::core::secoc::Verifier>,
-    /// Frames rejected before the first authentic one was found.
-    unplaced: crate::core::secoc::VerifyCounters,
-    /// Searches left for the first authentic frame (each is bounded).
-    searches_left: u32,
-}
-
-/// MAC checks of one search for where a recording's sender stood: trips up
-/// to 2^20 (about 1.3 s of AES-CMAC; microseconds for a sender in an early
-/// trip).
-const LOCATE_CHECKS: u64 = 1 << 22;
-/// Searches per message before its frames are all taken as not authentic.
-const LOCATE_SEARCHES: u32 = 2;
-
-/// One authenticated LVDT message's verification in a replay.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
-pub struct VerifiedMessage {
-    /// CAN identifier.
-    pub id: u32,
-    /// Frames by outcome, as the daemon's counters.
-    pub counters: crate::core::secoc::VerifyCounters,
+    verified: Option<crate::offline::authenticity::RecordingVerifier>,
 }
 
 impl Replay {
@@ -266,98 +236,34 @@ impl Replay {
             },
             saw_recorded: false,
             authenticated: Vec::new(),
-            verified: Vec::new(),
+            verified: None,
         }
     }
 
     /// As [`Replay::authenticated`], with the keys: each LVDT frame is
     /// verified as the daemon verifies it, and one that fails never
-    /// reaches the core. The receiver starts where the first authentic
-    /// frame places its sender (found by search,
-    /// [`crate::core::secoc::MacKey::locate`]); a first frame that starts a
-    /// sender's run (message counter 1) is held as the daemon holds it.
+    /// reaches the core ([`crate::offline::authenticity`]).
     pub fn verified(
         mut self,
         secoc: &crate::files::secoc::SecocSettings,
         keys: &crate::files::key::KeyRing,
     ) -> Self {
         self = self.authenticated(secoc);
-        self.verified = secoc
-            .messages
-            .iter()
-            .filter(|m| self.rx_ids.contains(&m.id))
-            .filter_map(|m| {
-                let key = keys.get(&m.key)?.clone();
-                Some(VerifiedLvdt {
-                    id: m.id,
-                    profile: m.profile,
-                    mac: crate::core::secoc::MacKey::new(m.profile, key.bytes()),
-                    key,
-                    verifier: None,
-                    unplaced: Default::default(),
-                    searches_left: LOCATE_SEARCHES,
-                })
-            })
-            .collect();
+        let rx_ids = self.rx_ids.clone();
+        self.verified = Some(crate::offline::authenticity::RecordingVerifier::new(
+            secoc,
+            keys,
+            |id| rx_ids.contains(&id),
+        ));
         self
     }
 
-    /// The authentic payload of `data` on a verified message, or `None` if
-    /// it is rejected (counted); `data` itself on other messages.
-    fn verify<'d>(&mut self, id: u32, data: &'d [u8]) -> Option<&'d [u8]> {
-        use crate::core::secoc::{counter_of, freshness, trip_of, Acceptance, Verifier};
-        let Some(v) = self.verified.iter_mut().find(|v| v.id == id) else {
-            return Some(data);
-        };
-        if v.verifier.is_none() {
-            let located = if v.searches_left > 0 && data.len() == v.profile.secured_bytes() {
-                v.searches_left -= 1;
-                v.mac.locate(data, LOCATE_CHECKS)
-            } else {
-                None
-            };
-            let Some(fv) = located else {
-                if data.len() == v.profile.secured_bytes() {
-                    v.unplaced.mac += 1;
-                } else {
-                    v.unplaced.length += 1;
-                }
-                return None;
-            };
-            // A sender's first frame is held by the daemon (a new trip);
-            // any other first frame it had accepted straight away.
-            let latest = if counter_of(fv) == 1 {
-                freshness(trip_of(fv).saturating_sub(1), 0)
-            } else {
-                fv - 1
-            };
-            v.verifier = Some(Verifier::new(
-                v.profile,
-                v.key.bytes(),
-                Acceptance::for_profile(&v.profile),
-                latest,
-            ));
-        }
-        v.verifier
-            .as_mut()
-            .and_then(|verifier| verifier.verify(data).ok())
-    }
-
     /// Each verified message's counters (empty without keys).
-    pub fn verification(&self) -> Vec<VerifiedMessage> {
+    pub fn verification(&self) -> Vec<crate::offline::authenticity::VerifiedMessage> {
         self.verified
-            .iter()
-            .map(|v| {
-                let mut counters = v
-                    .verifier
-                    .as_ref()
-                    .map(|r| r.counters())
-                    .unwrap_or_default();
-                counters.mac += v.unplaced.mac;
-                counters.length += v.unplaced.length;
-                VerifiedMessage { id: v.id, counters }
-            })
-            .collect()
+            .as_ref()
+            .map(|v| v.counters())
+            .unwrap_or_default()
     }
 
     /// The LVDT messages of `secoc` are authenticated on the recorded bus:
@@ -420,10 +326,12 @@ impl Replay {
             self.report.lvdt_frames += 1;
             let data = match self.authenticated.iter().find(|a| a.0 == id) {
                 None => data,
-                Some(_) if !self.verified.is_empty() => match self.verify(id, data) {
-                    Some(payload) => payload,
-                    None => return,
-                },
+                Some(_) if self.verified.is_some() => {
+                    match self.verified.as_mut().map(|v| v.open(id, data)) {
+                        Some(Ok(payload)) => payload,
+                        _ => return,
+                    }
+                }
                 Some((_, profile)) => match profile.truncated_freshness(data) {
                     Some(1) if profile.freshness_bits() > 0 => return,
                     Some(_) => &data[..profile.authentic_bytes()],

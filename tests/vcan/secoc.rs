@@ -305,6 +305,28 @@ fn the_authenticated_loop_runs_and_every_frame_verifies_with_another_implementat
     assert_eq!(theirs["received"]["accepted"], 0, "{refused}");
     assert_eq!(theirs["received"]["mac"], 1000, "{refused}");
     assert_eq!(refused["replayed"][0]["semi_active"], 0, "{refused}");
+    // decode --keys judges every authenticated frame: with the keys all
+    // pass but the plant's first (held, as the daemon held it); with
+    // another LVDT key every LVDT frame is not authentic.
+    let decode_with = |keys: &Path| {
+        let out = Command::new(LAB)
+            .args([
+                "decode",
+                log.to_str().unwrap(),
+                "--config",
+                cfg.to_str().unwrap(),
+            ])
+            .args(["--keys", keys.to_str().unwrap(), "--json"])
+            .output()
+            .unwrap();
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()["status"].clone()
+    };
+    let status = decode_with(&dir.path().join("keys"));
+    assert_eq!(status["held"], 1, "{status}");
+    assert_eq!(status["not_authentic"], 0, "{status}");
+    assert_eq!(status["not_fresh"], 0, "{status}");
+    let status = decode_with(&wrong);
+    assert_eq!(status["not_authentic"], 1000, "{status}");
 }
 
 #[test]

@@ -48,6 +48,12 @@ pub(crate) struct DecodeArgs {
     /// (exit 2) with its file, line and reason.
     #[arg(long, value_name = "CONFIG")]
     config: Option<PathBuf>,
+    /// With a --config that authenticates messages: the key file, so that
+    /// every frame of an authenticated message is verified as its receiver
+    /// verifies it (status not_authentic, not_fresh or held when it does
+    /// not pass).
+    #[arg(long, requires = "config")]
+    keys: Option<PathBuf>,
     /// Log file; standard input if absent.
     file: Option<PathBuf>,
     /// Write the decoded signals as CSV columns (one row per frame) here:
@@ -314,11 +320,25 @@ pub(crate) fn decode(args: DecodeArgs) -> anyhow::Result<()> {
     let header = config.as_ref().map(config_header).unwrap_or_default();
     let source = LogSource::open(args.file.as_deref())?;
     let mut decoder = LogDecoder::new(db);
-    if let Some(secoc) = config.as_ref().and_then(|c| c.secoc.as_ref()) {
-        // Freshness values and MACs after the signals: the CRCs cover the
-        // authentic payloads; the MACs are not checked (no keys).
-        eprintln!("damper-lab: decode: the configuration authenticates messages; their MACs are not checked");
-        decoder = decoder.authenticated(secoc);
+    match (config.as_ref().and_then(|c| c.secoc.as_ref()), &args.keys) {
+        (Some(secoc), Some(path)) => {
+            let keys = damper_ecu::files::key::KeyRing::load(path)
+                .map_err(|e| crate::InvalidInput(e.to_string()))?;
+            decoder = decoder.verified(secoc, &keys);
+        }
+        (Some(secoc), None) => {
+            // Freshness values and MACs after the signals: the CRCs cover
+            // the authentic payloads; the MACs are not checked (no keys).
+            eprintln!("damper-lab: decode: the configuration authenticates messages; without --keys their MACs are not checked");
+            decoder = decoder.authenticated(secoc);
+        }
+        (None, Some(_)) => {
+            return Err(crate::InvalidInput(
+                "--keys: the --config authenticates no message (no [secoc])".into(),
+            )
+            .into())
+        }
+        (None, None) => {}
     }
     let scan = scan(&source, &decoder)?;
     let t0_s = scan.t0_s.unwrap_or(0.0);
@@ -343,7 +363,7 @@ pub(crate) fn decode(args: DecodeArgs) -> anyhow::Result<()> {
             .as_ref()
             .map(|_| PlotSeries::new(&decoder, PLOT_COLUMNS, scan.t_end_s));
         let (mut dropped, mut missing) = (0usize, 0u64);
-        let mut by_status = [0u64; 4];
+        let mut by_status = [0u64; STATUSES.len()];
         source.read(|_, line| {
             let Ok(Some(f)) = line else {
                 return Ok(());
@@ -442,11 +462,14 @@ pub(crate) fn decode(args: DecodeArgs) -> anyhow::Result<()> {
 }
 
 /// The verdicts, in the order the JSON document counts them.
-const STATUSES: [FrameStatus; 4] = [
+const STATUSES: [FrameStatus; 7] = [
     FrameStatus::Ok,
     FrameStatus::CrcError,
     FrameStatus::BadLength,
     FrameStatus::Unknown,
+    FrameStatus::NotAuthentic,
+    FrameStatus::NotFresh,
+    FrameStatus::Held,
 ];
 
 /// What `--config` puts before the frames: the config, its controller and
