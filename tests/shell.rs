@@ -561,3 +561,150 @@ fn run_by_hand_the_daemon_says_once_what_real_time_it_lacks_and_runs_anyway() {
         );
     }
 }
+
+/// The shipped authenticated config with the key file `dir/keys` holding
+/// `keys` (mode 0600) and the state in `dir`, written to `dir/ecu.toml`.
+fn secured_config(dir: &Path, keys: &str) -> std::path::PathBuf {
+    use std::os::unix::fs::PermissionsExt;
+    let key_file = dir.join("keys");
+    std::fs::write(&key_file, keys).unwrap();
+    std::fs::set_permissions(&key_file, std::fs::Permissions::from_mode(0o600)).unwrap();
+    let source = format!(
+        "key_file = \"{}\"\nstate_file = \"{}\"",
+        key_file.display(),
+        dir.join("ecu.state").display()
+    );
+    let text = common::shipped_config(
+        "damper-ecu-fd-secoc.toml",
+        &[("key_credential = \"damper-ecu.key\"", &source)],
+    );
+    common::write_config(dir, "ecu.toml", &text)
+}
+
+/// A reload rotates the keys: from then on an LVDT frame under the old key
+/// is rejected and one under the new key accepted, and the commands go out
+/// under the new key with their freshness values going on (none used twice).
+#[tokio::test(start_paused = true)]
+async fn a_reload_rotates_the_keys_and_the_freshness_values_go_on() {
+    use damper_ecu::core::secured_bus::SecuredBus;
+    use damper_ecu::files::freshness::FreshnessState;
+    use damper_ecu::files::key::KeyRing;
+    use damper_ecu::files::secoc::End;
+    let old_keys = "lvdt 000102030405060708090a0b0c0d0e0f\necu 101112131415161718191a1b1c1d1e1f\n";
+    let new_keys = "lvdt 202122232425262728292a2b2c2d2e2f\necu 303132333435363738393a3b3c3d3e3f\n";
+    let dir = tempfile::tempdir().unwrap();
+    let path = secured_config(dir.path(), old_keys);
+    let config = LoadedConfig::load_for_service(&path).unwrap();
+    let secoc = config.secoc.clone().unwrap();
+    let lvdt = config.settings.corners[0].lvdt;
+    let command = config.settings.corners[0].command;
+    let status_period = config.settings.status_period;
+    let ring = |text: &str| KeyRing::parse(Path::new("keys"), text).unwrap();
+    // The vehicle's end: the sensor node and the drivers, in trip 1.
+    let state = FreshnessState {
+        trip: 1,
+        ..FreshnessState::default()
+    };
+    let mut vehicle = secoc.build(End::Vehicle, &ring(old_keys), &state);
+    let (frames_tx, mut sent_rx, requests_tx, daemon) = spawn_on_channel_bus(config);
+    let send = |vehicle: &mut SecuredBus, k: u8| {
+        let sealed = vehicle.seal(&lvdt.encode(0.01, 0.1, k)).unwrap();
+        frames_tx
+            .send(RxFrame::data(lvdt.id, sealed.payload()).unwrap())
+            .unwrap();
+    };
+    // Semi-active commands the drivers of `vehicle` take.
+    let semi_active = |vehicle: &mut SecuredBus, sent: &mut mpsc::UnboundedReceiver<_>| {
+        let mut taken = 0;
+        while let Ok((_, id, data)) = sent.try_recv() {
+            let data: Vec<u8> = data;
+            if id != command.id {
+                continue;
+            }
+            if let Ok(payload) = vehicle.open(id, &data) {
+                if command.decode(payload).unwrap().mode == Mode::SemiActive {
+                    taken += 1;
+                }
+            }
+        }
+        taken
+    };
+    tokio::time::sleep(Duration::from_millis(5)).await;
+    for k in 1..=4 {
+        send(&mut vehicle, k);
+        tokio::time::sleep(Duration::from_millis(1)).await;
+    }
+    // The first frame of the sensor's run is held; the next three answered.
+    assert_eq!(semi_active(&mut vehicle, &mut sent_rx), 3);
+    // Both ends get new keys; the sender's freshness goes on under them.
+    let key_file = dir.path().join("keys");
+    std::fs::write(dir.path().join("keys.new"), new_keys).unwrap();
+    std::fs::set_permissions(
+        dir.path().join("keys.new"),
+        std::os::unix::fs::PermissionsExt::from_mode(0o600),
+    )
+    .unwrap();
+    std::fs::rename(dir.path().join("keys.new"), &key_file).unwrap();
+    requests_tx.send(ControlRequest::Reload).await.unwrap();
+    tokio::time::sleep(status_period + Duration::from_millis(5)).await;
+    let _ = semi_active(&mut vehicle, &mut sent_rx);
+    let mut rotated = secoc.build(End::Vehicle, &ring(new_keys), &state);
+    rotated.continue_from(&vehicle);
+    // Under the old key: rejected, no setpoint.
+    send(&mut vehicle, 5);
+    tokio::time::sleep(Duration::from_millis(1)).await;
+    assert_eq!(semi_active(&mut rotated, &mut sent_rx), 0);
+    // Under the new key: accepted (the corner, silent through the reload,
+    // recovers on its `recovery_frames` = 10th frame and is answered from then on),
+    // and every command verifies under the new key only, after the values
+    // the old key used.
+    for k in 6..=17 {
+        send(&mut rotated, k);
+        tokio::time::sleep(Duration::from_millis(1)).await;
+    }
+    let mut copy = secoc.build(End::Vehicle, &ring(old_keys), &state);
+    copy.continue_from(&vehicle);
+    let mut sent_copy = Vec::new();
+    while let Ok(sent) = sent_rx.try_recv() {
+        sent_copy.push(sent);
+    }
+    let commands: Vec<&Vec<u8>> = sent_copy
+        .iter()
+        .filter(|(_, id, _)| *id == command.id)
+        .map(|(_, _, data)| data)
+        .collect();
+    let under = |bus: &mut SecuredBus| {
+        commands
+            .iter()
+            .filter_map(|data| bus.open(command.id, data).ok())
+            .map(|p| command.decode(p).unwrap().mode)
+            .collect::<Vec<Mode>>()
+    };
+    let modes = under(&mut rotated);
+    assert!(modes.len() >= 12, "commands under the new key: {modes:?}");
+    assert_eq!(
+        modes.iter().filter(|m| **m == Mode::SemiActive).count(),
+        3,
+        "{modes:?}"
+    );
+    assert!(under(&mut copy).is_empty(), "a command under the old key");
+    requests_tx.send(ControlRequest::Shutdown).await.unwrap();
+    let summary = daemon.await.unwrap().unwrap();
+    assert_eq!(summary.reloads, 1);
+    let lvdt_counters = summary
+        .secoc
+        .iter()
+        .find(|m| m.message == "LVDT_ALL")
+        .unwrap()
+        .counters
+        .received
+        .unwrap();
+    assert_eq!(
+        (
+            lvdt_counters.accepted,
+            lvdt_counters.window,
+            lvdt_counters.mac
+        ),
+        (15, 1, 1)
+    );
+}
