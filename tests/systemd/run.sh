@@ -406,6 +406,43 @@ cp "$T/damper-ecu.toml.orig" "$ETC/damper-ecu.toml"
 systemctl reset-failed "$U"
 systemctl start "$U" || fail "start after restoring the config: $(since -u "$U" | tail -n 5)"
 
+# ---- an authenticated bus: the key as a credential, the state in StateDirectory ----
+# The packaged example of the authenticated CAN FD layout, the packaged unit
+# drop-in (LoadCredential=, StateDirectory=) and a key in /etc/credstore: the
+# service reads its key from $CREDENTIALS_DIRECTORY under the unchanged
+# sandbox, raises its trip counter in /var/lib/damper-ecu at every start,
+# and authenticates what it sends (24-byte DAMPER_CMD frames).
+cp "$ETC/damper-ecu.toml" "$T/damper-ecu.toml.plain"
+ip link set "$IF" down && ip link set "$IF" mtu 72 && ip link set "$IF" up
+sed -e "s/^interface = .*/interface = \"$IF\"/" -e 's|^dbc = "\.\./dbc/|dbc = "|' \
+  "/usr/share/doc/$U/examples/damper-ecu-fd-secoc.toml" > "$ETC/damper-ecu.toml"
+install -d -m 0700 /etc/credstore
+printf 'lvdt 000102030405060708090a0b0c0d0e0f\necu 101112131415161718191a1b1c1d1e1f\n' > /etc/credstore/damper-ecu.key
+chmod 0400 /etc/credstore/damper-ecu.key
+install -D -m 0644 "/usr/share/doc/$U/examples/secoc.conf" "/etc/systemd/system/$U.service.d/secoc.conf"
+systemctl daemon-reload
+trip_of() { sed -n 's/^trip = //p' /var/lib/damper-ecu/freshness 2>/dev/null; }
+mark
+systemctl restart "$U"; rc=$?
+dump_start secoc
+dump_stop 0.5
+trip1=$(trip_of)
+started=$(since -u "$U" | grep -m1 -o 'authenticated messages: freshness state started.*')
+cmd_len=$(awk '$3 ~ /^108##/ { split($3, a, "##"); print (length(a[2]) - 1) / 2; exit }' "$T/secoc.log")
+state_mode=$(stat -c '%a %U' /var/lib/damper-ecu/freshness 2>/dev/null)
+systemctl restart "$U"
+trip2=$(trip_of)
+if [ $rc = 0 ] && [ "$(systemctl is-active "$U")" = active ] && [ -n "$started" ] && [ "$trip1" = 1 ] && [ "$trip2" = 2 ] \
+    && [ "$cmd_len" = 24 ] && [ "$state_mode" = "600 $U" ]; then
+  pass "authenticated bus: key from LoadCredential=, freshness state $state_mode in StateDirectory (trip $trip1, then $trip2 after a restart), DAMPER_CMD $cmd_len-byte FD frames; journal: ${started}"
+else
+  fail "authenticated bus: rc $rc, state $(systemctl is-active "$U"), trips '$trip1' '$trip2', DAMPER_CMD length '$cmd_len', state file '$state_mode'; journal: $(since -u "$U" | tail -n 6)"
+fi
+rm -f "/etc/systemd/system/$U.service.d/secoc.conf"
+systemctl daemon-reload
+cp "$T/damper-ecu.toml.plain" "$ETC/damper-ecu.toml"
+systemctl restart "$U" || fail "restart on the plain config: $(since -u "$U" | tail -n 5)"
+
 # ---- stop ------------------------------------------------------------------------
 mark
 dump_start stop
