@@ -343,6 +343,9 @@ pub enum AuthenticateError {
     /// The message counter is exhausted.
     #[error(transparent)]
     Exhausted(#[from] FreshnessExhausted),
+    /// The message is secured but this end has no key for it.
+    #[error("no key for this message")]
+    NoKey,
 }
 
 impl Authenticator {
@@ -372,8 +375,13 @@ impl Authenticator {
     /// them): a freshness value is never used twice, whatever the key.
     pub fn continue_from(&mut self, old: &Authenticator) {
         if old.profile.data_id == self.profile.data_id {
-            self.freshness = self.freshness.max(old.freshness);
+            self.raise_freshness(old.freshness);
         }
+    }
+
+    /// Goes on from at least `used`: the next frame carries a higher value.
+    pub fn raise_freshness(&mut self, used: u64) {
+        self.freshness = self.freshness.max(used);
     }
 
     /// Increments the freshness value and writes the secured payload of
@@ -595,6 +603,7 @@ pub struct VerifyCounters {
     pub freshness: u64,
     /// Rejected for [`Rejection::Window`].
     pub window: u64,
+
     /// Accepted frames that confirmed a resynchronisation.
     pub resynchronised: u64,
 }
@@ -652,9 +661,14 @@ impl Verifier {
     /// accepted value never goes back, and the counters carry on.
     pub fn continue_from(&mut self, old: &Verifier) {
         if old.profile.data_id == self.profile.data_id {
-            self.latest = self.latest.max(old.latest);
+            self.raise_latest(old.latest);
             self.counters = old.counters;
         }
+    }
+
+    /// Accepts nothing at or below `accepted` from now on.
+    pub fn raise_latest(&mut self, accepted: u64) {
+        self.latest = self.latest.max(accepted);
     }
 
     /// Verifies one secured payload; on success returns its authentic part

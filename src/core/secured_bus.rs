@@ -63,6 +63,13 @@ pub struct MessageCounters {
 pub struct SecuredBus {
     received: Vec<Received>,
     sent: Vec<Sent>,
+    /// Secured ids this end has no key for: nothing is accepted on them and
+    /// nothing sent (never passed plain).
+    refused: Vec<u32>,
+    /// The highest freshness value seen per data id over the process's run,
+    /// also of messages a reload removed: a data id that comes back goes
+    /// on from it, so no value is used or accepted twice.
+    high_water: Vec<(u16, u64)>,
 }
 
 impl SecuredBus {
@@ -73,7 +80,18 @@ impl SecuredBus {
 
     /// Whether no message is secured.
     pub fn is_plain(&self) -> bool {
-        self.received.is_empty() && self.sent.is_empty()
+        self.received.is_empty() && self.sent.is_empty() && self.refused.is_empty()
+    }
+
+    /// Frames of `id` are neither accepted nor sent: a secured message
+    /// whose key is missing.
+    pub fn refuse(mut self, id: u32) -> Self {
+        self.received.retain(|r| r.id != id);
+        self.sent.retain(|s| s.id != id);
+        if !self.refused.contains(&id) {
+            self.refused.push(id);
+        }
+        self
     }
 
     /// Verifies frames of `id` with `verifier`.
@@ -99,9 +117,10 @@ impl SecuredBus {
         self.received.iter().any(|r| r.id == id)
     }
 
-    /// Whether frames of `id` are authenticated here.
+    /// Whether frames of `id` are authenticated here (or refused: a
+    /// secured id without its key).
     pub fn authenticates(&self, id: u32) -> bool {
-        self.sent.iter().any(|s| s.id == id)
+        self.sent.iter().any(|s| s.id == id) || self.refused.contains(&id)
     }
 
     /// A received frame: its authentic payload if `id` is secured and the
@@ -110,6 +129,7 @@ impl SecuredBus {
     pub fn open<'a>(&mut self, id: u32, data: &'a [u8]) -> Result<&'a [u8], Rejection> {
         match self.received.iter_mut().find(|r| r.id == id) {
             Some(r) => r.verifier.verify(data),
+            None if self.refused.contains(&id) => Err(Rejection::Mac),
             None => Ok(data),
         }
     }
@@ -120,6 +140,9 @@ impl SecuredBus {
     /// (counted).
     pub fn seal(&mut self, frame: &Frame) -> Result<Frame, AuthenticateError> {
         let Some(s) = self.sent.iter_mut().find(|s| s.id == frame.id()) else {
+            if self.refused.contains(&frame.id()) {
+                return Err(AuthenticateError::NoKey);
+            }
             return Ok(*frame);
         };
         let mut out = [0u8; MAX_PAYLOAD];
@@ -135,24 +158,57 @@ impl SecuredBus {
         }
     }
 
-    /// Takes over the state of the messages `old` secured too (a reload):
-    /// receivers keep their latest accepted value and counters, senders
-    /// their freshness value and counters; keys and profiles are this
-    /// layer's own.
+    /// Takes over the state of the data ids `old` secured too (a reload),
+    /// whatever CAN id they are on now: receivers keep their latest
+    /// accepted value and counters, senders their freshness value and
+    /// counters; keys and profiles are this layer's own. A data id `old`
+    /// had at any time in the run (a reload may have removed it) goes on
+    /// from its highest value.
     pub fn continue_from(&mut self, old: &SecuredBus) {
-        for new in self.received.iter_mut() {
-            if let Some(o) = old.received.iter().find(|o| o.id == new.id) {
-                new.verifier.continue_from(&o.verifier);
-            }
+        let mut high_water = old.high_water.clone();
+        let mut raise =
+            |data_id: u16, value: u64| match high_water.iter_mut().find(|h| h.0 == data_id) {
+                Some(h) => h.1 = h.1.max(value),
+                None => high_water.push((data_id, value)),
+            };
+        for o in &old.received {
+            raise(o.verifier.profile().data_id(), o.verifier.latest());
         }
-        for new in self.sent.iter_mut() {
-            if let Some(o) = old.sent.iter().find(|o| o.id == new.id) {
-                new.authenticator.continue_from(&o.authenticator);
-                if o.authenticator.profile().data_id() == new.authenticator.profile().data_id() {
-                    new.counters = o.counters;
+        for o in &old.sent {
+            raise(
+                o.authenticator.profile().data_id(),
+                o.authenticator.freshness(),
+            );
+        }
+        for new in self.received.iter_mut() {
+            let data_id = new.verifier.profile().data_id();
+            match old
+                .received
+                .iter()
+                .find(|o| o.verifier.profile().data_id() == data_id)
+            {
+                Some(o) => new.verifier.continue_from(&o.verifier),
+                None => {
+                    if let Some(&(_, value)) = high_water.iter().find(|h| h.0 == data_id) {
+                        new.verifier.raise_latest(value);
+                    }
                 }
             }
         }
+        for new in self.sent.iter_mut() {
+            let data_id = new.authenticator.profile().data_id();
+            if let Some(o) = old
+                .sent
+                .iter()
+                .find(|o| o.authenticator.profile().data_id() == data_id)
+            {
+                new.counters = o.counters;
+            }
+            if let Some(&(_, value)) = high_water.iter().find(|h| h.0 == data_id) {
+                new.authenticator.raise_freshness(value);
+            }
+        }
+        self.high_water = high_water;
     }
 
     /// The latest accepted freshness value of every received data id: what
@@ -280,5 +336,73 @@ mod tests {
             other.counters()[0].freshness,
             crate::core::secoc::freshness(1, 0)
         );
+    }
+
+    #[test]
+    fn a_secured_id_without_its_key_passes_nothing_either_way() {
+        let mut bus = SecuredBus::plain().refuse(0x110);
+        assert!(!bus.is_plain());
+        assert!(bus.authenticates(0x110));
+        let frame = Frame::new(0x110, &[1, 2, 3, 4]).unwrap();
+        assert_eq!(bus.seal(&frame), Err(AuthenticateError::NoKey));
+        assert_eq!(bus.open(0x110, &frame), Err(Rejection::Mac));
+        assert_eq!(
+            bus.seal(&Frame::new(0x200, &[1]).unwrap()).unwrap().id(),
+            0x200
+        );
+    }
+
+    #[test]
+    fn a_data_id_a_reload_moves_or_removes_and_brings_back_goes_on_from_its_highest_value() {
+        let profile = SecuredMessage::new(0x42, 4, 8, 24).unwrap();
+        let frame = |id| Frame::new(id, &[1, 2, 3, 4]).unwrap();
+        let mut first = SecuredBus::plain().send(0x110, Authenticator::new(profile, &KEY, 1));
+        for _ in 0..5 {
+            first.seal(&frame(0x110)).unwrap();
+        }
+        // Reload 1: the data id moves to another CAN id.
+        let mut moved = SecuredBus::plain().send(0x111, Authenticator::new(profile, &KEY, 1));
+        moved.continue_from(&first);
+        assert_eq!(
+            moved.counters()[0].freshness,
+            crate::core::secoc::freshness(1, 5)
+        );
+        moved.seal(&frame(0x111)).unwrap();
+        // Reload 2: gone; reload 3: back. It goes on from 6, not from 0.
+        let mut gone = SecuredBus::plain();
+        gone.continue_from(&moved);
+        let mut back = SecuredBus::plain().send(0x110, Authenticator::new(profile, &KEY, 1));
+        back.continue_from(&gone);
+        assert_eq!(
+            back.counters()[0].freshness,
+            crate::core::secoc::freshness(1, 6)
+        );
+        // A receiver of a data id that comes back refuses what it had
+        // accepted before.
+        let mut receiver = SecuredBus::plain().receive(
+            0x110,
+            Verifier::new(
+                profile,
+                &KEY,
+                Acceptance::for_profile(&profile),
+                crate::core::secoc::freshness(1, 0),
+            ),
+        );
+        let (mut sender, _) = pair(0x42);
+        let sealed = sender.seal(&frame(0x110)).unwrap();
+        receiver.open(0x110, &sealed).unwrap();
+        let mut none = SecuredBus::plain();
+        none.continue_from(&receiver);
+        let mut again = SecuredBus::plain().receive(
+            0x110,
+            Verifier::new(
+                profile,
+                &KEY,
+                Acceptance::for_profile(&profile),
+                crate::core::secoc::freshness(1, 0),
+            ),
+        );
+        again.continue_from(&none);
+        assert_eq!(again.open(0x110, &sealed), Err(Rejection::Freshness));
     }
 }

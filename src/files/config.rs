@@ -1832,9 +1832,12 @@ fn bus_report(table: &BusTable, settings: &EcuSettings, db: &Database) -> BusRep
     };
     let name_of = |id: u32| db.message_name(id);
     let mut names: Vec<(String, u32, u8, MessageRate)> = Vec::new();
+    // The length on the wire is the DBC's: an authenticated message's
+    // layout is cut to its authentic payload, its frame is not.
     let mut add = |id: u32, dlc: u8, rate: MessageRate| {
+        let wire = db.message_by_id(id).map_or(dlc, |m| m.dlc);
         if !names.iter().any(|(_, i, _, _)| *i == id) {
-            names.push((name_of(id), id, dlc, rate));
+            names.push((name_of(id), id, wire, rate));
         }
     };
     for c in &settings.corners {

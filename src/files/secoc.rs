@@ -245,11 +245,14 @@ impl SecocSettings {
     /// sends, resuming from `state` (the latest accepted value stored, a
     /// margin further on after a crash), and an authenticator in `state`'s
     /// trip for every message this end sends. `keys` holds every key named
-    /// (from [`SecocSettings::load_keys`]).
+    /// (from [`SecocSettings::load_keys`]); a message whose key it lacks is
+    /// never left unsecured: it gets a receiver that accepts nothing and a
+    /// sender that sends nothing (a key that is all zeros would be a key).
     pub fn build(&self, end: End, keys: &KeyRing, state: &FreshnessState) -> SecuredBus {
         let mut bus = SecuredBus::plain();
         for m in &self.messages {
             let Some(key) = keys.get(&m.key) else {
+                bus = bus.refuse(m.id);
                 continue;
             };
             let sends = matches!(
@@ -386,6 +389,26 @@ pub(crate) fn check_secoc(
                 format!(
                     "data id {data_id:#06x} is {}'s too: each secured message needs its own (the MAC binds the payload to it)",
                     other.name
+                ),
+            ));
+        }
+        if *entry.freshness_bits.get_ref() > 64 {
+            return Err(at.at(
+                "secoc.message.freshness_bits",
+                &entry.freshness_bits,
+                format!(
+                    "freshness_bits = {}: must be 0..=64",
+                    entry.freshness_bits.get_ref()
+                ),
+            ));
+        }
+        if *entry.mac_bits.get_ref() > 128 {
+            return Err(at.at(
+                "secoc.message.mac_bits",
+                &entry.mac_bits,
+                format!(
+                    "mac_bits = {}: must be a multiple of 8 in 8..=128",
+                    entry.mac_bits.get_ref()
                 ),
             ));
         }

@@ -18,8 +18,12 @@ use crate::files::secoc::SecocSettings;
 /// to 2^20 (about 1.3 s of AES-CMAC; microseconds for a sender in an early
 /// trip).
 const LOCATE_CHECKS: u64 = 1 << 22;
-/// Searches per message before its frames are all taken as not authentic.
+/// Searches per message before the search waits: after as many failures
+/// (forged or corrupted frames first), one more every
+/// [`LOCATE_RETRY_FRAMES`] frames.
 const LOCATE_SEARCHES: u32 = 2;
+/// Frames between searches once [`LOCATE_SEARCHES`] have failed.
+const LOCATE_RETRY_FRAMES: u64 = 256;
 
 /// One secured message of a recording.
 struct Tracked {
@@ -96,8 +100,9 @@ impl RecordingVerifier {
                     got: data.len(),
                 });
             }
-            let located = if t.searches_left > 0 {
-                t.searches_left -= 1;
+            let unplaced = t.unplaced.mac + t.unplaced.length;
+            let located = if t.searches_left > 0 || unplaced % LOCATE_RETRY_FRAMES == 0 {
+                t.searches_left = t.searches_left.saturating_sub(1);
                 t.mac.locate(data, LOCATE_CHECKS)
             } else {
                 None

@@ -182,8 +182,9 @@ pub struct Replay {
     report: ReplayReport,
     comparison: Comparison,
     saw_recorded: bool,
-    /// Authenticated LVDT messages, by id.
-    authenticated: Vec<(u32, crate::core::secoc::SecuredMessage)>,
+    /// Authenticated LVDT messages, by id, with the truncated freshness
+    /// value of the message's previous frame.
+    authenticated: Vec<(u32, crate::core::secoc::SecuredMessage, Option<u64>)>,
     /// With the keys: each authenticated LVDT message verified as the
     /// daemon verifies it.
     verified: Option<crate::offline::authenticity::RecordingVerifier>,
@@ -279,7 +280,7 @@ impl Replay {
             .messages
             .iter()
             .filter(|m| self.rx_ids.contains(&m.id))
-            .map(|m| (m.id, m.profile))
+            .map(|m| (m.id, m.profile, None))
             .collect();
         self
     }
@@ -324,7 +325,7 @@ impl Replay {
         }
         if self.rx_ids.contains(&id) {
             self.report.lvdt_frames += 1;
-            let data = match self.authenticated.iter().find(|a| a.0 == id) {
+            let data = match self.authenticated.iter_mut().find(|a| a.0 == id) {
                 None => data,
                 Some(_) if self.verified.is_some() => {
                     match self.verified.as_mut().map(|v| v.open(id, data)) {
@@ -332,9 +333,20 @@ impl Replay {
                         _ => return,
                     }
                 }
-                Some((_, profile)) => match profile.truncated_freshness(data) {
-                    Some(1) if profile.freshness_bits() > 0 => return,
-                    Some(_) => &data[..profile.authentic_bytes()],
+                Some((_, profile, previous)) => match profile.truncated_freshness(data) {
+                    Some(fv) => {
+                        // A sender's run starts at message counter 1: a 1
+                        // that does not follow a 0 (the truncated counter's
+                        // wrap) is a start, which the daemon holds.
+                        let start = profile.freshness_bits() > 0
+                            && fv == 1
+                            && previous.is_none_or(|p| p != 0);
+                        *previous = Some(fv);
+                        if start {
+                            return;
+                        }
+                        &data[..profile.authentic_bytes()]
+                    }
                     None => return,
                 },
             };

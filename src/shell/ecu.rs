@@ -248,6 +248,8 @@ pub struct RunSummary {
     /// Each authenticated message's counters (empty without `[secoc]`):
     /// frames verified per outcome, or frames authenticated.
     pub secoc: Vec<SecocCounters>,
+    /// Periodic stores of the freshness state that failed (with `[secoc]`).
+    pub freshness_store_failures: u64,
 }
 
 /// One authenticated message's counters, as [`RunSummary`] carries them.
@@ -409,7 +411,14 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
         let watchdog_period = sd_notify::watchdog_enabled(false, &mut watchdog_usec)
             .then(|| Duration::from_micros(watchdog_usec / 2))
             .filter(|p| !p.is_zero());
-        arm_fail_safe(config.file.interface.get_ref(), &ecu, &SecuredBus::plain());
+        // Until the layer is built (start_security), the hook leaves every
+        // authenticated message out, as it does afterwards.
+        let unkeyed = config
+            .secoc
+            .iter()
+            .flat_map(|s| s.messages.iter())
+            .fold(SecuredBus::plain(), |bus, m| bus.refuse(m.id));
+        arm_fail_safe(config.file.interface.get_ref(), &ecu, &unkeyed);
         let loader = start_loader(&clock);
         Daemon {
             next_stats_log: now + config.stats_log_period,
@@ -487,7 +496,11 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
         let path = secoc.state_path().map_err(ShellError::Security)?;
         let (keeper, state) = FreshnessKeeper::start(&path, secoc.store_interval, self.now())
             .map_err(ShellError::Security)?;
+        let mut keeper = keeper;
         self.secured = secoc.build(End::Ecu, &keys, &state);
+        keeper
+            .store_start(&self.secured)
+            .map_err(ShellError::Security)?;
         info!(
             messages = secoc.messages.len(),
             trip = keeper.trip(),
@@ -1013,15 +1026,19 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
                 if old.state_file != secoc.state_file {
                     return Err("[secoc] state_file changed: restart the service to move the freshness state".into());
                 }
+                // The margin a restart after a crash skips follows from the
+                // store interval: it changes with a restart only.
+                if old.store_interval != secoc.store_interval
+                    || old.crash_margin_frames != secoc.crash_margin_frames
+                {
+                    return Err("[secoc] store_interval_ms (or the period it is counted in) changed: restart the service to change the freshness state's cadence".into());
+                }
                 let (Some(keys), Some(keeper)) = (&new.keys, &self.freshness) else {
                     return Err("the keys of the new configuration were not read".into());
                 };
-                let state = crate::files::freshness::FreshnessState {
-                    trip: keeper.trip(),
-                    clean: true,
-                    latest: Default::default(),
-                };
-                Ok(secoc.build(End::Ecu, keys, &state))
+                // A data id new to this run resumes from the state read at
+                // start, as it would have then.
+                Ok(secoc.build(End::Ecu, keys, &keeper.started()))
             }
             (None, Some(_)) => Err("the new configuration authenticates messages and the running one does not: restart the service to turn [secoc] on".into()),
             (Some(_), None) => Err("the new configuration authenticates no message and the running one does: restart the service to turn [secoc] off".into()),
@@ -1064,6 +1081,7 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
         );
         log_stats(&mut self.ecu, &self.summary, &self.secured, &self.config);
         if let Some(keeper) = self.freshness.take() {
+            self.summary.freshness_store_failures = keeper.failed_stores();
             if let Err(e) = keeper.stop(&self.secured) {
                 warn!(error = %e, "cannot store the freshness state at stop; the next start resumes a margin further on");
             }
@@ -1134,6 +1152,8 @@ async fn send_frames(
     };
     for frame in out.frames() {
         let Ok(frame) = secured.seal(frame) else {
+            // Not a send: counted in `secured`, never as bus traffic.
+            sent.frames -= 1;
             debug!(id = frame.id(), "frame not authenticated; not sent");
             continue;
         };

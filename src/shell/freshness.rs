@@ -18,13 +18,28 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 use tracing::warn;
 
+/// The writer thread: snapshots in, stored one after the other.
+struct Writer {
+    snapshots: SyncSender<FreshnessState>,
+    thread: JoinHandle<()>,
+}
+
 /// The freshness state of one process and its writer thread.
+///
+/// A store that fails is logged and counted (`failed_stores`); the next
+/// one tries again. While stores fail, a restart after a crash resumes
+/// from the last value stored, so frames accepted since may be accepted
+/// again: the log says so, and the figure is in the run's counters.
 pub struct FreshnessKeeper {
     path: PathBuf,
     trip: u32,
     interval: Duration,
     next_store_at: Duration,
-    writer: Option<(SyncSender<FreshnessState>, JoinHandle<()>)>,
+    writer: Option<Writer>,
+    /// Stores that failed, counted by the writer.
+    failed: std::sync::Arc<std::sync::atomic::AtomicU64>,
+    /// The state read at start (what receivers of a data id resume from).
+    started: FreshnessState,
     /// Snapshots not handed over because the writer was still storing the
     /// previous one (the next one carries newer values anyway).
     pub skipped: u64,
@@ -42,20 +57,26 @@ impl FreshnessKeeper {
         let state = FreshnessState::start(path)?;
         let (tx, rx) = sync_channel::<FreshnessState>(1);
         let target = path.to_path_buf();
+        let failed = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
+        let failures = failed.clone();
         let writer = std::thread::Builder::new()
             .name("freshness-store".into())
             .spawn(move || {
                 crate::shell::realtime::leave_real_time_on_this_thread();
                 while let Ok(snapshot) = rx.recv() {
                     if let Err(e) = snapshot.store(&target) {
-                        warn!(error = %e, "cannot store the freshness state");
+                        failures.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        warn!(error = %e, "cannot store the freshness state: until a store succeeds, a restart after a crash resumes from the last value stored");
                     }
                 }
             })
             .ok()
-            .map(|handle| (tx, handle));
+            .map(|thread| Writer {
+                snapshots: tx,
+                thread,
+            });
         if writer.is_none() {
-            warn!("cannot start the freshness store thread; the state is stored at stop only");
+            warn!("cannot start the freshness store thread; the state is stored at start and at a clean stop only");
         }
         Ok((
             FreshnessKeeper {
@@ -64,6 +85,8 @@ impl FreshnessKeeper {
                 interval,
                 next_store_at: now + interval,
                 writer,
+                failed,
+                started: state.clone(),
                 skipped: 0,
             },
             state,
@@ -73,6 +96,15 @@ impl FreshnessKeeper {
     /// The trip counter of this run.
     pub fn trip(&self) -> u32 {
         self.trip
+    }
+
+    /// The state read at start, with this run's trip: what a layer built
+    /// later in the run (a reload) starts its receivers from.
+    pub fn started(&self) -> FreshnessState {
+        FreshnessState {
+            trip: self.trip,
+            ..self.started.clone()
+        }
     }
 
     /// When the next running store is due.
@@ -88,6 +120,19 @@ impl FreshnessKeeper {
         }
     }
 
+    /// Before the first frame: the values the receivers start from (after
+    /// a crash, the margin further on) stored, flushed, on this thread. A
+    /// second crash before the first running store then resumes a margin
+    /// beyond them, never from the older value again.
+    pub fn store_start(&mut self, secured: &SecuredBus) -> Result<(), FileError> {
+        self.snapshot(secured, false).store(&self.path)
+    }
+
+    /// Stores that failed so far.
+    pub fn failed_stores(&self) -> u64 {
+        self.failed.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
     /// Hands the writer a snapshot if a store is due at `now`.
     pub fn store_if_due(&mut self, secured: &SecuredBus, now: Duration) {
         if now < self.next_store_at {
@@ -95,12 +140,12 @@ impl FreshnessKeeper {
         }
         self.next_store_at = now + self.interval;
         let snapshot = self.snapshot(secured, false);
-        if let Some((tx, _)) = &self.writer {
-            match tx.try_send(snapshot) {
+        if let Some(writer) = &self.writer {
+            match writer.snapshots.try_send(snapshot) {
                 Ok(()) => {}
                 Err(TrySendError::Full(_)) => self.skipped += 1,
                 Err(TrySendError::Disconnected(_)) => {
-                    warn!("the freshness store thread ended; the state is stored at stop only");
+                    warn!("the freshness store thread ended; the state is stored at a clean stop only");
                     self.writer = None;
                 }
             }
@@ -110,9 +155,9 @@ impl FreshnessKeeper {
     /// A clean stop: waits for the writer, then stores the latest values
     /// as clean on this thread.
     pub fn stop(mut self, secured: &SecuredBus) -> Result<(), FileError> {
-        if let Some((tx, handle)) = self.writer.take() {
-            drop(tx);
-            let _ = handle.join();
+        if let Some(writer) = self.writer.take() {
+            drop(writer.snapshots);
+            let _ = writer.thread.join();
         }
         self.snapshot(secured, true).store(&self.path)
     }
@@ -152,6 +197,7 @@ mod tests {
         let mut keeper = keeper;
         keeper.store_if_due(&receiver, Duration::from_millis(5));
         keeper.store_if_due(&receiver, Duration::from_millis(10));
+        assert_eq!(keeper.failed_stores(), 0);
         keeper.stop(&receiver).unwrap();
         let stored = FreshnessState::load(&path).unwrap();
         assert_eq!(stored.trip, 1);

@@ -324,6 +324,10 @@ pub(crate) fn decode(args: DecodeArgs) -> anyhow::Result<()> {
         (Some(secoc), Some(path)) => {
             let keys = damper_ecu::files::key::KeyRing::load(path)
                 .map_err(|e| crate::InvalidInput(e.to_string()))?;
+            for m in &secoc.messages {
+                keys.require(path, &m.key)
+                    .map_err(|e| crate::InvalidInput(e.to_string()))?;
+            }
             decoder = decoder.verified(secoc, &keys);
         }
         (Some(secoc), None) => {
