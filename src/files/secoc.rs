@@ -511,6 +511,25 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_bus_budget_counts_the_frames_on_the_wire_not_the_authentic_payloads() {
+        use crate::files::config::test_support::load_shipped;
+        let secured = load_shipped("damper-ecu-fd-secoc.toml");
+        let plain = load_shipped("damper-ecu-fd.toml");
+        // The core runs the 21-byte authentic payload of a 32-byte frame.
+        assert_eq!(secured.settings.corners[0].lvdt.dlc, 21);
+        let bits = |c: &crate::files::config::LoadedConfig, name: &str| {
+            let bus = c.bus.as_ref().unwrap();
+            bus.messages.iter().find(|m| m.name == name).unwrap().bits
+        };
+        // On the wire ECU_STATUS is 20 bytes, as the plain LVDT_ALL: the
+        // same worst-case bits (its authentic 9 bytes would be a 12-byte
+        // frame); DAMPER_CMD 24 bytes, more (its 13 would be 16, fewer).
+        assert_eq!(bits(&secured, "ECU_STATUS"), bits(&plain, "LVDT_ALL"));
+        assert!(bits(&secured, "DAMPER_CMD") > bits(&plain, "LVDT_ALL"));
+        assert!(bits(&secured, "LVDT_ALL") > bits(&secured, "DAMPER_CMD"));
+    }
+
+    #[test]
     fn a_key_check_value_is_six_hex_digits() {
         assert_eq!(parse_key_check("8b3E4f"), Some([0x8b, 0x3e, 0x4f]));
         for bad in ["", "8b3e4", "8b3e4f0", "zz3e4f", "+b3e4f"] {
