@@ -119,6 +119,10 @@ fn main() -> ExitCode {
     for w in &config.warnings {
         tracing::warn!("{w}");
     }
+    if config.secoc.is_some() {
+        // The keys are in memory from here on: no core dump may hold them.
+        damper_ecu::shell::freshness::keep_keys_out_of_core_dumps();
+    }
     // Configured: memory locked, scheduling read; one log line either way.
     damper_ecu::shell::realtime::lock_memory().log();
     let result = runtime.block_on(run_ecu(config, SocketCanOpener, requests));

@@ -219,6 +219,9 @@ fn main() -> ExitCode {
             ),
         );
     }
+    if config.secoc.is_some() {
+        damper_ecu::shell::freshness::keep_keys_out_of_core_dumps();
+    }
     let security = match start_security(&args, &config) {
         Ok(security) => security,
         Err(e) => return refuse(2, e),

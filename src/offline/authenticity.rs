@@ -19,10 +19,11 @@ use crate::files::secoc::SecocSettings;
 /// trip).
 const LOCATE_CHECKS: u64 = 1 << 22;
 /// Searches per message before the search waits: after as many failures
-/// (forged or corrupted frames first), one more every
-/// [`LOCATE_RETRY_FRAMES`] frames.
+/// (forged or corrupted frames first), one more at the 256th, 512th,
+/// 1024th ... frame not placed, so a log of forgeries costs a search per
+/// doubling of its length, not one per frame.
 const LOCATE_SEARCHES: u32 = 2;
-/// Frames between searches once [`LOCATE_SEARCHES`] have failed.
+/// Frames not placed before the first search after [`LOCATE_SEARCHES`].
 const LOCATE_RETRY_FRAMES: u64 = 256;
 
 /// One secured message of a recording.
@@ -101,7 +102,8 @@ impl RecordingVerifier {
                 });
             }
             let unplaced = t.unplaced.mac + t.unplaced.length;
-            let located = if t.searches_left > 0 || unplaced % LOCATE_RETRY_FRAMES == 0 {
+            let retry = unplaced >= LOCATE_RETRY_FRAMES && unplaced.is_power_of_two();
+            let located = if t.searches_left > 0 || retry {
                 t.searches_left = t.searches_left.saturating_sub(1);
                 t.mac.locate(data, LOCATE_CHECKS)
             } else {

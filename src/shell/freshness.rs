@@ -18,6 +18,21 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 use tracing::warn;
 
+/// Keeps the process out of core dumps (`PR_SET_DUMPABLE` 0): the keys of
+/// the authenticated messages are in its memory while it runs, and a dump
+/// would write them to disk (they are wiped from memory when dropped, not
+/// before). Also keeps other processes of the same user from reading its
+/// memory through `/proc` or `ptrace`. Returns whether it took effect.
+pub fn keep_keys_out_of_core_dumps() -> bool {
+    match nix::sys::prctl::set_dumpable(false) {
+        Ok(()) => true,
+        Err(e) => {
+            warn!(error = %e, "cannot keep the process out of core dumps (PR_SET_DUMPABLE)");
+            false
+        }
+    }
+}
+
 /// The writer thread: snapshots in, stored one after the other.
 struct Writer {
     snapshots: SyncSender<FreshnessState>,
@@ -208,5 +223,24 @@ mod tests {
             FreshnessKeeper::start(&path, Duration::from_secs(1), Duration::ZERO).unwrap();
         assert_eq!(next.trip(), 2);
         assert_eq!(state.resume(0x21, 100), freshness(5, 3));
+    }
+
+    #[test]
+    fn the_process_can_be_kept_out_of_core_dumps() {
+        // In a child process: the attribute is the whole process's.
+        if std::env::var_os("DAMPER_ECU_DUMPABLE_CHILD").is_some() {
+            assert!(keep_keys_out_of_core_dumps());
+            assert!(!nix::sys::prctl::get_dumpable().unwrap());
+            return;
+        }
+        let status = std::process::Command::new(std::env::current_exe().unwrap())
+            .args([
+                "--exact",
+                "shell::freshness::tests::the_process_can_be_kept_out_of_core_dumps",
+            ])
+            .env("DAMPER_ECU_DUMPABLE_CHILD", "1")
+            .status()
+            .unwrap();
+        assert!(status.success());
     }
 }

@@ -273,7 +273,9 @@ fn the_authenticated_loop_runs_and_every_frame_verifies_with_another_implementat
     // start of a new trip, the replay holds too: every frame matches.
     assert!(unmatched * 100 <= compared, "{c}");
     // With the keys, replay verifies each frame as the daemon did: the same
-    // counts. With another LVDT key nothing reaches its core.
+    // counts. (Another key, which makes the offline search run to its
+    // bound, is a unit test of `offline::authenticity`: minutes of AES
+    // under the guest's emulated CPU.)
     let keyed = |keys: &Path| {
         let out = Command::new(LAB)
             .args([
@@ -297,17 +299,9 @@ fn the_authenticated_loop_runs_and_every_frame_verifies_with_another_implementat
     let theirs = message(&verified["authentication"], "LVDT_ALL");
     assert_eq!(theirs["received"], ours["received"], "{verified}");
     assert_eq!(verified["comparison"]["setpoints_diverged"], 0);
-    let wrong = dir.path().join("wrong-keys");
-    std::fs::write(&wrong, format!("lvdt {}\necu {ECU_KEY}\n", "ab".repeat(16))).unwrap();
-    std::fs::set_permissions(&wrong, std::os::unix::fs::PermissionsExt::from_mode(0o600)).unwrap();
-    let refused = keyed(&wrong);
-    let theirs = message(&refused["authentication"], "LVDT_ALL");
-    assert_eq!(theirs["received"]["accepted"], 0, "{refused}");
-    assert_eq!(theirs["received"]["mac"], 1000, "{refused}");
-    assert_eq!(refused["replayed"][0]["semi_active"], 0, "{refused}");
-    // decode --keys judges every authenticated frame: with the keys all
-    // pass but the plant's first (held, as the daemon held it); with
-    // another LVDT key every LVDT frame is not authentic.
+
+    // decode --keys judges every authenticated frame: all pass but the
+    // plant's first (held, as the daemon held it).
     let decode_with = |keys: &Path| {
         let out = Command::new(LAB)
             .args([
@@ -325,8 +319,6 @@ fn the_authenticated_loop_runs_and_every_frame_verifies_with_another_implementat
     assert_eq!(status["held"], 1, "{status}");
     assert_eq!(status["not_authentic"], 0, "{status}");
     assert_eq!(status["not_fresh"], 0, "{status}");
-    let status = decode_with(&wrong);
-    assert_eq!(status["not_authentic"], 1000, "{status}");
 }
 
 #[test]
@@ -356,7 +348,6 @@ fn lvdt_frames_made_by_another_implementation_are_accepted_and_forged_ones_never
     assert_eq!(made.len(), 40);
     send_paced(&made, Duration::from_millis(1));
     std::thread::sleep(Duration::from_millis(50));
-    let forgery_from = Instant::now();
     // (a) An attacker without the key: frames with the right id, length,
     // CRC and counter, and a trailer of zeros. None reaches the controller.
     let forged: Vec<Frame> = (0..40u8)
@@ -389,21 +380,25 @@ fn lvdt_frames_made_by_another_implementation_are_accepted_and_forged_ones_never
         counters.corner("FL", "stale"),
     );
     assert_eq!(ok + stale, 39, "{}", counters.0);
+    // Each frame the core took as ok was answered with one semi-active
+    // command, and nothing else was: no forged frame made a setpoint (a
+    // count, which the listener's timing under load cannot blur).
     let command = LoadedConfig::load(&cfg).unwrap().settings.corners[0].command;
-    let modes: Vec<(bool, Mode)> = heard
+    let modes: Vec<Mode> = heard
         .iter()
         .filter(|h| h.2 == DAMPER_CMD)
-        .map(|h| (h.1 >= forgery_from, command.decode(&h.3).unwrap().mode))
+        .map(|h| command.decode(&h.3).unwrap().mode)
         .collect();
-    let semi_active = |during_forgery: bool| {
-        modes
-            .iter()
-            .filter(|(d, m)| *d == during_forgery && *m == Mode::SemiActive)
-            .count()
-    };
-    assert!(semi_active(false) as u64 >= ok, "{modes:?}");
-    assert_eq!(semi_active(true), 0, "{modes:?}");
-    assert!(modes.iter().any(|(d, m)| *d && *m == Mode::FailSafe));
+    let semi_active = modes.iter().filter(|m| **m == Mode::SemiActive).count() as u64;
+    assert_eq!(semi_active, ok, "{modes:?}");
+    assert_eq!(
+        counters.corner("FL", "setpoints_sent"),
+        ok,
+        "{}",
+        counters.0
+    );
+    // The forgery went on after the genuine frames stopped: fail-safe.
+    assert_eq!(modes.last(), Some(&Mode::FailSafe), "{modes:?}");
 }
 
 #[test]
