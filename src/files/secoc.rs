@@ -214,7 +214,13 @@ impl SecocSettings {
     /// matching its `key_check`; the errors name the files, the line and
     /// the key's name, never key material.
     pub fn load_keys(&self) -> Result<KeyRing, FileError> {
-        let path = self.keys.path()?;
+        self.load_keys_from(&self.keys.path()?)
+    }
+
+    /// [`SecocSettings::load_keys`] from the key file at `path` (a tool's
+    /// `--keys`, on a laptop rather than the gateway).
+    pub fn load_keys_from(&self, path: &Path) -> Result<KeyRing, FileError> {
+        let path = path.to_path_buf();
         let ring = KeyRing::load(&path)?;
         for m in &self.messages {
             let key = ring.require(&path, &m.key)?;

@@ -229,19 +229,26 @@ fn the_authenticated_loop_runs_and_every_frame_verifies_with_another_implementat
         );
     }
     // The recorded drive replays through the core with the same config:
-    // the LVDT frames' authentic payloads, the recorded commands compared.
-    let out = Command::new(LAB)
-        .args([
-            "replay",
+    // the LVDT frames' authentic payloads, the recorded commands compared;
+    // with the keys (`--keys`) every frame verified as its receiver did.
+    let keys = dir.path().join("keys");
+    let lab = |tool: &str, with_keys: bool| {
+        let mut command = Command::new(LAB);
+        command.args([
+            tool,
             log.to_str().unwrap(),
             "--config",
             cfg.to_str().unwrap(),
             "--json",
-        ])
-        .output()
-        .unwrap();
-    let replay: serde_json::Value = serde_json::from_slice(&out.stdout)
-        .unwrap_or_else(|e| panic!("replay: {e}: {}", String::from_utf8_lossy(&out.stderr)));
+        ]);
+        if with_keys {
+            command.args(["--keys", keys.to_str().unwrap()]);
+        }
+        let out = command.output().unwrap();
+        serde_json::from_slice::<serde_json::Value>(&out.stdout)
+            .unwrap_or_else(|e| panic!("{tool}: {e}: {}", String::from_utf8_lossy(&out.stderr)))
+    };
+    let replay = lab("replay", false);
     let c = &replay["comparison"];
     let compared = c["frames_compared"].as_u64().unwrap();
     let unmatched =
@@ -249,73 +256,29 @@ fn the_authenticated_loop_runs_and_every_frame_verifies_with_another_implementat
     assert!(compared > 900, "{c}");
     assert_eq!(c["mode_differences"], 0, "{c}");
     assert_eq!(c["setpoints_diverged"], 0, "{c}");
+    // The first frame of the plant's run, which the daemon held as the
+    // start of a new trip, the replay holds too: every frame matches.
+    assert!(unmatched * 100 <= compared, "{c}");
     // decode through the config judges each CRC over the authentic payload.
-    let out = Command::new(LAB)
-        .args([
-            "decode",
-            log.to_str().unwrap(),
-            "--config",
-            cfg.to_str().unwrap(),
-            "--json",
-        ])
-        .output()
-        .unwrap();
-    let decoded: serde_json::Value = serde_json::from_slice(&out.stdout)
-        .unwrap_or_else(|e| panic!("decode: {e}: {}", String::from_utf8_lossy(&out.stderr)));
-    let status = &decoded["status"];
+    let status = &lab("decode", false)["status"];
     assert_eq!(
         (status["crc_error"].as_u64(), status["bad_length"].as_u64()),
         (Some(0), Some(0)),
         "{status}"
     );
     assert!(status["ok"].as_u64().unwrap() >= 2000, "{status}");
-    // The first frame of the plant's run, which the daemon held as the
-    // start of a new trip, the replay holds too: every frame matches.
-    assert!(unmatched * 100 <= compared, "{c}");
-    // With the keys, replay verifies each frame as the daemon did: the same
-    // counts. (Another key, which makes the offline search run to its
-    // bound, is a unit test of `offline::authenticity`: minutes of AES
-    // under the guest's emulated CPU.)
-    let keyed = |keys: &Path| {
-        let out = Command::new(LAB)
-            .args([
-                "replay",
-                log.to_str().unwrap(),
-                "--config",
-                cfg.to_str().unwrap(),
-            ])
-            .args(["--keys", keys.to_str().unwrap(), "--json"])
-            .output()
-            .unwrap();
-        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap_or_else(|e| {
-            panic!(
-                "replay --keys: {e}: {}",
-                String::from_utf8_lossy(&out.stderr)
-            )
-        })
-    };
-    let verified = keyed(&dir.path().join("keys"));
+    // With the keys, replay counts what the daemon counted. (Another key,
+    // which makes the offline search run to its bound, is a unit test of
+    // `offline::authenticity`: minutes of AES under the guest's emulated
+    // CPU.)
+    let verified = lab("replay", true);
     let ours = message(ours, "LVDT_ALL");
     let theirs = message(&verified["authentication"], "LVDT_ALL");
     assert_eq!(theirs["received"], ours["received"], "{verified}");
     assert_eq!(verified["comparison"]["setpoints_diverged"], 0);
-
     // decode --keys judges every authenticated frame: all pass but the
     // plant's first (held, as the daemon held it).
-    let decode_with = |keys: &Path| {
-        let out = Command::new(LAB)
-            .args([
-                "decode",
-                log.to_str().unwrap(),
-                "--config",
-                cfg.to_str().unwrap(),
-            ])
-            .args(["--keys", keys.to_str().unwrap(), "--json"])
-            .output()
-            .unwrap();
-        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()["status"].clone()
-    };
-    let status = decode_with(&dir.path().join("keys"));
+    let status = &lab("decode", true)["status"];
     assert_eq!(status["held"], 1, "{status}");
     assert_eq!(status["not_authentic"], 0, "{status}");
     assert_eq!(status["not_fresh"], 0, "{status}");

@@ -322,12 +322,9 @@ pub(crate) fn decode(args: DecodeArgs) -> anyhow::Result<()> {
     let mut decoder = LogDecoder::new(db);
     match (config.as_ref().and_then(|c| c.secoc.as_ref()), &args.keys) {
         (Some(secoc), Some(path)) => {
-            let keys = damper_ecu::files::key::KeyRing::load(path)
+            let keys = secoc
+                .load_keys_from(path)
                 .map_err(|e| crate::InvalidInput(e.to_string()))?;
-            for m in &secoc.messages {
-                keys.require(path, &m.key)
-                    .map_err(|e| crate::InvalidInput(e.to_string()))?;
-            }
             decoder = decoder.verified(secoc, &keys);
         }
         (Some(secoc), None) => {

@@ -98,12 +98,9 @@ pub(crate) fn replay(args: ReplayArgs) -> anyhow::Result<bool> {
     let mut replay = Replay::new(settings, args.tolerance_ma / 1000.0);
     match (&config.secoc, &args.keys) {
         (Some(secoc), Some(path)) => {
-            let keys = damper_ecu::files::key::KeyRing::load(path)
+            let keys = secoc
+                .load_keys_from(path)
                 .map_err(|e| crate::InvalidInput(e.to_string()))?;
-            for m in &secoc.messages {
-                keys.require(path, &m.key)
-                    .map_err(|e| crate::InvalidInput(e.to_string()))?;
-            }
             replay = replay.verified(secoc, &keys);
         }
         (Some(secoc), None) => {
