@@ -9,52 +9,61 @@
 //! static GLOBAL: counting_alloc::Counting = counting_alloc::Counting;
 //! ```
 //!
-//! One count at a time per binary: the flag is global, so a binary holds
-//! one counting test.
+//! Counts are per thread: the allocations of the thread that runs `work`,
+//! so tests of one binary that run in parallel do not count each other's.
 
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::cell::Cell;
 
-/// The system allocator, counting `alloc` and `realloc` while counting is on.
+/// The system allocator, counting `alloc` and `realloc` while counting is
+/// on for the allocating thread.
 pub struct Counting;
 
-static COUNTING: AtomicBool = AtomicBool::new(false);
-static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
+thread_local! {
+    // Const-initialised: reading them allocates nothing.
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
+}
+
+fn count() {
+    // During a thread's teardown the slots may be gone: not counted then.
+    let _ = COUNTING.try_with(|on| {
+        if on.get() {
+            let _ = ALLOCATIONS.try_with(|n| n.set(n.get() + 1));
+        }
+    });
+}
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
+        count();
         System.alloc(layout)
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         System.dealloc(ptr, layout)
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
+        count();
         System.realloc(ptr, layout, new_size)
     }
 }
 
-/// What `work` returns and the allocations it made. The counter is proved
-/// first: one deliberate allocation must be seen, so a count of zero means
-/// zero, not an allocator that is not installed.
+/// What `work` returns and the allocations it made on this thread. The
+/// counter is proved first: one deliberate allocation must be seen, so a
+/// count of zero means zero, not an allocator that is not installed.
 pub fn allocations_in<T>(work: impl FnOnce() -> T) -> (T, u64) {
-    ALLOCATIONS.store(0, Ordering::SeqCst);
-    COUNTING.store(true, Ordering::SeqCst);
+    ALLOCATIONS.with(|n| n.set(0));
+    COUNTING.with(|on| on.set(true));
     let probe = std::hint::black_box(Box::new(7u64));
-    COUNTING.store(false, Ordering::SeqCst);
+    COUNTING.with(|on| on.set(false));
     drop(probe);
     assert_eq!(
-        ALLOCATIONS.swap(0, Ordering::SeqCst),
+        ALLOCATIONS.with(|n| n.replace(0)),
         1,
         "the counting allocator counts"
     );
-    COUNTING.store(true, Ordering::SeqCst);
+    COUNTING.with(|on| on.set(true));
     let out = work();
-    COUNTING.store(false, Ordering::SeqCst);
-    (out, ALLOCATIONS.swap(0, Ordering::SeqCst))
+    COUNTING.with(|on| on.set(false));
+    (out, ALLOCATIONS.with(|n| n.replace(0)))
 }
