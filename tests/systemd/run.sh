@@ -195,16 +195,18 @@ wait_for 20 systemctl is-active --quiet "$U"
 [ "$(systemctl is-active "$U")" = active ] && pass "started on install (active, MainPID $(prop MainPID))" \
   || fail "not active after install: $(systemctl status --no-pager "$U" 2>&1 | tail -n 8)"
 # Every file in /etc/damper-ecu is a conffile: the configuration (packed
-# layout), the three DBCs (the packed one it names, the per-corner and FD ones
-# for the examples), vehicle and gain. C collation: '-' before '.'.
+# layout), the four DBCs (the packed one it names, the per-corner, FD and
+# authenticated FD ones for the examples), vehicle and gain. C collation:
+# '-' before '.'.
 conf=$(dpkg-query -W -f='${Conffiles}\n' "$U" | awk 'NF{print $1}' | LC_ALL=C sort | tr '\n' ' ')
-want_conf="$ETC/damper-ecu.toml $ETC/damper-fd.dbc $ETC/damper-packed.dbc $ETC/damper.dbc $ETC/gain.toml $ETC/vehicle.toml "
+want_conf="$ETC/damper-ecu.toml $ETC/damper-fd-secoc.dbc $ETC/damper-fd.dbc $ETC/damper-packed.dbc $ETC/damper.dbc $ETC/gain.toml $ETC/vehicle.toml "
 same=1
 for f in vehicle.toml gain.toml; do cmp -s "$ETC/$f" "$ROOT/config/$f" || same=0; done
-for f in damper-packed.dbc damper.dbc damper-fd.dbc; do cmp -s "$ETC/$f" "$ROOT/dbc/$f" || same=0; done
-for f in damper-ecu-per-corner.toml damper-ecu-fd.toml; do
+for f in damper-packed.dbc damper.dbc damper-fd.dbc damper-fd-secoc.dbc; do cmp -s "$ETC/$f" "$ROOT/dbc/$f" || same=0; done
+for f in damper-ecu-per-corner.toml damper-ecu-fd.toml damper-ecu-fd-secoc.toml; do
   cmp -s "/usr/share/doc/$U/examples/$f" "$ROOT/config/$f" || same=0
 done
+cmp -s "/usr/share/doc/$U/examples/secoc.conf" "$ROOT/packaging/secoc.conf" || same=0
 cmp -s "$ETC/damper-ecu.toml" "$ROOT/packaging/etc/damper-ecu.toml" || same=0
 if [ "$conf" = "$want_conf" ] && [ $same = 1 ] && grep -q '^interface = "can0"' "$ETC/damper-ecu.toml" \
     && grep -q '^dbc = "damper-packed.dbc"' "$ETC/damper-ecu.toml" && grep -q '^bitrate = 1_000_000' "$ETC/damper-ecu.toml"; then
