@@ -511,14 +511,25 @@ mod tests {
     /// on a bus at `rates`, the daemon's core answering in-process, for
     /// `duration_s`.
     fn run(config: &LoadedConfig, rates: Option<BusBitrates>, duration_s: f64) -> PlantOnBus {
-        let td = config.settings.period;
+        let mut link = bump_cars(config, rates);
+        run_with_ecu_core(
+            &mut link,
+            config.settings.clone(),
+            steps(config, duration_s),
+        );
+        link
+    }
+
+    /// Every corner of `config` as a quarter car over the 30 km/h bump,
+    /// behind a bus at `rates`.
+    fn bump_cars(config: &LoadedConfig, rates: Option<BusBitrates>) -> PlantOnBus {
         let road = Road::Bump(Bump {
             height_m: 0.06,
             length_m: 5.0,
             speed_mps: 30.0 / 3.6,
             start_time_s: 0.0,
         });
-        let mut link = quarter_cars_on_bus(
+        quarter_cars_on_bus(
             &config.vehicle,
             &config.settings,
             road,
@@ -526,10 +537,12 @@ mod tests {
             4,
             None,
             ModelledBus::new(rates),
-        );
-        let steps = (duration_s / td.as_secs_f64()).round() as u64;
-        run_with_ecu_core(&mut link, config.settings.clone(), steps);
-        link
+        )
+    }
+
+    /// Control periods of `config` in `duration_s`.
+    fn steps(config: &LoadedConfig, duration_s: f64) -> u64 {
+        (duration_s / config.settings.period.as_secs_f64()).round() as u64
     }
 
     /// [`run`] with both ends authenticating through `config`'s `[secoc]`,
@@ -556,23 +569,12 @@ mod tests {
         };
         let ring = |text: &str| KeyRing::parse(std::path::Path::new("keys"), text).unwrap();
         let mut ecu_end = secoc.build(End::Ecu, &ring(ecu_keys), &state);
-        let road = Road::Bump(Bump {
-            height_m: 0.06,
-            length_m: 5.0,
-            speed_mps: 30.0 / 3.6,
-            start_time_s: 0.0,
-        });
-        let mut link = quarter_cars_on_bus(
-            &config.vehicle,
-            &config.settings,
-            road,
-            config.settings.corners.len(),
-            4,
-            None,
-            ModelledBus::new(None),
-        )
-        .with_security(secoc.build(End::Vehicle, &ring(vehicle_keys), &state));
-        let steps = (duration_s / config.settings.period.as_secs_f64()).round() as u64;
+        let mut link = bump_cars(config, None).with_security(secoc.build(
+            End::Vehicle,
+            &ring(vehicle_keys),
+            &state,
+        ));
+        let steps = steps(config, duration_s);
         run_with_secured_ecu_core(&mut link, config.settings.clone(), &mut ecu_end, steps);
         (link, ecu_end)
     }

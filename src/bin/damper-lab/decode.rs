@@ -320,26 +320,15 @@ pub(crate) fn decode(args: DecodeArgs) -> anyhow::Result<()> {
     let header = config.as_ref().map(config_header).unwrap_or_default();
     let source = LogSource::open(args.file.as_deref())?;
     let mut decoder = LogDecoder::new(db);
-    match (config.as_ref().and_then(|c| c.secoc.as_ref()), &args.keys) {
-        (Some(secoc), Some(path)) => {
-            let keys = secoc
-                .load_keys_from(path)
-                .map_err(|e| crate::InvalidInput(e.to_string()))?;
-            decoder = decoder.verified(secoc, &keys);
-        }
-        (Some(secoc), None) => {
-            // Freshness values and MACs after the signals: the CRCs cover
-            // the authentic payloads; the MACs are not checked (no keys).
-            eprintln!("damper-lab: decode: the configuration authenticates messages; without --keys their MACs are not checked");
-            decoder = decoder.authenticated(secoc);
-        }
-        (None, Some(_)) => {
-            return Err(crate::InvalidInput(
-                "--keys: the --config authenticates no message (no [secoc])".into(),
-            )
-            .into())
-        }
-        (None, None) => {}
+    if let Some(secoc) = config.as_ref().and_then(|c| c.secoc.as_ref()) {
+        // Freshness values and MACs after the signals: the CRCs cover the
+        // authentic payloads, and with the keys every frame is verified.
+        decoder = match recording_keys("decode", Some(secoc), args.keys.as_deref())? {
+            Some(keys) => decoder.verified(secoc, &keys),
+            None => decoder.authenticated(secoc),
+        };
+    } else {
+        recording_keys("decode", None, args.keys.as_deref())?;
     }
     let scan = scan(&source, &decoder)?;
     let t0_s = scan.t0_s.unwrap_or(0.0);
@@ -463,6 +452,34 @@ pub(crate) fn decode(args: DecodeArgs) -> anyhow::Result<()> {
 }
 
 /// The verdicts, in the order the JSON document counts them.
+/// The key file a tool's `--keys` names for a recording of the bus that
+/// `secoc` describes, read and checked as the service's is; `None` without
+/// `--keys` (said on stderr when the bus is authenticated: the MACs are
+/// then not checked). `--keys` for a configuration without `[secoc]` is
+/// bad input.
+pub(crate) fn recording_keys(
+    tool: &str,
+    secoc: Option<&damper_ecu::files::secoc::SecocSettings>,
+    keys: Option<&std::path::Path>,
+) -> anyhow::Result<Option<damper_ecu::files::key::KeyRing>> {
+    match (secoc, keys) {
+        (Some(secoc), Some(path)) => Ok(Some(
+            secoc
+                .load_keys_from(path)
+                .map_err(|e| crate::InvalidInput(e.to_string()))?,
+        )),
+        (Some(_), None) => {
+            eprintln!("damper-lab: {tool}: the configuration authenticates messages; without --keys their MACs are not checked");
+            Ok(None)
+        }
+        (None, Some(_)) => Err(crate::InvalidInput(
+            "--keys: the configuration authenticates no message (no [secoc])".into(),
+        )
+        .into()),
+        (None, None) => Ok(None),
+    }
+}
+
 const STATUSES: [FrameStatus; 7] = [
     FrameStatus::Ok,
     FrameStatus::CrcError,

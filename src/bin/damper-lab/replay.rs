@@ -96,27 +96,15 @@ pub(crate) fn replay(args: ReplayArgs) -> anyhow::Result<bool> {
         None => None,
     };
     let mut replay = Replay::new(settings, args.tolerance_ma / 1000.0);
-    match (&config.secoc, &args.keys) {
-        (Some(secoc), Some(path)) => {
-            let keys = secoc
-                .load_keys_from(path)
-                .map_err(|e| crate::InvalidInput(e.to_string()))?;
-            replay = replay.verified(secoc, &keys);
-        }
-        (Some(secoc), None) => {
-            // The recording's LVDT frames carry a freshness value and a
-            // MAC: the core takes their authentic payload, not verified.
-            eprintln!("damper-lab: replay: the configuration authenticates messages; without --keys their MACs are not checked");
-            replay = replay.authenticated(secoc);
-        }
-        (None, Some(_)) => {
-            return Err(crate::InvalidInput(format!(
-                "--keys: {} authenticates no message (no [secoc])",
-                config.path.display()
-            ))
-            .into())
-        }
-        (None, None) => {}
+    let keys =
+        crate::decode::recording_keys("replay", config.secoc.as_ref(), args.keys.as_deref())?;
+    if let Some(secoc) = &config.secoc {
+        // The recording's LVDT frames carry a freshness value and a MAC:
+        // the core takes their authentic payload, verified with the keys.
+        replay = match &keys {
+            Some(keys) => replay.verified(secoc, keys),
+            None => replay.authenticated(secoc),
+        };
     }
     let (mut bad_lines, mut untimed, mut first_bad) = (0u64, 0u64, None);
     let mut write_error: Option<std::io::Error> = None;
