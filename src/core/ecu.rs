@@ -620,6 +620,20 @@ impl Ecu {
         self.bus_state
     }
 
+    /// Starts the periodic schedule at `now`: every corner's fail-safe
+    /// frame is due at once and the status one period later, as if the
+    /// core had been made now. The shell calls it when its first socket
+    /// opens: what start-up takes before that (threads, key and state
+    /// files, the socket itself) is not a period the bus missed, and
+    /// `missed_deadlines` counts only periods a running loop let pass.
+    /// Before the first [`Ecu::on_timer`] only; later, the schedule runs on.
+    pub fn start_schedule(&mut self, now: Duration) {
+        for corner in &mut self.corners {
+            corner.runtime.next_fail_safe_at = now;
+        }
+        self.next_status_at = now.saturating_add(self.settings.status_period);
+    }
+
     /// Replaces the settings (SIGHUP reload) keeping counters, the state of
     /// corners that still exist and the counters of messages that still
     /// exist: an already-validated config cannot fail here.
@@ -1367,6 +1381,24 @@ mod tests {
         assert_eq!(commands(&s, &ecu.on_timer(late)).len(), 1);
         assert_eq!(ecu.stats().missed_deadlines, 4);
         assert_eq!(ecu.next_deadline(), late + MS);
+    }
+
+    #[test]
+    fn start_up_before_the_first_socket_is_not_counted_as_missed_periods() {
+        // The core made at 0, the socket open 70 ms later (threads, files,
+        // the open itself): the first timer pass sends once and counts
+        // nothing missed; without the schedule's start it counts 70.
+        let s = one_corner();
+        let opened = MS * 70;
+        let mut started = Ecu::new(s.clone(), Duration::ZERO);
+        started.start_schedule(opened);
+        assert_eq!(started.next_deadline(), opened);
+        assert_eq!(commands(&s, &started.on_timer(opened)).len(), 1);
+        assert_eq!(started.stats().missed_deadlines, 0);
+        assert_eq!(started.next_deadline(), opened + MS);
+        let mut unstarted = Ecu::new(s.clone(), Duration::ZERO);
+        assert_eq!(commands(&s, &unstarted.on_timer(opened)).len(), 1);
+        assert_eq!(unstarted.stats().missed_deadlines, 70);
     }
 
     #[test]

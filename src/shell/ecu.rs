@@ -559,6 +559,12 @@ impl<O: BusOpener, C: LoopClock> Daemon<O, C> {
                     }
                 },
             };
+            if !self.ready_sent {
+                // The schedule starts with the first socket, not when the
+                // core was made: start-up is not a run of missed periods.
+                let now = self.now();
+                self.ecu.start_schedule(now);
+            }
             self.on_bus_opened(switched);
             match self.serve(&bus, &mut timer, &mut requests).await {
                 Served::Shutdown => {
