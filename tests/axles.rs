@@ -319,3 +319,42 @@ fn synth_refuses_given_weights_beside_the_weight_search() {
         assert!(!out_file.exists(), "{flag}: nothing is written");
     }
 }
+
+#[test]
+fn synth_checks_both_axles_gains_at_once_on_the_linear_full_car() {
+    // The shipped design made again: stable on the full car with both
+    // axles' gains running, and the Wk heave peak below the passive car's.
+    let out = run_within(
+        env!("CARGO_BIN_EXE_damper-lab"),
+        &[
+            "synth",
+            "--per-axle",
+            "--vehicle",
+            "config/vehicle.toml",
+            "--weights",
+            "1,0,0,56.2341325190349",
+            "--json",
+        ],
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let doc = common::json(&out);
+    let car = &doc["full_car"];
+    let number = |key: &str| car[key].as_f64().unwrap_or_else(|| panic!("{key}: {doc}"));
+    assert!(number("spectral_radius") < 1.0, "{doc}");
+    assert!(number("hinf_norm").is_finite(), "{doc}");
+    assert!(
+        number("wk_heave_hinf_norm") < number("passive_wk_heave_hinf_norm"),
+        "{doc}"
+    );
+    // The wheel hop is where both peaks are (8–10 Hz on Jazar's car).
+    for key in [
+        "wk_heave_hinf_frequency_hz",
+        "passive_wk_heave_hinf_frequency_hz",
+    ] {
+        assert!((7.0..11.0).contains(&number(key)), "{key}: {doc}");
+    }
+}

@@ -11,6 +11,8 @@ pub mod candump;
 pub mod decoded;
 pub mod evaluate;
 pub mod fit;
+#[cfg(feature = "synth")]
+pub mod full_car_linear;
 pub mod lab;
 pub mod lmi;
 #[cfg(feature = "plot")]

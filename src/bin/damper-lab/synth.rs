@@ -214,6 +214,7 @@ fn per_axle(args: &SynthArgs, vehicle: &damper_ecu::model::vehicle::Vehicle) -> 
         axle_gain_file, check_axle_gain, search_weights, synthesize_axles, AxleDesign,
     };
     use damper_ecu::offline::evaluate::{Matrix, DESIGN_SEEDS, HELD_OUT_SEEDS};
+    use damper_ecu::offline::full_car_linear::full_car_figures;
     use damper_ecu::offline::lmi::Multipliers;
     use damper_ecu::offline::ride::{table, Bench};
     use damper_ecu::offline::synth::{SynthError, SynthOptions};
@@ -327,6 +328,21 @@ fn per_axle(args: &SynthArgs, vehicle: &damper_ecu::model::vehicle::Vehicle) -> 
             );
         }
     }
+    // Both axles' gains at once on the linear full car: a pair that is
+    // stable on each corner but not on the car is not written.
+    let full_car = full_car_figures(
+        vehicle,
+        [&design.front, &design.rear],
+        design.options.td_s,
+        syntheses.gain(Axle::Front),
+        syntheses.gain(Axle::Rear),
+    );
+    if !full_car.stable() {
+        bail!(
+            "the per-axle gains make the full car's linear closed loop unstable (spectral radius {:.9}), nothing written",
+            full_car.spectral_radius
+        );
+    }
     if let Some(out) = &args.out {
         // The command that made the file, as its header: re-running it
         // makes the same gains (only the creation time differs).
@@ -379,6 +395,7 @@ fn per_axle(args: &SynthArgs, vehicle: &damper_ecu::model::vehicle::Vehicle) -> 
             json!({"status": "verified", "per_axle": true, "td_s": args.td,
                    "eps1": args.eps1, "eps2": args.eps2,
                    "front": per(Axle::Front), "rear": per(Axle::Rear),
+                   "full_car": full_car,
                    "ride": ride.as_ref().map(|(design_seeds, held_out)| json!({
                        "design_seeds": design_seeds, "held_out_seeds": held_out})),
                    "out": args.out.as_ref().map(|p| p.display().to_string())})
@@ -421,6 +438,16 @@ fn per_axle(args: &SynthArgs, vehicle: &damper_ecu::model::vehicle::Vehicle) -> 
             s.solver_status, s.iterations, s.solve_ms
         );
     }
+    println!(
+        "full car, linear, both axles at once: spectral radius {:.6}, H∞ to the weighted z {:.4} at {:.2} Hz; to Wk heave {:.4} at {:.2} Hz (passive, 0 A: {:.4} at {:.2} Hz)",
+        full_car.spectral_radius,
+        full_car.hinf_norm,
+        full_car.hinf_frequency_hz,
+        full_car.wk_heave_hinf_norm,
+        full_car.wk_heave_hinf_frequency_hz,
+        full_car.passive_wk_heave_hinf_norm,
+        full_car.passive_wk_heave_hinf_frequency_hz
+    );
     if let Some((design_seeds, held_out)) = &ride {
         for (name, score) in [
             ("ISO seeds 1-5", design_seeds),
