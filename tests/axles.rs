@@ -326,7 +326,7 @@ fn synth_checks_both_axles_gains_at_once_on_the_linear_full_car() {
     // axles' gains running, and the Wk heave peak below the passive car's.
     let out = run_within(
         env!("CARGO_BIN_EXE_damper-lab"),
-        &[
+        [
             "synth",
             "--per-axle",
             "--vehicle",

@@ -1321,7 +1321,7 @@ mod tests {
         }
         assert_eq!(
             statuses,
-            [100, 200, 300].map(|ms| Duration::from_millis(ms)).to_vec(),
+            [100, 200, 300].map(Duration::from_millis).to_vec(),
             "ECU_STATUS at its period, whatever the reloads"
         );
         let gaps: Vec<Duration> = fail_safe_at.windows(2).map(|w| w[1] - w[0]).collect();
