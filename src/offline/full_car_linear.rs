@@ -33,9 +33,10 @@
 //! height, is white at a constant speed. Each enters a road-height state
 //! through a leaky integrator, żr = −α·zr + w, α = 2π·[`ROAD_LEAK_HZ`]: a
 //! pure integrator would leave the car's warp (the road twisting it, which
-//! no damper changes) as an undamped mode. The four inputs are independent,
-//! so the figures hold for every road, the rear wheels' wheelbase delay
-//! behind the front ones included.
+//! no damper changes) as an undamped mode. The four inputs are independent:
+//! the H∞ figure bounds the response to any four road inputs of a given
+//! energy, so it covers a road whose rear input is the front one delayed by
+//! the wheelbase, without using that relation.
 //!
 //! **Performance output** z, the entries of [`Weights`] per corner:
 //!
@@ -71,8 +72,8 @@ const ROAD: usize = 14;
 /// Mechanical and road states; the Wk filter's follow.
 const MECHANICAL: usize = 18;
 
-/// Number of performance outputs: Wk heave, then stroke, tyre load and
-/// force per corner.
+/// Number of performance outputs with every weight > 0: Wk heave, then
+/// stroke, tyre load and force per corner (an entry weighted 0 is left out).
 pub const PERFORMANCE_OUTPUTS: usize = 13;
 
 /// The continuous weighted plant of `vehicle`'s full car (its `[full_car]`
@@ -94,10 +95,7 @@ pub fn full_car_weighted_plant(vehicle: &Vehicle, front: &Weights, rear: &Weight
         car.pitch_inertia_kg_m2,
         car.roll_inertia_kg_m2,
     ];
-    let leak = std::f64::consts::TAU
-        * std::env::var("LEAK")
-            .map(|v| v.parse().unwrap())
-            .unwrap_or(ROAD_LEAK_HZ);
+    let leak = std::f64::consts::TAU * ROAD_LEAK_HZ;
 
     let mut a = DMatrix::zeros(n, n);
     let mut b = DMatrix::zeros(n, 4);
@@ -313,10 +311,11 @@ mod tests {
         };
         let plant = full_car_weighted_plant(&vehicle, &weights, &weights);
         let car = FullCar::from_vehicle(&vehicle);
-        let road = [RoadSample {
-            elevation_m: 0.0,
+        let elevations = [2e-3, -1e-3, 4e-4, 1.5e-3];
+        let road = elevations.map(|elevation_m| RoadSample {
+            elevation_m,
             rate_mps: 0.0,
-        }; 4];
+        });
         let state = FullCarState {
             body: [1e-3, -2e-4, 3e-4],
             body_rate: [2e-2, 1e-2, -3e-2],
@@ -331,6 +330,7 @@ mod tests {
         for i in 0..4 {
             x[(WHEEL + i, 0)] = state.wheel[i];
             x[(WHEEL_RATE + i, 0)] = state.wheel_rate[i];
+            x[(ROAD + i, 0)] = elevations[i];
         }
         let close = |linear: f64, simulated: f64, what: &str| {
             assert!(
@@ -364,6 +364,26 @@ mod tests {
                 sim.deflection_m / vehicle.quarter_car.max_deflection_m,
                 "stroke",
             );
+            // The wheel's acceleration, from the simulated forces:
+            // (tyre − support)/mu − g with the static loads cancelling,
+            // (ΔFtyre + k·zdef + Fdamper)/mu.
+            let params = &car.params;
+            let wheel_accel = (sim.dynamic_tyre_load_n
+                + params.spring_n_per_m(corner) * sim.deflection_m
+                + sim.damper_force_n)
+                / params.unsprung_mass_kg(corner);
+            close(derivative[(WHEEL_RATE + i, 0)], wheel_accel, "wheel");
+        }
+        // A road velocity w under each wheel raises its road state only.
+        for i in 0..4 {
+            for r in 0..plant.states() {
+                let expected = if r == ROAD + i { 1.0 } else { 0.0 };
+                assert_eq!(plant.b_road[(r, i)], expected, "road {i} into state {r}");
+            }
+            assert!(
+                (plant.a[(ROAD + i, ROAD + i)] + std::f64::consts::TAU * ROAD_LEAK_HZ).abs()
+                    < 1e-15
+            );
         }
         // A damper force u at FL pushes the body down and the wheel up.
         let mut u = DMatrix::zeros(4, 1);
@@ -393,27 +413,66 @@ mod tests {
         );
     }
 
+    /// C·(sI − A)⁻¹·B[:, input] + D[:, input] of output `row` at s.
+    fn transfer(
+        a: &DMatrix<f64>,
+        b: &DMatrix<f64>,
+        c: &DMatrix<f64>,
+        d: &DMatrix<f64>,
+        row: usize,
+        input: usize,
+        s: nalgebra::Complex<f64>,
+    ) -> nalgebra::Complex<f64> {
+        use nalgebra::Complex;
+        let n = a.nrows();
+        let m = DMatrix::<Complex<f64>>::from_fn(n, n, |r, k| {
+            let v = Complex::new(a[(r, k)], 0.0);
+            if r == k {
+                s - v
+            } else {
+                -v
+            }
+        });
+        let rhs = DMatrix::<Complex<f64>>::from_fn(n, 1, |r, _| Complex::new(b[(r, input)], 0.0));
+        let x = m.lu().solve(&rhs).unwrap();
+        (0..n)
+            .map(|k| x[(k, 0)] * c[(row, k)])
+            .sum::<Complex<f64>>()
+            + d[(row, input)]
+    }
+
     #[test]
-    fn each_corner_runs_its_axles_gain_on_its_own_lvdt() {
-        let front = OutputFeedbackGain {
-            deflection_n_per_m: 1.0,
-            deflection_rate_ns_per_m: 2.0,
+    fn the_comfort_output_is_wk_of_the_heave_acceleration_from_road_and_damper() {
+        // From a damper force and from a road input, the comfort entry's
+        // transfer is |Wk| times the heave acceleration's, at every frequency.
+        let vehicle = Vehicle::paper();
+        let weights = Weights {
+            comfort: 2.0,
+            stroke: 0.0,
+            tyre_load: 0.0,
+            force: 0.0,
         };
-        let rear = OutputFeedbackGain {
-            deflection_n_per_m: -3.0,
-            deflection_rate_ns_per_m: 4.0,
-        };
-        let k = decentralised_gain(front, rear);
-        for corner in Corner::ALL {
-            let i = corner as usize;
-            let gain = if corner.is_front() { front } else { rear };
-            for c in 0..8 {
-                let expected = match c as isize - 2 * i as isize {
-                    0 => gain.deflection_n_per_m,
-                    1 => gain.deflection_rate_ns_per_m,
-                    _ => 0.0,
-                };
-                assert_eq!(k[(i, c)], expected, "{} column {c}", corner.name());
+        let plant = full_car_weighted_plant(&vehicle, &weights, &weights);
+        assert_eq!(plant.c_z.nrows(), 1, "only the comfort entry is weighted");
+        let accel_c = plant.a.rows(BODY_RATE, 1).into_owned();
+        let accel_d = plant.b.rows(BODY_RATE, 1).into_owned();
+        let no_d = DMatrix::zeros(1, 4);
+        let wk = wk_filter();
+        for hz in [0.5, 1.0, 4.0, 8.0, 12.0] {
+            let s = nalgebra::Complex::new(0.0, std::f64::consts::TAU * hz);
+            for (b, d_accel, d_z, what) in [
+                (&plant.b, &accel_d, &plant.d_z, "damper force"),
+                (&plant.b_road, &no_d, &no_d, "road"),
+            ] {
+                for input in [0, 3] {
+                    let comfort = transfer(&plant.a, b, &plant.c_z, d_z, 0, input, s);
+                    let accel = transfer(&plant.a, b, &accel_c, d_accel, 0, input, s);
+                    let expected = accel * wk.at(s) * 2.0;
+                    assert!(
+                        (comfort - expected).norm() <= 1e-9 * expected.norm(),
+                        "{what} {input} at {hz} Hz: {comfort} against {expected}"
+                    );
+                }
             }
         }
     }

@@ -338,6 +338,14 @@ fn per_axle(args: &SynthArgs, vehicle: &damper_ecu::model::vehicle::Vehicle) -> 
         syntheses.gain(Axle::Rear),
     );
     if !full_car.stable() {
+        if args.json {
+            println!(
+                "{}",
+                json!({"status": "failed", "per_axle": true, "full_car": full_car,
+                       "error": "the full car's linear closed loop is not stable"})
+            );
+            crate::JSON_PRINTED.store(true, std::sync::atomic::Ordering::Relaxed);
+        }
         bail!(
             "the per-axle gains make the full car's linear closed loop unstable (spectral radius {:.9}), nothing written",
             full_car.spectral_radius
