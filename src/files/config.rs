@@ -1462,9 +1462,14 @@ fn check_corner_gain(
     };
     let (resolved, warnings) = match own {
         Some((set, key, file, span)) => {
-            let (radius, warnings) =
-                check_gain_set(&set, with.vehicle, with.td_s, file.as_deref(), Some(name))
-                    .map_err(|e| at.error(key, Some(span), e))?;
+            let (radius, warnings) = check_gain_set(
+                &set,
+                with.vehicle,
+                with.td_s,
+                file.as_deref(),
+                Some((name, axle)),
+            )
+            .map_err(|e| at.error(key, Some(span), e))?;
             let gain = ResolvedGain {
                 set,
                 key,
@@ -1641,18 +1646,25 @@ fn check_bus(
 }
 
 /// Checks every gain of `set` against the plant it runs on at `td_s`: a
-/// shared gain against `vehicle` (its quarter car), each gain of a per-axle
-/// set against that axle's corner of the full car
-/// ([`Vehicle::axle_corner`]). Returns the spectral radius per axle (front,
-/// rear) and the warnings, each saying whose gain it is unless it is the
-/// top-level shared one; or the first error.
+/// shared gain against `vehicle` (its quarter car) and, when the vehicle
+/// file has a `[full_car]` table, against the corner of each axle it runs
+/// on (`corner`'s axle for a corner's own gain, both for the top-level
+/// one); each gain of a per-axle set against that axle's corner of the full
+/// car ([`Vehicle::axle_corner`]). Returns the spectral radius per axle
+/// (front, rear) and the warnings, each saying whose gain it is unless it
+/// is the top-level shared one; or the first error.
 fn check_gain_set(
     set: &GainSet,
     vehicle: &Vehicle,
     td_s: f64,
     file: Option<&Path>,
-    corner: Option<&str>,
+    corner: Option<(&str, Axle)>,
 ) -> Result<([f64; 2], Vec<String>), String> {
+    let runs_on: &[Axle] = match corner {
+        Some((_, axle)) => &[axle][..],
+        None => &Axle::BOTH[..],
+    };
+    let corner = corner.map(|(name, _)| name);
     let whose = |axle: Option<Axle>| {
         let mut text = String::new();
         if let Some(c) = corner {
@@ -1720,6 +1732,28 @@ fn check_gain_set(
         }
         warnings.extend(check.warnings.iter().map(|w| say(w)));
         radius[axle as usize] = check.spectral_radius;
+    }
+    // A shared gain is certified for the vehicle's quarter car but runs at
+    // every corner: where the vehicle file describes the car (its
+    // `[full_car]` table), it must also be stable on the corner of each
+    // axle it runs on. Without the table the corner models would be the
+    // default car's, not this vehicle's, so they are not judged.
+    if let (GainSet::Shared(gain), Some(_)) = (set, vehicle.full_car) {
+        for &axle in runs_on {
+            let check = gain.check_against(&vehicle.axle_corner(axle), td_s);
+            if let Some(e) = check.errors.first() {
+                let label = whose(None);
+                let text = if label.is_empty() {
+                    e.clone()
+                } else {
+                    format!("{label}: {e}")
+                };
+                return Err(format!(
+                    "{text} (checked on the {} axle's corner of the vehicle file's [full_car], where the shared gain also runs)",
+                    axle.name()
+                ));
+            }
+        }
     }
     Ok((radius, warnings))
 }
@@ -2551,6 +2585,41 @@ pub(crate) mod bus_budget {
         for word in ["[rear]", "unstable", "rear axle's corner"] {
             assert!(err.reason.contains(word), "{word}: {err}");
         }
+    }
+
+    #[test]
+    fn a_shared_gain_unstable_on_an_axle_corner_of_the_vehicle_files_full_car_is_refused() {
+        // The paper's K at 10 ms: stable on the paper's quarter car, unstable
+        // on the front corner of Jazar's car. Judged only where the vehicle
+        // file gives the car ([full_car]); at 1 ms it is stable there too.
+        let dir = tempfile::tempdir().unwrap();
+        let vehicle_text =
+            std::fs::read_to_string(test_support::shipped_path("vehicle.toml")).unwrap();
+        let with_car = dir.path().join("vehicle-full-car.toml");
+        let table = toml::to_string(&crate::model::full_car::FullCarParams::jazar()).unwrap();
+        std::fs::write(&with_car, format!("{vehicle_text}\n[full_car]\n{table}")).unwrap();
+        let at = |period: &str, vehicle: Option<&Path>| {
+            shipped("damper-ecu.toml", |t| {
+                let t = t.replace("period_ms = 1.0", &format!("period_ms = {period}"));
+                match vehicle {
+                    Some(v) => t.replace(
+                        "vehicle = \"vehicle.toml\"",
+                        &format!("vehicle = \"{}\"", v.display()),
+                    ),
+                    None => t,
+                }
+            })
+        };
+        let (_d, path) = at("10.0", Some(&with_car));
+        let err = LoadedConfig::load(&path).unwrap_err();
+        assert_eq!(err.key.as_deref(), Some("gain"), "{err}");
+        for word in ["unstable", "front axle's corner", "[full_car]"] {
+            assert!(err.reason.contains(word), "{word}: {err}");
+        }
+        let (_d, path) = at("10.0", None);
+        LoadedConfig::load(&path).expect("no [full_car]: the quarter car alone is judged");
+        let (_d, path) = at("1.0", Some(&with_car));
+        LoadedConfig::load(&path).expect("stable on both corners at 1 ms");
     }
 
     #[test]
