@@ -326,6 +326,8 @@ fn text_names_the_verdicts_and_bad_input_is_exit_2() {
         vec!["--quick", "--json", "--gain", bad.to_str().unwrap()],
         vec!["--quick", "--json", "--gain", "/nonexistent/gain.toml"],
         vec!["--quick", "--json", "--skyhook", "nan"],
+        vec!["--quick", "--json", "--skyhook", "535,836,900"],
+        vec!["--quick", "--json", "--skyhook", "535,-1"],
         vec!["--quick", "--json", "--threads", "0"],
     ] {
         let out = lab(&args);
@@ -335,6 +337,39 @@ fn text_names_the_verdicts_and_bad_input_is_exit_2() {
         assert_eq!(doc["exit"], 2, "{args:?}");
         assert!(doc["error"].as_str().is_some_and(|e| !e.is_empty()));
     }
+}
+
+#[test]
+fn skyhook_takes_a_sky_damping_per_axle() {
+    // The anchor with the front and rear sky damping of the full-car design
+    // issue: one row, each axle's corners with their own c_sky, and it
+    // differs from the same value on all four.
+    let run = |sky: &str| {
+        let out = lab(&["--quick", "--json", "--skyhook", sky]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
+    };
+    let per_axle = run("535,836");
+    assert_eq!(per_axle["skyhook_ns_per_m"], 535.0);
+    assert_eq!(per_axle["skyhook_rear_ns_per_m"], 836.0);
+    let row = &per_axle["candidates"][1];
+    assert_eq!(row["name"], "skyhook 535/836 N·s/m");
+    let front_only = run("535");
+    assert_eq!(front_only["candidates"][1]["name"], "skyhook 535 N·s/m");
+    assert_eq!(front_only["skyhook_rear_ns_per_m"], 535.0);
+    let wk = |doc: &serde_json::Value| {
+        doc["candidates"][1]["roads"][0]["score"]["wk_rms_heave_accel"]
+            .as_f64()
+            .unwrap()
+    };
+    assert_ne!(wk(&per_axle), wk(&front_only), "the rear corners run 836");
+    let same = run("535,535");
+    assert_eq!(same["candidates"][1]["name"], "skyhook 535 N·s/m");
+    assert_eq!(wk(&same), wk(&front_only));
 }
 
 #[test]

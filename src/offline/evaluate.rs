@@ -33,7 +33,7 @@
 use crate::core::control::{Controller, OutputFeedbackGain};
 use crate::files::gain::GainSet;
 use crate::model::damper::MrDamper;
-use crate::model::full_car::{Corner, FullCarParams};
+use crate::model::full_car::{Axle, Corner, FullCarParams};
 use crate::model::vehicle::MrDamperParams;
 use crate::sim::full_car::{
     simulate_full_car, FullCarMetrics, FullCarSimOptions, FullCarSummary, RoadTracks, Side,
@@ -254,6 +254,30 @@ impl Candidate {
             name: name.to_string(),
             controllers: Corner::ALL.map(|c| Controller::SemiActive {
                 gain: gains.for_axle(c.axle()).gain(),
+                damper,
+            }),
+        }
+    }
+
+    /// Semi-active skyhook on the body velocity above each corner, with
+    /// one sky damping per axle: `skyhook 535/836 N·s/m`; the same on both
+    /// axles is [`Candidate::skyhook`].
+    pub fn skyhook_per_axle(
+        front_ns_per_m: f64,
+        rear_ns_per_m: f64,
+        damper: &MrDamperParams,
+    ) -> Self {
+        if front_ns_per_m == rear_ns_per_m {
+            return Self::skyhook(front_ns_per_m, damper);
+        }
+        let damper = MrDamper::new(*damper);
+        Candidate {
+            name: format!("skyhook {front_ns_per_m:.0}/{rear_ns_per_m:.0} N·s/m"),
+            controllers: Corner::ALL.map(|c| Controller::Skyhook {
+                sky_damping_ns_per_m: match c.axle() {
+                    Axle::Front => front_ns_per_m,
+                    Axle::Rear => rear_ns_per_m,
+                },
                 damper,
             }),
         }

@@ -30,9 +30,11 @@ pub(crate) struct EvaluateArgs {
     /// ISO 8608 roads on the held-out seeds 6–8 instead of 1–5.
     #[arg(long)]
     held_out: bool,
-    /// Sky damping of the skyhook anchor, N·s/m.
-    #[arg(long, default_value_t = SKYHOOK_SKY_DAMPING_NS_PER_M)]
-    skyhook: f64,
+    /// Sky damping of the skyhook anchor, N·s/m: one value for every
+    /// corner, or FRONT,REAR per axle (e.g. 535,836).
+    #[arg(long, value_name = "C|FRONT,REAR", value_delimiter = ',',
+          num_args = 1, default_values_t = [SKYHOOK_SKY_DAMPING_NS_PER_M])]
+    skyhook: Vec<f64>,
     /// Threads the roads are spread over (the figures do not depend on it).
     #[arg(long, default_value_t = 2)]
     threads: usize,
@@ -97,7 +99,19 @@ fn gain_candidates(
 
 pub(crate) fn evaluate(args: EvaluateArgs) -> anyhow::Result<()> {
     use crate::bounds::*;
-    within("--skyhook", args.skyhook, 0.0, 1e6)?;
+    let [sky_front, sky_rear] = match args.skyhook[..] {
+        [c] => [c, c],
+        [front, rear] => [front, rear],
+        _ => {
+            return Err(crate::InvalidInput(format!(
+                "--skyhook: give one sky damping or FRONT,REAR (got {} values)",
+                args.skyhook.len()
+            ))
+            .into())
+        }
+    };
+    within("--skyhook", sky_front, 0.0, 1e6)?;
+    within("--skyhook", sky_rear, 0.0, 1e6)?;
     count("--threads", args.threads as u64, 1, 64)?;
     let vehicle = load_vehicle(args.vehicle.as_deref())?;
     let params = FullCarParams::from_vehicle(&vehicle);
@@ -107,7 +121,7 @@ pub(crate) fn evaluate(args: EvaluateArgs) -> anyhow::Result<()> {
     };
     let mut candidates = vec![
         Candidate::paper_k(&vehicle.damper),
-        Candidate::skyhook(args.skyhook, &vehicle.damper),
+        Candidate::skyhook_per_axle(sky_front, sky_rear, &vehicle.damper),
     ];
     candidates.extend(gain_candidates(&args.gain, &vehicle, options.td_s)?);
     let matrix = if args.quick {
@@ -153,7 +167,8 @@ pub(crate) fn evaluate(args: EvaluateArgs) -> anyhow::Result<()> {
                     .as_ref()
                     .map_or("paper".to_string(), |p| p.display().to_string())),
             );
-            obj.insert("skyhook_ns_per_m".into(), json!(args.skyhook));
+            obj.insert("skyhook_ns_per_m".into(), json!(sky_front));
+            obj.insert("skyhook_rear_ns_per_m".into(), json!(sky_rear));
         }
         println!("{doc}");
         return Ok(());
