@@ -63,6 +63,234 @@ pub struct Database {
     by_id: HashMap<u32, usize>,
 }
 
+/// The DBC text being read and its path: each check of [`Database::parse`]
+/// reports at the line of the statement it judges.
+struct Source<'a> {
+    path: &'a Path,
+    text: &'a str,
+}
+
+impl Source<'_> {
+    fn error(
+        &self,
+        line: Option<usize>,
+        key: Option<&str>,
+        reason: impl Into<String>,
+    ) -> FileError {
+        FileError::new(self.path, line, key, reason)
+    }
+
+    fn line_at(&self, offset: usize) -> usize {
+        line_of_offset(self.text, offset)
+    }
+
+    /// can-dbc's parse of the text. can-dbc reads the sections in one fixed
+    /// order; a DBC may write them in any (cantools reads a `CM_` after the
+    /// `VAL_` lines, and tools append what they add): the statements are
+    /// put in can-dbc's order first, and a syntax error is reported at its
+    /// line in the file.
+    fn syntax(&self) -> Result<can_dbc::DBC, FileError> {
+        let sorted = SectionOrder::of(self.text);
+        match can_dbc::DBC::try_from(sorted.text.as_str()) {
+            Ok(dbc) => Ok(dbc),
+            Err(can_dbc::Error::Incomplete(_, rest)) => {
+                let offset = sorted.original_offset(sorted.text.len() - rest.len());
+                let snippet: String = rest.lines().next().unwrap_or("").chars().take(60).collect();
+                Err(self
+                    .error(
+                        Some(self.line_at(offset)),
+                        None,
+                        format!("DBC syntax error at `{snippet}`"),
+                    )
+                    .with_kind(FileErrorKind::Syntax))
+            }
+            Err(e) => Err(self.error(None, None, format!("DBC parse error: {e:?}"))),
+        }
+    }
+
+    /// One `BO_` message: its id and length checked, its signals read.
+    fn message(&self, dbc: &can_dbc::DBC, m: &can_dbc::Message) -> Result<MessageDef, FileError> {
+        let text = self.text;
+        let (id, extended) = match m.message_id() {
+            can_dbc::MessageId::Standard(id) => (*id as u32, false),
+            can_dbc::MessageId::Extended(id) => (*id, true),
+        };
+        // The message's own `BO_` line; its signals are searched for
+        // from there, since every message may have a `Counter` or `CRC`.
+        let message_at = text
+            .find(&format!(
+                "BO_ {} {}",
+                m.message_id().raw(),
+                m.message_name()
+            ))
+            .or_else(|| text.find(&format!("BO_ {} ", m.message_id().raw())));
+        let id_line = message_at.map(|o| self.line_at(o));
+        let message_at = message_at.unwrap_or(0);
+        if (!extended && id > 0x7FF) || (extended && id > 0x1FFF_FFFF) {
+            return Err(self.error(
+                id_line,
+                Some(m.message_name()),
+                format!(
+                    "id {id:#X} does not fit a {} identifier",
+                    if extended {
+                        "29-bit extended"
+                    } else {
+                        "11-bit standard"
+                    }
+                ),
+            ));
+        }
+        let dlc = *m.message_size() as u8;
+        if !crate::core::bus::is_valid_payload_len(*m.message_size()) {
+            return Err(self.error(
+                id_line,
+                Some(m.message_name()),
+                format!(
+                    "{} bytes is not a CAN frame length: 0 to 8 (Classical CAN or CAN FD), or 12, 16, 20, 24, 32, 48 or 64 (CAN FD)",
+                    m.message_size()
+                ),
+            ));
+        }
+        let mut signals: Vec<SignalDef> = Vec::new();
+        let mut occupied = [0u64; 8];
+        // Signals are searched for in file order, each after the one
+        // before, so a name written twice is found at its second line.
+        let mut signal_at = message_at;
+        for s in m.signals() {
+            let found = text[signal_at..]
+                .find(&format!("SG_ {} ", s.name()))
+                .map(|o| signal_at + o);
+            if let Some(o) = found {
+                signal_at = o + 1;
+            }
+            let at = SignalAt {
+                line: found.map(|o| self.line_at(o)),
+                key: format!("{}.{}", m.message_name(), s.name()),
+            };
+            let signal = self.signal(dbc, m, s, &signals, &mut occupied, &at)?;
+            signals.push(signal);
+        }
+        Ok(MessageDef {
+            name: m.message_name().clone(),
+            id,
+            extended,
+            dlc,
+            signals,
+        })
+    }
+
+    /// One `SG_` signal of `m`: unique, inside the frame, on bits no
+    /// earlier signal (`before`, whose bits are `occupied`) has, with a
+    /// usable factor and offset.
+    fn signal(
+        &self,
+        dbc: &can_dbc::DBC,
+        m: &can_dbc::Message,
+        s: &can_dbc::Signal,
+        before: &[SignalDef],
+        occupied: &mut [u64; 8],
+        at: &SignalAt,
+    ) -> Result<SignalDef, FileError> {
+        let dlc = *m.message_size() as u8;
+        let refuse = |reason: String| self.error(at.line, Some(&at.key), reason);
+        if before.iter().any(|o| o.name == *s.name()) {
+            // Lookups by name would take the first and ignore this one.
+            return Err(refuse(format!(
+                "a second signal named {} in message {}: signal names must be unique within a message",
+                s.name(),
+                m.message_name()
+            )));
+        }
+        if s.signal_size == 0 || s.signal_size > 64 || s.start_bit >= 8 * dlc as u64 {
+            return Err(refuse(format!(
+                "start bit {} and length {} do not fit a {dlc}-byte frame (length 1..64)",
+                s.start_bit, s.signal_size
+            )));
+        }
+        if !(s.factor.is_finite() && s.factor != 0.0 && s.offset.is_finite()) {
+            return Err(refuse(
+                "factor must be finite and non-zero, offset finite".into(),
+            ));
+        }
+        let codec = SignalCodec {
+            start_bit: s.start_bit as u16,
+            length: s.signal_size as u8,
+            big_endian: matches!(s.byte_order(), can_dbc::ByteOrder::BigEndian),
+            signed: matches!(s.value_type(), can_dbc::ValueType::Signed),
+            factor: s.factor,
+            offset: s.offset,
+        };
+        // Every bit the signal occupies, walked the way the codec walks
+        // it: a Motorola signal that runs off the frame, or a bit another
+        // signal already has, is refused.
+        let Some(bits) = codec.bit_positions(dlc as usize) else {
+            return Err(refuse(format!("signal runs outside the {dlc}-byte frame")));
+        };
+        let mut mine = [0u64; 8];
+        for bit in bits {
+            mine[bit / 64] |= 1 << (bit % 64);
+        }
+        if mine.iter().zip(occupied.iter()).any(|(a, b)| a & b != 0) {
+            let other = before
+                .iter()
+                .find(|o| {
+                    o.codec
+                        .bit_positions(dlc as usize)
+                        .is_some_and(|ob| ob.into_iter().any(|b| mine[b / 64] >> (b % 64) & 1 == 1))
+                })
+                .map_or("another signal".to_string(), |o| {
+                    format!("signal {}", o.name)
+                });
+            return Err(refuse(format!(
+                "overlaps {other}: two signals on the same bits"
+            )));
+        }
+        for (o, b) in occupied.iter_mut().zip(mine) {
+            *o |= b;
+        }
+        let values = dbc
+            .value_descriptions_for_signal(*m.message_id(), s.name())
+            .map(|v| v.iter().map(|d| (*d.a() as i64, d.b().clone())).collect())
+            .unwrap_or_default();
+        Ok(SignalDef {
+            name: s.name().clone(),
+            unit: s.unit().clone(),
+            codec,
+            min: s.min,
+            max: s.max,
+            values,
+        })
+    }
+
+    /// The index by id; two messages on one id (or one name) make "which
+    /// one" ambiguous.
+    fn unique_ids_and_names(
+        &self,
+        messages: &[MessageDef],
+    ) -> Result<HashMap<u32, usize>, FileError> {
+        let mut by_id = HashMap::new();
+        for (i, m) in messages.iter().enumerate() {
+            let key = m.id | if m.extended { 0x8000_0000 } else { 0 };
+            if by_id.insert(key, i).is_some() || messages[..i].iter().any(|o| o.name == m.name) {
+                return Err(self.error(
+                    self.text
+                        .find(&format!(" {}:", m.name))
+                        .map(|o| self.line_at(o)),
+                    Some(&m.name),
+                    "two messages with this id or name",
+                ));
+            }
+        }
+        Ok(by_id)
+    }
+}
+
+/// Where a signal is written: its `SG_` line and its `MESSAGE.SIGNAL` key.
+struct SignalAt {
+    line: Option<usize>,
+    key: String,
+}
+
 impl Database {
     /// Reads the DBC at `path` (size-bounded, UTF-8) and checks it as
     /// [`Database::parse`] does.
@@ -98,204 +326,14 @@ impl Database {
             owned = format!("{text}\n");
             &owned
         };
-        // can-dbc reads the sections in one fixed order; a DBC may write them
-        // in any (cantools reads a `CM_` after the `VAL_` lines, and tools
-        // append what they add): the statements are put in can-dbc's order
-        // first, and a syntax error is reported at its line in the file.
-        let sorted = SectionOrder::of(text);
-        let dbc = match can_dbc::DBC::try_from(sorted.text.as_str()) {
-            Ok(dbc) => dbc,
-            Err(can_dbc::Error::Incomplete(_, rest)) => {
-                let offset = sorted.original_offset(sorted.text.len() - rest.len());
-                let snippet: String = rest.lines().next().unwrap_or("").chars().take(60).collect();
-                return Err(FileError::new(
-                    path,
-                    Some(line_of_offset(text, offset)),
-                    None,
-                    format!("DBC syntax error at `{snippet}`"),
-                )
-                .with_kind(FileErrorKind::Syntax));
-            }
-            Err(e) => {
-                return Err(FileError::new(
-                    path,
-                    None,
-                    None,
-                    format!("DBC parse error: {e:?}"),
-                ))
-            }
-        };
-        let line_of = |needle: &str| text.find(needle).map(|o| line_of_offset(text, o));
-        let mut messages = Vec::new();
-        for m in dbc.messages() {
-            let (id, extended) = match m.message_id() {
-                can_dbc::MessageId::Standard(id) => (*id as u32, false),
-                can_dbc::MessageId::Extended(id) => (*id, true),
-            };
-            // The message's own `BO_` line; its signals are searched for
-            // from there, since every message may have a `Counter` or `CRC`.
-            let message_at = text
-                .find(&format!(
-                    "BO_ {} {}",
-                    m.message_id().raw(),
-                    m.message_name()
-                ))
-                .or_else(|| text.find(&format!("BO_ {} ", m.message_id().raw())));
-            let id_line = message_at.map(|o| line_of_offset(text, o));
-            let message_at = message_at.unwrap_or(0);
-            if (!extended && id > 0x7FF) || (extended && id > 0x1FFF_FFFF) {
-                return Err(FileError::new(
-                    path,
-                    id_line,
-                    Some(m.message_name()),
-                    format!(
-                        "id {id:#X} does not fit a {} identifier",
-                        if extended {
-                            "29-bit extended"
-                        } else {
-                            "11-bit standard"
-                        }
-                    ),
-                ));
-            }
-            let dlc = *m.message_size() as u8;
-            if !crate::core::bus::is_valid_payload_len(*m.message_size()) {
-                return Err(FileError::new(
-                    path,
-                    id_line,
-                    Some(m.message_name()),
-                    format!(
-                        "{} bytes is not a CAN frame length: 0 to 8 (Classical CAN or CAN FD), or 12, 16, 20, 24, 32, 48 or 64 (CAN FD)",
-                        m.message_size()
-                    ),
-                ));
-            }
-            let mut signals: Vec<SignalDef> = Vec::new();
-            let mut occupied = [0u64; 8];
-            // Signals are searched for in file order, each after the one
-            // before, so a name written twice is found at its second line.
-            let mut signal_at = message_at;
-            for s in m.signals() {
-                let found = text[signal_at..]
-                    .find(&format!("SG_ {} ", s.name()))
-                    .map(|o| signal_at + o);
-                let sig_line = found.map(|o| line_of_offset(text, o));
-                if let Some(o) = found {
-                    signal_at = o + 1;
-                }
-                let sig_key = format!("{}.{}", m.message_name(), s.name());
-                if signals.iter().any(|o| o.name == *s.name()) {
-                    // Lookups by name would take the first and ignore this one.
-                    return Err(FileError::new(
-                        path,
-                        sig_line,
-                        Some(&sig_key),
-                        format!(
-                            "a second signal named {} in message {}: signal names must be unique within a message",
-                            s.name(),
-                            m.message_name()
-                        ),
-                    ));
-                }
-                if s.signal_size == 0 || s.signal_size > 64 || s.start_bit >= 8 * dlc as u64 {
-                    return Err(FileError::new(
-                        path,
-                        sig_line,
-                        Some(&sig_key),
-                        format!(
-                            "start bit {} and length {} do not fit a {dlc}-byte frame (length 1..64)",
-                            s.start_bit, s.signal_size
-                        ),
-                    ));
-                }
-                if !(s.factor.is_finite() && s.factor != 0.0 && s.offset.is_finite()) {
-                    return Err(FileError::new(
-                        path,
-                        sig_line,
-                        Some(&sig_key),
-                        "factor must be finite and non-zero, offset finite",
-                    ));
-                }
-                let codec = SignalCodec {
-                    start_bit: s.start_bit as u16,
-                    length: s.signal_size as u8,
-                    big_endian: matches!(s.byte_order(), can_dbc::ByteOrder::BigEndian),
-                    signed: matches!(s.value_type(), can_dbc::ValueType::Signed),
-                    factor: s.factor,
-                    offset: s.offset,
-                };
-                // Every bit the signal occupies, walked the way the codec
-                // walks it: a Motorola signal that runs off the frame, or a
-                // bit another signal already has, is refused.
-                let Some(bits) = codec.bit_positions(dlc as usize) else {
-                    return Err(FileError::new(
-                        path,
-                        sig_line,
-                        Some(&sig_key),
-                        format!("signal runs outside the {dlc}-byte frame"),
-                    ));
-                };
-                let mut mine = [0u64; 8];
-                for bit in bits {
-                    mine[bit / 64] |= 1 << (bit % 64);
-                }
-                if mine.iter().zip(&occupied).any(|(a, b)| a & b != 0) {
-                    let other = signals
-                        .iter()
-                        .find(|o| {
-                            o.codec.bit_positions(dlc as usize).is_some_and(|ob| {
-                                ob.into_iter().any(|b| mine[b / 64] >> (b % 64) & 1 == 1)
-                            })
-                        })
-                        .map_or("another signal".to_string(), |o| {
-                            format!("signal {}", o.name)
-                        });
-                    return Err(FileError::new(
-                        path,
-                        sig_line,
-                        Some(&sig_key),
-                        format!("overlaps {other}: two signals on the same bits"),
-                    ));
-                }
-                for (o, b) in occupied.iter_mut().zip(mine) {
-                    *o |= b;
-                }
-                let values = dbc
-                    .value_descriptions_for_signal(*m.message_id(), s.name())
-                    .map(|v| v.iter().map(|d| (*d.a() as i64, d.b().clone())).collect())
-                    .unwrap_or_default();
-                signals.push(SignalDef {
-                    name: s.name().clone(),
-                    unit: s.unit().clone(),
-                    codec,
-                    min: s.min,
-                    max: s.max,
-                    values,
-                });
-            }
-            messages.push(MessageDef {
-                name: m.message_name().clone(),
-                id,
-                extended,
-                dlc,
-                signals,
-            });
-        }
-        // Two messages on one id (or one name) make "which one" ambiguous.
-        let mut by_id = HashMap::new();
-        for (i, m) in messages.iter().enumerate() {
-            let key = m.id | if m.extended { 0x8000_0000 } else { 0 };
-            if by_id.insert(key, i).is_some()
-                || messages[..i].iter().any(|o: &MessageDef| o.name == m.name)
-            {
-                return Err(FileError::new(
-                    path,
-                    line_of(&format!(" {}:", m.name)),
-                    Some(&m.name),
-                    "two messages with this id or name",
-                ));
-            }
-        }
+        let source = Source { path, text };
+        let dbc = source.syntax()?;
+        let messages = dbc
+            .messages()
+            .iter()
+            .map(|m| source.message(&dbc, m))
+            .collect::<Result<Vec<_>, _>>()?;
+        let by_id = source.unique_ids_and_names(&messages)?;
         Ok(Database {
             path: path.to_path_buf(),
             messages,
