@@ -277,9 +277,23 @@ fn the_authenticated_loop_runs_and_every_frame_verifies_with_another_implementat
     assert_eq!(theirs["received"], ours["received"], "{verified}");
     assert_eq!(verified["comparison"]["setpoints_diverged"], 0);
     // decode --keys judges every authenticated frame: all pass but the
-    // plant's first (held, as the daemon held it).
+    // first of each message whose log starts at its sender's first frame
+    // (FV' = 1: the start of a run), held as the live receiver holds it.
+    // The plant starts after candump, so its first LVDT frame is always
+    // one; the daemon's first ECU_STATUS, a status period after its
+    // socket opened, is one when candump was up by then.
+    let run_starts = [(LVDT_ALL, 21), (DAMPER_CMD, 13), (ECU_STATUS, 9)]
+        .iter()
+        .filter(|(id, authentic)| {
+            frames
+                .iter()
+                .find(|f| f.1 == *id)
+                .is_some_and(|f| full_fv(0, &f.2, *authentic) == 1)
+        })
+        .count();
+    assert!(run_starts >= 1, "the plant's first LVDT frame is recorded");
     let status = &lab("decode", true)["status"];
-    assert_eq!(status["held"], 1, "{status}");
+    assert_eq!(status["held"], run_starts as u64, "{status}");
     assert_eq!(status["not_authentic"], 0, "{status}");
     assert_eq!(status["not_fresh"], 0, "{status}");
 }
@@ -477,6 +491,13 @@ fn after_a_restart_of_either_end_authenticated_traffic_resumes() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
+    // The plant stores its trip before its first frame: from then on it
+    // sends. (Its start-up alone can take most of a second in a busy guest.)
+    let state = dir.path().join("plant.state");
+    let started = std::time::Instant::now();
+    while !state.exists() && started.elapsed() < Duration::from_secs(20) {
+        std::thread::sleep(Duration::from_millis(5));
+    }
     std::thread::sleep(Duration::from_millis(800));
     let stopped = first.stop();
     stopped.assert_success();
