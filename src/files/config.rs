@@ -1154,8 +1154,25 @@ fn check_top_gain(
             ))
         }
     };
-    let (radius, warnings) = check_gain_set(&set, vehicle, td_s, gain_file.as_deref(), None)
-        .map_err(|e| at.error(key, Some(span), e))?;
+    // The axles it runs on: those of the corners without a gain of their
+    // own (a name that is no corner is refused with the corners).
+    let runs_on: Vec<Axle> = Axle::BOTH
+        .into_iter()
+        .filter(|&axle| {
+            file.corner.is_empty()
+                || file.corner.iter().any(|c| {
+                    c.gain.is_none()
+                        && c.inline_gain.is_none()
+                        && CORNER_NAMES
+                            .iter()
+                            .position(|n| n == c.name.get_ref())
+                            .is_some_and(|p| crate::model::full_car::Corner::ALL[p].axle() == axle)
+                })
+        })
+        .collect();
+    let (radius, warnings) =
+        check_gain_set(&set, vehicle, td_s, gain_file.as_deref(), None, &runs_on)
+            .map_err(|e| at.error(key, Some(span), e))?;
     let gain = ResolvedGain {
         set,
         key,
@@ -1467,7 +1484,8 @@ fn check_corner_gain(
                 with.vehicle,
                 with.td_s,
                 file.as_deref(),
-                Some((name, axle)),
+                Some(name),
+                &[axle],
             )
             .map_err(|e| at.error(key, Some(span), e))?;
             let gain = ResolvedGain {
@@ -1647,9 +1665,9 @@ fn check_bus(
 
 /// Checks every gain of `set` against the plant it runs on at `td_s`: a
 /// shared gain against `vehicle` (its quarter car) and, when the vehicle
-/// file has a `[full_car]` table, against the corner of each axle it runs
-/// on (`corner`'s axle for a corner's own gain, both for the top-level
-/// one); each gain of a per-axle set against that axle's corner of the full
+/// file has a `[full_car]` table, against the corner of each axle in
+/// `runs_on` (a corner's own gain: its axle; the top-level one: the axles
+/// of the corners without a gain of their own); each gain of a per-axle set against that axle's corner of the full
 /// car ([`Vehicle::axle_corner`]). Returns the spectral radius per axle
 /// (front, rear) and the warnings, each saying whose gain it is unless it
 /// is the top-level shared one; or the first error.
@@ -1658,13 +1676,9 @@ fn check_gain_set(
     vehicle: &Vehicle,
     td_s: f64,
     file: Option<&Path>,
-    corner: Option<(&str, Axle)>,
+    corner: Option<&str>,
+    runs_on: &[Axle],
 ) -> Result<([f64; 2], Vec<String>), String> {
-    let runs_on: &[Axle] = match corner {
-        Some((_, axle)) => &[axle][..],
-        None => &Axle::BOTH[..],
-    };
-    let corner = corner.map(|(name, _)| name);
     let whose = |axle: Option<Axle>| {
         let mut text = String::new();
         if let Some(c) = corner {
@@ -1749,7 +1763,7 @@ fn check_gain_set(
                     format!("{label}: {e}")
                 };
                 return Err(format!(
-                    "{text} (checked on the {} axle's corner of the vehicle file's [full_car], where the shared gain also runs)",
+                    "{text} (checked on the {} axle's corner of the vehicle file's [full_car], where the gain runs)",
                     axle.name()
                 ));
             }
@@ -2618,6 +2632,23 @@ pub(crate) mod bus_budget {
         }
         let (_d, path) = at("10.0", None);
         LoadedConfig::load(&path).expect("no [full_car]: the quarter car alone is judged");
+        // The top-level gain is judged where it runs: with the front corners
+        // on a gain of their own, on the rear corner only (unstable there
+        // too at 10 ms, so still refused, now naming the rear).
+        let (_d, path) = shipped("damper-ecu.toml", |t| {
+            let t = t.replace("period_ms = 1.0", "period_ms = 10.0").replace(
+                "vehicle = \"vehicle.toml\"",
+                &format!("vehicle = \"{}\"", with_car.display()),
+            );
+            ["FL", "FR"].iter().fold(t, |t, c| {
+                t.replace(
+                    &format!("name = \"{c}\"\n"),
+                    &format!("name = \"{c}\"\ninline_gain = [-200.0, 300.0]\n"),
+                )
+            })
+        });
+        let err = LoadedConfig::load(&path).unwrap_err();
+        assert!(err.reason.contains("rear axle's corner"), "{err}");
         let (_d, path) = at("1.0", Some(&with_car));
         LoadedConfig::load(&path).expect("stable on both corners at 1 ms");
     }

@@ -367,13 +367,16 @@ fn lvdt_frames_made_by_another_implementation_are_accepted_and_forged_ones_never
         .map(|h| command.decode(&h.3).unwrap().mode)
         .collect();
     let semi_active = modes.iter().filter(|m| **m == Mode::SemiActive).count() as u64;
-    assert_eq!(semi_active, ok, "{modes:?}");
-    assert_eq!(
-        counters.corner("FL", "setpoints_sent"),
-        ok,
-        "{}",
-        counters.0
-    );
+    let sent = counters.corner("FL", "setpoints_sent");
+    assert_eq!(semi_active, sent, "{modes:?}\n{}", counters.0);
+    // Every ok frame was answered with a setpoint, unless the paced sender
+    // stalled past the LVDT timeout in a loaded guest: then the frames of
+    // the recovery are answered with fail-safe, never with more setpoints.
+    if counters.corner("FL", "timeouts") == 0 {
+        assert_eq!(sent, ok, "{}", counters.0);
+    } else {
+        assert!(sent < ok, "{}", counters.0);
+    }
     // The forgery went on after the genuine frames stopped: fail-safe.
     assert_eq!(modes.last(), Some(&Mode::FailSafe), "{modes:?}");
 }

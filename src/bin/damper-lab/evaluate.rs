@@ -33,7 +33,8 @@ pub(crate) struct EvaluateArgs {
     /// Sky damping of the skyhook anchor, N·s/m: one value for every
     /// corner, or FRONT,REAR per axle (e.g. 535,836).
     #[arg(long, value_name = "C|FRONT,REAR", value_delimiter = ',',
-          num_args = 1, default_values_t = [SKYHOOK_SKY_DAMPING_NS_PER_M])]
+          num_args = 1, action = clap::ArgAction::Set,
+          default_values_t = [SKYHOOK_SKY_DAMPING_NS_PER_M])]
     skyhook: Vec<f64>,
     /// Threads the roads are spread over (the figures do not depend on it).
     #[arg(long, default_value_t = 2)]
