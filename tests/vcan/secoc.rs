@@ -370,9 +370,11 @@ fn lvdt_frames_made_by_another_implementation_are_accepted_and_forged_ones_never
     let sent = counters.corner("FL", "setpoints_sent");
     assert_eq!(semi_active, sent, "{modes:?}\n{}", counters.0);
     // Every ok frame was answered with a setpoint, unless the paced sender
-    // stalled past the LVDT timeout in a loaded guest: then the frames of
-    // the recovery are answered with fail-safe, never with more setpoints.
-    if counters.corner("FL", "timeouts") == 0 {
+    // stalled past the LVDT timeout in a loaded guest: the frames of the
+    // recovery after it are answered with fail-safe, never with more
+    // setpoints. (One timeout is the end of the genuine frames; a second
+    // is such a stall.)
+    if counters.corner("FL", "timeouts") <= 1 {
         assert_eq!(sent, ok, "{}", counters.0);
     } else {
         assert!(sent < ok, "{}", counters.0);
