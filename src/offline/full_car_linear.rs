@@ -117,11 +117,6 @@ pub fn full_car_weighted_plant(vehicle: &Vehicle, front: &Weights, rear: &Weight
         }
         deflection[(i, WHEEL + i)] = -1.0;
         deflection_rate[(i, WHEEL_RATE + i)] = -1.0;
-    }
-    for corner in Corner::ALL {
-        let i = corner as usize;
-        let (x, y) = car.lever_arms_m(corner);
-        let lever = [1.0, x, y];
         let stiffness = car.spring_n_per_m(corner) + kmr;
         let support = deflection.row(i) * -stiffness - deflection_rate.row(i) * cmr;
         for j in 0..3 {
@@ -143,13 +138,10 @@ pub fn full_car_weighted_plant(vehicle: &Vehicle, front: &Weights, rear: &Weight
     // Heave acceleration z̈ = Cacc·x + Dacc·u drives the Wk filter.
     let c_acc = a.row(BODY_RATE).into_owned();
     let d_acc = b.row(BODY_RATE).into_owned();
+    // (The filter's columns of c_acc are still zero here.)
     let filter = MECHANICAL;
-    let driven = &wk.b * &c_acc;
-    for r in 0..filter_states {
-        for c in 0..MECHANICAL {
-            a[(filter + r, c)] = driven[(r, c)];
-        }
-    }
+    a.rows_mut(filter, filter_states)
+        .copy_from(&(&wk.b * &c_acc));
     a.view_mut((filter, filter), (filter_states, filter_states))
         .copy_from(&wk.a);
     b.view_mut((filter, 0), (filter_states, 4))
@@ -185,8 +177,8 @@ pub fn full_car_weighted_plant(vehicle: &Vehicle, front: &Weights, rear: &Weight
         c_z[(5 + i, ROAD + i)] = -weights.tyre_load * kt / static_load;
         d_z[(9 + i, i)] = weights.force / static_load;
     }
-    // An output weighted 0 is no output: its rows would only add zeros to
-    // (14) and make the solve larger.
+    // An output weighted 0 is left out (it adds nothing to any norm), so
+    // z holds the weighted entries only.
     let keep: Vec<usize> = (0..PERFORMANCE_OUTPUTS)
         .filter(|&r| {
             c_z.row(r)
@@ -413,7 +405,8 @@ mod tests {
         );
     }
 
-    /// C·(sI − A)⁻¹·B[:, input] + D[:, input] of output `row` at s.
+    /// C·(sI − A)⁻¹·B[:, input] + D[:, input] of output `row` at s, by
+    /// the weighting filter's own evaluation ([`crate::offline::weighting::Siso::at`]).
     fn transfer(
         a: &DMatrix<f64>,
         b: &DMatrix<f64>,
@@ -423,22 +416,13 @@ mod tests {
         input: usize,
         s: nalgebra::Complex<f64>,
     ) -> nalgebra::Complex<f64> {
-        use nalgebra::Complex;
-        let n = a.nrows();
-        let m = DMatrix::<Complex<f64>>::from_fn(n, n, |r, k| {
-            let v = Complex::new(a[(r, k)], 0.0);
-            if r == k {
-                s - v
-            } else {
-                -v
-            }
-        });
-        let rhs = DMatrix::<Complex<f64>>::from_fn(n, 1, |r, _| Complex::new(b[(r, input)], 0.0));
-        let x = m.lu().solve(&rhs).unwrap();
-        (0..n)
-            .map(|k| x[(k, 0)] * c[(row, k)])
-            .sum::<Complex<f64>>()
-            + d[(row, input)]
+        crate::offline::weighting::Siso {
+            a: a.clone(),
+            b: b.columns(input, 1).into_owned(),
+            c: c.rows(row, 1).into_owned(),
+            d: d[(row, input)],
+        }
+        .at(s)
     }
 
     #[test]
