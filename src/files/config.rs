@@ -1163,10 +1163,10 @@ fn check_top_gain(
                 || file.corner.iter().any(|c| {
                     c.gain.is_none()
                         && c.inline_gain.is_none()
-                        && CORNER_NAMES
-                            .iter()
-                            .position(|n| n == c.name.get_ref())
-                            .is_some_and(|p| crate::model::full_car::Corner::ALL[p].axle() == axle)
+                        && crate::model::full_car::Corner::ALL
+                            .into_iter()
+                            .find(|k| k.name() == c.name.get_ref())
+                            .is_some_and(|k| k.axle() == axle)
                 })
         })
         .collect();
@@ -1667,8 +1667,9 @@ fn check_bus(
 /// shared gain against `vehicle` (its quarter car) and, when the vehicle
 /// file has a `[full_car]` table, against the corner of each axle in
 /// `runs_on` (a corner's own gain: its axle; the top-level one: the axles
-/// of the corners without a gain of their own); each gain of a per-axle set against that axle's corner of the full
-/// car ([`Vehicle::axle_corner`]). Returns the spectral radius per axle
+/// of the corners without a gain of their own); each gain of a per-axle
+/// set against that axle's corner of the full car
+/// ([`Vehicle::axle_corner`]). Returns the spectral radius per axle
 /// (front, rear) and the warnings, each saying whose gain it is unless it
 /// is the top-level shared one; or the first error.
 fn check_gain_set(
@@ -1695,6 +1696,15 @@ fn check_gain_set(
         }
         text
     };
+    // `text` as the gain of `axle` (None: the shared one) says it.
+    let say = |axle: Option<Axle>, text: &str| {
+        let label = whose(axle);
+        if label.is_empty() {
+            text.to_string()
+        } else {
+            format!("{label}: {text}")
+        }
+    };
     let mut radius = [0.0; 2];
     let mut warnings = Vec::new();
     for axle in Axle::BOTH {
@@ -1702,13 +1712,11 @@ fn check_gain_set(
             radius[1] = radius[0];
             break;
         }
-        let (gain, plant, label) = match set {
-            GainSet::Shared(gain) => (&**gain, *vehicle, whose(None)),
-            GainSet::PerAxle(gains) => (
-                gains.for_axle(axle),
-                vehicle.axle_corner(axle),
-                whose(Some(axle)),
-            ),
+        let (gain, plant, table) = match set {
+            GainSet::Shared(gain) => (&**gain, *vehicle, None),
+            GainSet::PerAxle(gains) => {
+                (gains.for_axle(axle), vehicle.axle_corner(axle), Some(axle))
+            }
         };
         let mut check = gain.check_against(&plant, td_s);
         // A table designed for the other axle (a file with its tables
@@ -1727,13 +1735,6 @@ fn check_gain_set(
                 );
             }
         }
-        let say = |text: &str| {
-            if label.is_empty() {
-                text.to_string()
-            } else {
-                format!("{label}: {text}")
-            }
-        };
         if let Some(e) = check.errors.first() {
             let on = match set {
                 GainSet::Shared(_) => String::new(),
@@ -1742,9 +1743,9 @@ fn check_gain_set(
                     axle.name()
                 ),
             };
-            return Err(format!("{}{on}", say(e)));
+            return Err(format!("{}{on}", say(table, e)));
         }
-        warnings.extend(check.warnings.iter().map(|w| say(w)));
+        warnings.extend(check.warnings.iter().map(|w| say(table, w)));
         radius[axle as usize] = check.spectral_radius;
     }
     // A shared gain is certified for the vehicle's quarter car but runs at
@@ -1756,14 +1757,9 @@ fn check_gain_set(
         for &axle in runs_on {
             let check = gain.check_against(&vehicle.axle_corner(axle), td_s);
             if let Some(e) = check.errors.first() {
-                let label = whose(None);
-                let text = if label.is_empty() {
-                    e.clone()
-                } else {
-                    format!("{label}: {e}")
-                };
                 return Err(format!(
-                    "{text} (checked on the {} axle's corner of the vehicle file's [full_car], where the gain runs)",
+                    "{} (checked on the {} axle's corner of the vehicle file's [full_car], where the gain runs)",
+                    say(None, e),
                     axle.name()
                 ));
             }
