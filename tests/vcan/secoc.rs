@@ -69,6 +69,16 @@ fn plant(cfg: &Path, dir: &Path, seconds: &str, extra: &[&str]) -> serde_json::V
     )
 }
 
+/// Waits (up to 20 s) for the plant's freshness state in `dir`, which it
+/// writes before its first frame.
+fn wait_for_plant_state(dir: &Path) {
+    let state = dir.join("plant.state");
+    let started = Instant::now();
+    while !state.exists() && started.elapsed() < Duration::from_secs(20) {
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
 /// One message's entry of a `secoc` counters list (the daemon's
 /// `--counters-json`, or the plant's JSON).
 fn message<'a>(list: &'a serde_json::Value, name: &str) -> &'a serde_json::Value {
@@ -454,11 +464,7 @@ fn a_spoofed_damper_command_is_ignored_by_the_emulated_drivers() {
         .unwrap();
     // The plant writes its freshness state before its first frame: from
     // then on until it ends, the attacker sends.
-    let state = dir.path().join("plant.state");
-    let started = Instant::now();
-    while !state.exists() && started.elapsed() < Duration::from_secs(20) {
-        std::thread::sleep(Duration::from_millis(5));
-    }
+    wait_for_plant_state(dir.path());
     let mut sent = 0;
     while child.try_wait().unwrap().is_none() {
         send_paced(
@@ -498,11 +504,7 @@ fn after_a_restart_of_either_end_authenticated_traffic_resumes() {
         .unwrap();
     // The plant stores its trip before its first frame: from then on it
     // sends. (Its start-up alone can take most of a second in a busy guest.)
-    let state = dir.path().join("plant.state");
-    let started = std::time::Instant::now();
-    while !state.exists() && started.elapsed() < Duration::from_secs(20) {
-        std::thread::sleep(Duration::from_millis(5));
-    }
+    wait_for_plant_state(dir.path());
     std::thread::sleep(Duration::from_millis(800));
     let stopped = first.stop();
     stopped.assert_success();
